@@ -1,0 +1,1 @@
+"""Subcommands of the ``ufsmm-sim`` CLI, one module each (see :mod:`ufsmm_sim.cli`)."""
