@@ -148,7 +148,9 @@ class Backend(Protocol):
         """Zero the coils and release resources. Safe to call twice."""
 
 
-def validate_currents(currents_A, max_A: np.ndarray, total_max_A: float | None = None) -> np.ndarray:
+def validate_currents(
+    currents_A, max_A: np.ndarray, total_max_A: float | None = None
+) -> np.ndarray:
     """Check a current command against the rig limits and return it as float64 (4,).
 
     Parameters
