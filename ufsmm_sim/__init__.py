@@ -1,5 +1,14 @@
-"""ufsmm-sim: physics simulator and digital twin of a force-sensing magnetic microrobot rig."""
+"""ufsmm-sim: physics simulator and digital twin of a force-sensing magnetic microrobot rig.
+
+Importing the package sets ``MUJOCO_GL=egl`` unless already set: the twin renders offscreen
+(headless machines have no display for GLFW; OSMesa is often absent), and MuJoCo reads the
+variable once, when it is first imported.
+"""
 
 from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"

@@ -28,9 +28,22 @@ UM = 1e-6
 UN = 1e-6
 
 
+def shipped_dir(folder: str) -> Path:
+    """Folder of data shipped with the package: ``models`` or ``scenarios``.
+
+    In a source checkout these are the top-level folders beside ``ufsmm_sim/``; in an
+    installed wheel they are the package data ``ufsmm_sim.models`` / ``ufsmm_sim.scenarios``
+    (pyproject maps one onto the other).
+    """
+    source = Path(__file__).resolve().parent.parent / folder
+    if (source / ".shipped").exists():
+        return source
+    return Path(str(resources.files(f"ufsmm_sim.{folder}")))
+
+
 def data_path(name: str) -> Path:
     """Path of a file shipped in ``models/``."""
-    return Path(str(resources.files("ufsmm_sim.models").joinpath(name)))
+    return shipped_dir("models") / name
 
 
 def read_yaml(path: Path | str, what: str) -> dict[str, Any]:

@@ -1,0 +1,340 @@
+"""Camera twin: offscreen MuJoCo renders that look like the rig's overhead camera.
+
+Geometry (exact, tested against rendered features)
+--------------------------------------------------
+The overhead camera is orthographic, looks straight down and is centred on the dish centre.
+With ``W x H`` pixels of size ``p`` at the sample (default 1280 x 1024, 6.17 um), pixel
+``(col, row)`` (row 0 at the top, integer = pixel centre) sees dish point::
+
+    x = (col - (W - 1) / 2) * p          col = (W - 1) / 2 + x / p
+    y = ((H - 1) / 2 - row) * p          row = (H - 1) / 2 - y / p
+
+i.e. image x runs along dish +x and image rows along dish -y. :func:`world_to_px` and
+:func:`px_to_world` implement this; a rendered ROI carries its ``origin_px`` so the same
+functions apply to it.
+
+Look of the rig (FACTS: backlit dish, LED ring under the workspace)
+-------------------------------------------------------------------
+The MuJoCo scene is rendered with every light off and emissive materials, so each pixel is
+the transmittance-weighted backlight of :mod:`ufsmm_sim.model`'s colours. The effects of
+:class:`CameraEffects` are then applied in this order, each seeded and switchable: motion
+blur (the robot rendered at sub-instants of the exposure from its velocity and averaged),
+illumination non-uniformity (radial vignetting of the LED ring), defocus (Gaussian), Bayer
+mosaic + demosaic, sensor shot noise (Gaussian approximation of Poisson at ``full_well_e``)
+and read noise, then quantisation to 8 bits.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ufsmm_sim import units as U
+from ufsmm_sim.backend import Frame
+from ufsmm_sim.catalog import CameraConfig
+
+
+def world_to_px(xy_m, cam: CameraConfig, origin_px: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Dish coordinates (m), shape (..., 2) -> pixel (col, row), shape (..., 2), float.
+
+    ``origin_px`` is the full-sensor pixel of an ROI's top-left corner.
+    """
+    xy = np.asarray(xy_m, dtype=float)
+    col = (cam.width_px - 1) / 2 + xy[..., 0] / cam.pixel_size_m - origin_px[0]
+    row = (cam.height_px - 1) / 2 - xy[..., 1] / cam.pixel_size_m - origin_px[1]
+    return np.stack([col, row], axis=-1)
+
+
+def px_to_world(px, cam: CameraConfig, origin_px: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Inverse of :func:`world_to_px`: pixel (col, row) (..., 2) -> dish (x, y) in m."""
+    px = np.asarray(px, dtype=float)
+    x = (px[..., 0] + origin_px[0] - (cam.width_px - 1) / 2) * cam.pixel_size_m
+    y = ((cam.height_px - 1) / 2 - (px[..., 1] + origin_px[1])) * cam.pixel_size_m
+    return np.stack([x, y], axis=-1)
+
+
+@dataclass(frozen=True)
+class CameraEffects:
+    """Image effects of the camera twin; every one can be switched off.
+
+    Attributes
+    ----------
+    motion_blur : bool
+        Average ``blur_samples`` renders of the robot over the exposure (from its velocity).
+    max_blur_samples : int
+        Upper bound of sub-exposure renders (the count follows the blur length in px).
+    vignetting : float
+        Relative brightness loss at the sensor corners (0 = uniform light).
+    defocus_sigma_px : float
+        Gaussian defocus blur, pixels (0 = sharp).
+    bayer : bool
+        RGGB mosaic + bilinear demosaic (colour fringes at edges, as a one-chip camera).
+    full_well_e : float
+        Electrons at 255 DN for shot noise (0 = no shot noise).
+    read_noise_dn : float
+        Gaussian read noise, DN (0 = none).
+    """
+
+    motion_blur: bool = True
+    max_blur_samples: int = 6
+    vignetting: float = 0.12
+    defocus_sigma_px: float = 0.6
+    bayer: bool = False
+    full_well_e: float = 8000.0
+    read_noise_dn: float = 1.0
+
+    @classmethod
+    def clean(cls) -> CameraEffects:
+        """No effect at all: the exact render (for geometry and accuracy tests)."""
+        return cls(
+            motion_blur=False,
+            vignetting=0.0,
+            defocus_sigma_px=0.0,
+            bayer=False,
+            full_well_e=0.0,
+            read_noise_dn=0.0,
+        )
+
+    def __post_init__(self) -> None:
+        for name in ("vignetting", "defocus_sigma_px", "full_well_e", "read_noise_dn"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"CameraEffects.{name} = {v!r}: must be finite and >= 0")
+        if self.vignetting >= 1:
+            raise ValueError(
+                "CameraEffects.vignetting must be < 1 (fraction of light lost at the corners)"
+            )
+        if self.max_blur_samples < 1:
+            raise ValueError("CameraEffects.max_blur_samples must be >= 1")
+
+
+class CameraTwin:
+    """Renders frames of a :class:`~ufsmm_sim.sim.SimBackend`'s scene.
+
+    Parameters
+    ----------
+    sim : SimBackend
+    seed : int
+        Seeds the noise generator (frames are reproducible for a seed and state sequence).
+    effects : CameraEffects, optional
+    """
+
+    def __init__(self, sim, seed: int = 0, effects: CameraEffects | None = None) -> None:
+        import mujoco
+
+        self._mj = mujoco
+        self.sim = sim
+        self.cam: CameraConfig = sim.rig.camera
+        self.effects = effects or CameraEffects()
+        self.rng = np.random.default_rng(seed)
+        self._renderers: dict[tuple[int, int], object] = {}
+        self._cam_id = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_CAMERA, "overhead")
+        self._cam_pos0 = sim.model.cam_pos[self._cam_id].copy()
+        self._fovy0 = float(sim.model.cam_fovy[self._cam_id])
+        self._index = 0
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[:] = 1
+
+    # ------------------------------------------------------------------------------ public
+    def set_effects(self, **changes) -> None:
+        """Change some effects, e.g. ``set_effects(read_noise_dn=0)``."""
+        self.effects = replace(self.effects, **changes)
+
+    def grab(self, roi: tuple[int, int, int, int] | None = None) -> Frame:
+        """Render the current instant.
+
+        Parameters
+        ----------
+        roi : (col0, row0, width, height), optional
+            Sensor window to render (clipped to the sensor); None renders the full frame.
+        """
+        cam = self.cam
+        if roi is None:
+            c0, r0, w, h = 0, 0, cam.width_px, cam.height_px
+        else:
+            c0, r0, w, h = (int(v) for v in roi)
+            c0, r0 = max(0, c0), max(0, r0)
+            w, h = min(w, cam.width_px - c0), min(h, cam.height_px - r0)
+            if w < 1 or h < 1:
+                raise ValueError(
+                    f"roi {roi} lies outside the {cam.width_px}x{cam.height_px} sensor"
+                )
+        img = self._render_exposure(c0, r0, w, h)
+        img = self._effects(img, c0, r0)
+        st = self.sim.state()
+        frame = Frame(
+            rgb=img, t_s=st.t_s, index=self._index, origin_px=(c0, r0), truth=self.truth(st)
+        )
+        self._index += 1
+        return frame
+
+    def truth(self, st=None) -> dict:
+        """Ground-truth record of the current instant (SI and pixels, full-sensor coords)."""
+        st = st or self.sim.state()
+        cam, g = self.cam, self.sim.robot.geometry
+        p = cam.pixel_size_m
+        x, y, th = st.robot_pose
+        c, s = math.cos(th), math.sin(th)
+
+        def to_world(local):
+            lx, ly = local
+            return np.array([x + c * lx - s * ly, y + s * lx + c * ly])
+
+        body_fid = to_world(g.body_fiducial)
+        probe_local = np.array(g.probe_fiducial) + st.deflection_m
+        probe_fid = to_world(probe_local)
+        parts = {ps.name: world_to_px(ps.pose[:2], cam).tolist() for ps in st.parts}
+        return {
+            "t_s": st.t_s,
+            "robot_pose_m": [x, y, th],
+            "robot_px": world_to_px([x, y], cam).tolist(),
+            "theta_rad": th,
+            "deflection_m": st.deflection_m.tolist(),
+            "deflection_px": (st.deflection_m / p).tolist(),
+            "probe_force_N": st.probe_force_N.tolist(),
+            "fiducial_body_px": world_to_px(body_fid, cam).tolist(),
+            "fiducial_probe_px": world_to_px(probe_fid, cam).tolist(),
+            "parts_px": parts,
+            "parts_pose_m": {ps.name: ps.pose.tolist() for ps in st.parts},
+            "currents_A": st.currents_A.tolist(),
+        }
+
+    def close(self) -> None:
+        for r in self._renderers.values():
+            r.close()
+        self._renderers.clear()
+
+    # ----------------------------------------------------------------------------- rendering
+    def _renderer(self, w: int, h: int):
+        key = (w, h)
+        if key not in self._renderers:
+            self._renderers[key] = self._mj.Renderer(self.sim.model, height=h, width=w)
+        return self._renderers[key]
+
+    def _render_exposure(self, c0: int, r0: int, w: int, h: int) -> np.ndarray:
+        """Render the window, averaging sub-exposure poses of the robot for motion blur."""
+        sim, eff = self.sim, self.effects
+        mj, m, d = self._mj, sim.model, sim.data
+        cam = self.cam
+        p = cam.pixel_size_m
+        # window centre in the dish frame, from the pixel convention of the module docstring
+        xc = (c0 + w / 2 - cam.width_px / 2) * p
+        yc = (cam.height_px / 2 - r0 - h / 2) * p
+        m.cam_pos[self._cam_id] = [xc * U.LENGTH, yc * U.LENGTH, self._cam_pos0[2]]
+        m.cam_fovy[self._cam_id] = h * p * U.LENGTH
+        rend = self._renderer(w, h)
+        n = 1
+        if eff.motion_blur and cam.exposure_s > 0:
+            v = sim.state().robot_vel
+            blur_px = math.hypot(v[0], v[1]) * cam.exposure_s / p
+            blur_px += abs(v[2]) * cam.exposure_s * 0.6e-3 / p  # tip of the robot turning
+            n = int(min(eff.max_blur_samples, max(1, math.ceil(blur_px))))
+        try:
+            if n == 1:
+                mj.mj_camlight(m, d)
+                rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
+                return rend.render().copy()
+            qa, va = sim._q_robot, sim._v_robot
+            q0 = d.qpos.copy()
+            acc = np.zeros((h, w, 3), dtype=np.float32)
+            for k in range(n):
+                tau = cam.exposure_s * ((k + 0.5) / n - 0.5)  # exposure centred on "now"
+                for qi, vi in zip(qa, va, strict=True):
+                    d.qpos[qi] = q0[qi] + d.qvel[vi] * tau
+                mj.mj_kinematics(m, d)
+                mj.mj_camlight(m, d)
+                rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
+                acc += rend.render()
+            d.qpos[:] = q0
+            mj.mj_kinematics(m, d)
+            return (acc / n).astype(np.uint8)
+        finally:
+            m.cam_pos[self._cam_id] = self._cam_pos0
+            m.cam_fovy[self._cam_id] = self._fovy0
+
+    def _effects(self, img: np.ndarray, c0: int, r0: int) -> np.ndarray:
+        import cv2
+
+        eff = self.effects
+        noisy = eff.full_well_e > 0 or eff.read_noise_dn > 0
+        if not (eff.vignetting > 0 or eff.defocus_sigma_px > 0 or eff.bayer or noisy):
+            return img
+        # cv2 array ops: ~3x faster than the numpy equivalents on a 1280 x 1024 x 3 frame
+        out = img.astype(np.float32)
+        h, w = out.shape[:2]
+        if eff.vignetting > 0:
+            cv2.multiply(out, self._vignette(c0, r0, w, h), dst=out)
+        if eff.defocus_sigma_px > 0:
+            out = cv2.GaussianBlur(
+                out, (0, 0), eff.defocus_sigma_px, borderType=cv2.BORDER_REPLICATE
+            )
+        if eff.bayer:
+            out = _bayer_roundtrip(out, c0, r0)
+        if noisy:
+            # shot noise (Poisson of N = DN / 255 * full well electrons, Gaussian approximation:
+            # variance DN * 255 / full_well in DN^2) plus read noise, as one Gaussian draw
+            gain = 255.0 / eff.full_well_e if eff.full_well_e > 0 else 0.0
+            sigma = cv2.max(out, 0.0) * gain + eff.read_noise_dn**2
+            cv2.sqrt(sigma, dst=sigma)
+            cv2.multiply(sigma, self._normal(out.size).reshape(out.shape), dst=sigma)
+            cv2.add(out, sigma, dst=out)
+        cv2.max(out, 0.0, dst=out)
+        return cv2.convertScaleAbs(out)  # rounds and saturates to uint8
+
+    def _vignette(self, c0: int, r0: int, w: int, h: int) -> np.ndarray:
+        """Radial fall-off of the LED ring's light, 1 at the sensor centre and
+        ``1 - vignetting`` at the corners, in full-sensor coordinates (so an ROI matches the
+        same window of a full frame). Cached per window."""
+        key = (c0, r0, w, h, self.effects.vignetting)
+        cache = self.__dict__.setdefault("_vig_cache", {})
+        if key not in cache:
+            cam = self.cam
+            cols = np.arange(c0, c0 + w, dtype=np.float32) - (cam.width_px - 1) / 2
+            rows = np.arange(r0, r0 + h, dtype=np.float32) - (cam.height_px - 1) / 2
+            r2 = (cols[None, :] ** 2 + rows[:, None] ** 2) / (
+                (cam.width_px / 2) ** 2 + (cam.height_px / 2) ** 2
+            )
+            if len(cache) > 16:
+                cache.clear()
+            vig = (1.0 - self.effects.vignetting * r2).astype(np.float32)
+            cache[key] = np.repeat(vig[:, :, None], 3, axis=2)
+        return cache[key]
+
+    def _normal(self, n: int) -> np.ndarray:
+        """``n`` standard normal samples (float32): a slice at a random offset of a bank drawn
+        once from the seeded generator. Drawing 4 M fresh samples per full frame cost ~40 ms;
+        the bank (4 x a full frame) makes successive frames' noise independent in practice."""
+        bank = self.__dict__.get("_bank")
+        if bank is None or bank.size < 2 * n:
+            size = max(4 * self.cam.width_px * self.cam.height_px * 3, 2 * n)
+            bank = self.rng.standard_normal(size, dtype=np.float32)
+            self._bank = bank
+        start = int(self.rng.integers(0, bank.size - n))
+        return bank[start : start + n]
+
+
+def _bayer_roundtrip(img: np.ndarray, c0: int, r0: int) -> np.ndarray:
+    """RGGB mosaic (phase from the full-sensor origin) and OpenCV bilinear demosaic."""
+    import cv2
+
+    h, w = img.shape[:2]
+    mosaic = np.empty((h, w), dtype=np.float32)
+    rr = (np.arange(h)[:, None] + r0) % 2
+    cc = (np.arange(w)[None, :] + c0) % 2
+    mosaic[:] = np.where(
+        (rr == 0) & (cc == 0),
+        img[..., 0],
+        np.where((rr == 1) & (cc == 1), img[..., 2], img[..., 1]),
+    )
+    m8 = np.clip(np.rint(mosaic), 0, 255).astype(np.uint8)
+    # OpenCV names Bayer patterns by the second row's first two pixels; shift for odd origins
+    code = {
+        (0, 0): cv2.COLOR_BayerBG2RGB,
+        (0, 1): cv2.COLOR_BayerGB2RGB,
+        (1, 0): cv2.COLOR_BayerGR2RGB,
+        (1, 1): cv2.COLOR_BayerRG2RGB,
+    }[(r0 % 2, c0 % 2)]
+    return cv2.cvtColor(m8, code).astype(np.float32)

@@ -1,0 +1,407 @@
+"""SimBackend: the MuJoCo twin of the rig behind the :class:`~ufsmm_sim.backend.Backend`
+interface.
+
+Per physics step (``rig.timestep_s``, 0.5 ms by default) the magnetic force ``(m . grad) B``
+and torque ``m x B`` on the Ni body are recomputed from the coil currents and the robot's
+pose and applied through ``xfrc_applied`` at the body's centre of mass (with the lever arm of
+the Ni centre). The aligning torque turns the robot on a ~2 ms time scale, so the magnetics
+cannot be held over a camera frame; they are cheap because the per-coil unit field and
+gradient at the robot are cached and extrapolated linearly (``B(p + d) = B(p) + G d``; the
+cache is refreshed every :data:`FIELD_CACHE_RADIUS_M`, where the neglected second-order term
+is ~(50 um / 18 mm)^2 ~ 1e-5 of B).
+
+All public methods take and return SI; :mod:`ufsmm_sim.units` converts at this boundary.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ufsmm_sim import units as U
+from ufsmm_sim.backend import N_COILS, PartState, State, validate_currents
+from ufsmm_sim.catalog import Rig, Robot, load_rig, load_robot
+from ufsmm_sim.magnetics import SoftMagnet, magnetic_wrench_planar
+from ufsmm_sim.model import ModelInfo, build_model, compile_model
+from ufsmm_sim.scene import SceneSpec
+
+FIELD_CACHE_RADIUS_M = 50e-6
+NI_MS_A_M = 4.85e5
+
+
+class SimBackend:
+    """The digital twin: MuJoCo physics, coil magnetics and (lazily) the camera twin.
+
+    Parameters
+    ----------
+    robot : int or Robot
+        Catalog id (1-7) or a :class:`~ufsmm_sim.catalog.Robot` (e.g. recalibrated).
+    rig : Rig, str, Path or None
+        Rig configuration, a rig YAML path, or None for the default rig.
+    seed : int
+        Seeds the camera noise; the physics itself is deterministic.
+    scene : SceneSpec, optional
+        Parts and obstacles.
+    ni_moment_scale : float
+        Multiplies the Ni body's volume (hence its moment), the parameter ``fit`` identifies
+        when the real body is thicker or more magnetic than Fig. 2 suggests. Defaults to the
+        rig file's ``fitted.ni_moment_scale`` or 1.
+
+    Examples
+    --------
+    >>> sim = SimBackend(robot=3)
+    >>> sim.reset(pose=(0.0, 0.0, 0.0))
+    >>> sim.set_currents([0.0, 0.0, 1.0, 0.0])   # pull towards the +y coil
+    >>> sim.step(0.5)
+    >>> sim.state().robot_pose   # moved towards +y
+    """
+
+    n_coils = N_COILS
+
+    def __init__(
+        self,
+        robot: int | Robot = 3,
+        rig: Rig | str | None = None,
+        seed: int = 0,
+        scene: SceneSpec | None = None,
+        ni_moment_scale: float | None = None,
+    ) -> None:
+        import mujoco
+
+        self._mj = mujoco
+        self.robot: Robot = robot if isinstance(robot, Robot) else load_robot(robot)
+        self.rig: Rig = rig if isinstance(rig, Rig) else load_rig(rig)
+        self.scene = scene or SceneSpec()
+        self.seed = int(seed)
+        fitted = self.rig.extra.get("fitted", {}) or {}
+        scale = fitted.get("ni_moment_scale", 1.0) if ni_moment_scale is None else ni_moment_scale
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"ni_moment_scale must be finite and > 0, got {scale!r}")
+        g = self.robot.geometry
+        # scaling the thickness scales the volume; the demag factors change with it, which is
+        # what a thicker body does.
+        self.magnet = SoftMagnet(
+            size_m=(g.ni_width, g.ni_height, g.ni_thickness * scale), Ms=NI_MS_A_M
+        )
+        self.info: ModelInfo = build_model(self.robot, self.rig, self.scene)
+        self.model = compile_model(self.info)
+        self.data = mujoco.MjData(self.model)
+        self._ids()
+        self._currents = np.zeros(N_COILS)
+        self._cache_p = None
+        self._camera = None
+        self._last_wrench = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self.reset()
+
+    # ---------------------------------------------------------------------------------- set-up
+    def _ids(self) -> None:
+        mj, m = self._mj, self.model
+
+        def jadr(name: str) -> int:
+            return int(m.jnt_qposadr[mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, name)])
+
+        def vadr(name: str) -> int:
+            return int(m.jnt_dofadr[mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, name)])
+
+        self._q_robot = [jadr(n) for n in ("robot_x", "robot_y", "robot_z", "robot_yaw")]
+        self._v_robot = [vadr(n) for n in ("robot_x", "robot_y", "robot_z", "robot_yaw")]
+        self._q_spring = [jadr("spring_x"), jadr("spring_y")]
+        self._v_spring = [vadr("spring_x"), vadr("spring_y")]
+        self._body_robot = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "robot")
+        self._body_probe = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "probe")
+        self._hinge = np.array(self.info.robot_hinge_m)  # body frame, m
+        self._com = np.asarray(m.body_ipos[self._body_robot][:2]) / U.LENGTH  # body frame, m
+        self._ni = np.array(self.info.ni_centre_m)
+        self._parts = []
+        for name in self.info.part_names:
+            bid = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, f"part_{name}")
+            q = [jadr(f"part_{name}_{a}") for a in ("x", "y", "z", "yaw")]
+            p0 = np.asarray(m.body_pos[bid]) / U.LENGTH
+            spec = next(p for p in self.scene.parts if p.name == name)
+            self._parts.append((name, bid, q, p0, spec.pose[2]))
+        self._k = self.robot.k_N_per_m
+
+    # ------------------------------------------------------------------------------ interface
+    def reset(
+        self,
+        pose: tuple[float, float, float] | None = None,
+        parts: dict[str, tuple[float, float, float]] | None = None,
+    ) -> None:
+        """Zero the coils, put the robot at ``pose`` (default: dish centre, heading 0) with an
+        undeflected spring, resting on the floor, and the parts at their scene poses (or the
+        given ``parts`` poses, name -> ``(x_m, y_m, theta_rad)``)."""
+        mj, m, d = self._mj, self.model, self.data
+        mj.mj_resetData(m, d)
+        pose = (0.0, 0.0, 0.0) if pose is None else tuple(float(v) for v in pose)
+        if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+            raise ValueError(f"pose must be 3 finite numbers (x_m, y_m, theta_rad), got {pose!r}")
+        self._check_in_dish(pose[:2], "robot pose")
+        x, y, th = pose
+        c, s = math.cos(th), math.sin(th)
+        hx, hy = self._hinge
+        # hinge at h (body frame): world(p) = q + h + R (p - h)  =>  origin = q + h - R h
+        qx = x - hx + (c * hx - s * hy)
+        qy = y - hy + (s * hx + c * hy)
+        qa = self._q_robot
+        d.qpos[qa[0]], d.qpos[qa[1]], d.qpos[qa[2]], d.qpos[qa[3]] = (
+            qx * U.LENGTH,
+            qy * U.LENGTH,
+            0.0,
+            th,
+        )
+        unknown = set(parts or {}) - {p[0] for p in self._parts}
+        if unknown:
+            raise KeyError(
+                f"unknown part(s) {sorted(unknown)}; parts are {[p[0] for p in self._parts]}"
+            )
+        for name, _bid, q, p0, th0 in self._parts:
+            if parts and name in parts:
+                px, py, pth = (float(v) for v in parts[name])
+                d.qpos[q[0]] = (px - p0[0]) * U.LENGTH
+                d.qpos[q[1]] = (py - p0[1]) * U.LENGTH
+                d.qpos[q[3]] = pth - th0
+        self._currents = np.zeros(N_COILS)
+        self._cache_p = None
+        mj.mj_forward(m, d)
+
+    def set_currents(self, currents_A) -> None:
+        """Command coil currents (+x, -x, +y, -y), A.
+
+        Raises
+        ------
+        ValueError
+            Wrong shape, NaN/inf, above a coil's ``max_current_A`` or the rig's
+            ``total_max_current_A``. Nothing is clamped.
+        """
+        coils = self.rig.coils
+        self._currents = validate_currents(
+            currents_A, coils.max_current_A, coils.total_max_current_A
+        )
+        self._cache_p = None
+
+    def step(self, dt_s: float) -> None:
+        """Integrate the physics for ``dt_s`` seconds.
+
+        ``dt_s`` must be a positive multiple of the rig time step (within 1e-6 of a step);
+        a camera period of 25 ms is 50 steps of 0.5 ms.
+        """
+        ts = self.rig.timestep_s
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
+        n = round(dt_s / ts)
+        if n < 1 or abs(n * ts - dt_s) > 1e-6 * ts:
+            raise ValueError(f"dt_s = {dt_s} s is not a multiple of the time step {ts} s")
+        mj, m, d = self._mj, self.model, self.data
+        for _ in range(n):
+            self._apply_magnetics()
+            mj.mj_step(m, d)
+        self._check_finite()
+
+    def state(self) -> State:
+        """Ground truth now (SI; see :class:`~ufsmm_sim.backend.State`)."""
+        d = self.data
+        x, y, th = self.robot_pose()
+        va = self._v_robot
+        c, s = math.cos(th), math.sin(th)
+        w = d.qvel[va[3]]
+        hx, hy = self._hinge
+        # origin velocity = slide velocity + w x (origin - hinge), origin - hinge = -R h
+        rhx, rhy = -(c * hx - s * hy), -(s * hx + c * hy)
+        vx = d.qvel[va[0]] / U.LENGTH - w * rhy
+        vy = d.qvel[va[1]] / U.LENGTH + w * rhx
+        defl = np.array([d.qpos[self._q_spring[0]], d.qpos[self._q_spring[1]]]) / U.LENGTH
+        F, tau, B = self._last_wrench
+        parts = tuple(PartState(name, self.part_pose(name)) for name, *_ in self._parts)
+        return State(
+            t_s=float(d.time),
+            robot_pose=np.array([x, y, th]),
+            robot_vel=np.array([vx, vy, w]),
+            deflection_m=defl,
+            probe_force_N=-self._k * defl,
+            contact_force_N=self._probe_contact_force(c, s),
+            magnetic_force_N=np.array(F),
+            magnetic_torque_Nm=np.array(tau),
+            field_T=np.array(B),
+            currents_A=self._currents.copy(),
+            parts=parts,
+        )
+
+    def grab_frame(self):
+        """Render the overhead camera at the current instant (see :mod:`ufsmm_sim.camera`)."""
+        return self.camera.grab()
+
+    @property
+    def camera(self):
+        """The camera twin (created on first use: rendering needs an OpenGL context)."""
+        if self._camera is None:
+            from ufsmm_sim.camera import CameraTwin
+
+            self._camera = CameraTwin(self, seed=self.seed)
+        return self._camera
+
+    def close(self) -> None:
+        """Zero the coils and free the renderer. Safe to call twice."""
+        self._currents = np.zeros(N_COILS)
+        if self._camera is not None:
+            self._camera.close()
+            self._camera = None
+
+    def __enter__(self) -> SimBackend:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------- twin-only API
+    @property
+    def timestep_s(self) -> float:
+        return self.rig.timestep_s
+
+    def robot_pose(self) -> tuple[float, float, float]:
+        """``(x_m, y_m, theta_rad)`` of the robot frame origin, from the joint positions."""
+        d, qa = self.data, self._q_robot
+        th = float(d.qpos[qa[3]])
+        c, s = math.cos(th), math.sin(th)
+        hx, hy = self._hinge
+        x = d.qpos[qa[0]] / U.LENGTH + hx - (c * hx - s * hy)
+        y = d.qpos[qa[1]] / U.LENGTH + hy - (s * hx + c * hy)
+        return float(x), float(y), th
+
+    def part_pose(self, name: str) -> np.ndarray:
+        """``(x_m, y_m, theta_rad)`` of a part's centroid."""
+        for pname, _bid, q, p0, th0 in self._parts:
+            if pname == name:
+                d = self.data
+                return np.array(
+                    [
+                        p0[0] + d.qpos[q[0]] / U.LENGTH,
+                        p0[1] + d.qpos[q[1]] / U.LENGTH,
+                        th0 + d.qpos[q[3]],
+                    ]
+                )
+        raise KeyError(f"no part {name!r}; parts are {[p[0] for p in self._parts]}")
+
+    def part_height(self, name: str) -> float:
+        """Height of a part's base above the floor, m (negative: sunk in)."""
+        for pname, _bid, q, _p0, _th0 in self._parts:
+            if pname == name:
+                return float(self.data.qpos[q[2]] / U.LENGTH)
+        raise KeyError(name)
+
+    def robot_height(self) -> float:
+        """Height of the robot's base above the floor, m."""
+        return float(self.data.qpos[self._q_robot[2]] / U.LENGTH)
+
+    def set_deflection(self, deflection_m) -> None:
+        """Set the spring deflection kinematically (robot frame, m), e.g. for rendering a
+        given force; must lie within the hard stops."""
+        dx, dy = (float(v) for v in deflection_m)
+        lim = self.robot.deflection_limit_m
+        if abs(dx) > lim[0] or abs(dy) > lim[1]:
+            raise ValueError(
+                f"deflection ({dx * 1e6:.1f}, {dy * 1e6:.1f}) um outside the hard stops "
+                f"+/-({lim[0] * 1e6:.1f}, {lim[1] * 1e6:.1f}) um of robot {self.robot.robot_id}"
+            )
+        self.data.qpos[self._q_spring[0]] = dx * U.LENGTH
+        self.data.qpos[self._q_spring[1]] = dy * U.LENGTH
+        self.data.qvel[self._v_spring] = 0.0
+        self._mj.mj_forward(self.model, self.data)
+
+    def apply_probe_force(self, force_N) -> None:
+        """Apply a constant external force on the probe, robot frame, N (until changed);
+        the calibration probe and tests use it."""
+        fx, fy = (float(v) for v in force_N)
+        th = self.robot_pose()[2]
+        c, s = math.cos(th), math.sin(th)
+        self.data.xfrc_applied[self._body_probe, :3] = (
+            np.array([c * fx - s * fy, s * fx + c * fy, 0.0]) * U.FORCE
+        )
+
+    def apply_robot_force(self, force_N) -> None:
+        """Apply a constant external force (world frame, N) on the robot's centre of mass in
+        addition to the magnetic one (tests: drag and friction laws)."""
+        self._extra_force = (
+            np.array([float(v) for v in force_N][:3] + [0.0] * (3 - len(force_N))) * U.FORCE
+        )
+
+    _extra_force = np.zeros(3)
+
+    def magnetic_wrench(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Force (N), torque (N*m) and field (T) on the Ni body at the current pose and
+        currents, world frame (computed afresh, no cache)."""
+        x, y, th = self.robot_pose()
+        c, s = math.cos(th), math.sin(th)
+        nx, ny, nz = self._ni
+        p = np.array([x + c * nx - s * ny, y + s * nx + c * ny, nz + self.robot_height()])
+        B, G = self.rig.coils.field_gradient(p[None, :], self._currents)
+        F, tau = magnetic_wrench_planar(self.magnet, th, B[0].tolist(), G[0].tolist())
+        return np.array(F), np.array(tau), B[0]
+
+    # ------------------------------------------------------------------------------- physics
+    def _apply_magnetics(self) -> None:
+        d, qa = self.data, self._q_robot
+        th = d.qpos[qa[3]]
+        c, s = math.cos(th), math.sin(th)
+        hx, hy = self._hinge
+        ox = d.qpos[qa[0]] / U.LENGTH + hx - (c * hx - s * hy)
+        oy = d.qpos[qa[1]] / U.LENGTH + hy - (s * hx + c * hy)
+        oz = d.qpos[qa[2]] / U.LENGTH
+        nx, ny, nz = self._ni
+        px, py, pz = ox + c * nx - s * ny, oy + s * nx + c * ny, oz + nz
+        cp = self._cache_p
+        if (
+            cp is None
+            or (px - cp[0]) ** 2 + (py - cp[1]) ** 2 + (pz - cp[2]) ** 2 > FIELD_CACHE_RADIUS_M**2
+        ):
+            Bk, Gk = self.rig.coils.unit_fields(np.array([px, py, pz]))
+            self._cache_p = (px, py, pz)
+            self._cache_B = (self._currents @ Bk).tolist()
+            self._cache_G = np.tensordot(self._currents, Gk, axes=1).tolist()
+            cp = self._cache_p
+        G = self._cache_G
+        dx, dy, dz = px - cp[0], py - cp[1], pz - cp[2]
+        B0 = self._cache_B
+        B = [B0[i] + G[i][0] * dx + G[i][1] * dy + G[i][2] * dz for i in range(3)]
+        F, tau = magnetic_wrench_planar(self.magnet, th, B, G)
+        self._last_wrench = (F, tau, B)
+        # xfrc_applied acts at the body's centre of mass: add the lever arm of the Ni centre
+        cx, cy = self._com
+        comx, comy = ox + c * cx - s * cy, oy + s * cx + c * cy
+        rx, ry = px - comx, py - comy
+        tz = tau[2] + rx * F[1] - ry * F[0]
+        fs, ts, e = U.FORCE, U.TORQUE, self._extra_force
+        xf = d.xfrc_applied[self._body_robot]
+        xf[0], xf[1], xf[2] = F[0] * fs + e[0], F[1] * fs + e[1], F[2] * fs + e[2]
+        xf[3], xf[4], xf[5] = tau[0] * ts, tau[1] * ts, tz * ts
+
+    def _probe_contact_force(self, c: float, s: float) -> np.ndarray:
+        """Sum of contact forces on the probe from other bodies, robot frame, N."""
+        mj, m, d = self._mj, self.model, self.data
+        total = np.zeros(3)
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            con = d.contact[i]
+            b1, b2 = m.geom_bodyid[con.geom1], m.geom_bodyid[con.geom2]
+            if self._body_probe not in (b1, b2):
+                continue
+            mj.mj_contactForce(m, d, i, f6)
+            fw = con.frame.reshape(3, 3).T @ f6[:3]  # contact frame -> world
+            # MuJoCo's contact force acts on geom2 (normal from geom1 to geom2)
+            total += fw if b2 == self._body_probe else -fw
+        fx, fy = total[0] / U.FORCE, total[1] / U.FORCE
+        return np.array([c * fx + s * fy, -s * fx + c * fy])
+
+    def _check_in_dish(self, xy, what: str) -> None:
+        r = math.hypot(*xy)
+        if r > self.rig.dish.radius_m:
+            raise ValueError(
+                f"{what} {tuple(xy)} m lies outside the dish (radius {self.rig.dish.radius_m} m)"
+            )
+
+    def _check_finite(self) -> None:
+        if not np.all(np.isfinite(self.data.qpos)):
+            raise FloatingPointError(
+                f"simulation diverged at t = {self.data.time:.4f} s (non-finite state); "
+                "check the rig time step and stiffness"
+            )
