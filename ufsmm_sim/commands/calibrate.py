@@ -1,0 +1,129 @@
+"""``ufsmm-sim calibrate``: probe push data -> stiffness, range, resolution, catalog entry.
+
+Reads a probe push CSV (:mod:`ufsmm_sim.calibration`), fits Kx and Ky, prints a summary (or,
+with ``--json``, exactly one JSON object) and with ``--out DIR`` writes ``catalog_entry.yaml``
+(a robot entry for ``models/robots.yaml``), ``calibration.json`` and ``calibration.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ufsmm_sim.errors import ConfigError
+
+DEFAULT_CATALOG = Path(__file__).resolve().parents[2] / "models" / "robots.yaml"
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "calibrate",
+        help="fit spring stiffness from probe push data (or, later, from a twin run)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("data", nargs="?", help="probe push CSV: axis,displacement_um,force_uN[,...]")
+    p.add_argument("--pixel-um", type=float, default=6.17, help="pixel size (um), default 6.17")
+    p.add_argument(
+        "--robot",
+        type=int,
+        help="catalog robot this is: its spring_colour/end_effector are copied into the entry, "
+        "its hard stop (range / K) is the model deflection limit when the data have no knee",
+    )
+    p.add_argument("--catalog", type=Path, default=DEFAULT_CATALOG, help="robot catalog YAML")
+    p.add_argument("--axes", choices=("xy", "x", "y"), default="xy", help="axes required")
+    p.add_argument("--stop-x-um", type=float, help="model deflection limit along x (um)")
+    p.add_argument("--stop-y-um", type=float, help="model deflection limit along y (um)")
+    p.add_argument("--out", type=Path, help="write catalog_entry.yaml, calibration.json/.png")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument(
+        "--twin", action="store_true", help="calibrate the twin's robot --robot N (not yet wired)"
+    )
+    p.set_defaults(func=run)
+
+
+def _load_base(catalog: Path, robot: int) -> tuple[dict, float]:
+    import yaml
+
+    try:
+        doc = yaml.safe_load(catalog.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{catalog}: cannot read catalog: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{catalog}: not valid YAML: {exc}") from None
+    robots = (doc or {}).get("robots") or {}
+    if robot not in robots:
+        raise ConfigError(f"{catalog}: no robot {robot} (have {sorted(robots)})")
+    return dict(robots[robot]), float(doc.get("pixel_size_um", 6.17))
+
+
+def run(args) -> int:
+    import json
+
+    from ufsmm_sim import calibration as cal
+
+    if args.twin:
+        raise ConfigError("twin calibration needs the SimBackend (not wired yet)")
+    if not args.data:
+        raise ConfigError("calibrate: give a probe data CSV (or --twin --robot N)")
+    if not (args.pixel_um > 0):
+        raise ConfigError(f"--pixel-um must be positive, got {args.pixel_um}")
+    base: dict | None = None
+    limits: dict[str, float] = {}
+    if args.robot is not None:
+        base, _ = _load_base(args.catalog, args.robot)
+        for a in cal.AXES:
+            k, r = base.get(f"k{a}_N_per_m"), base.get(f"range_{a}_uN")
+            if k and r is not None:
+                limits[a] = float(r) * 1e-6 / float(k)  # the twin's hard stop
+    for a, v in (("x", args.stop_x_um), ("y", args.stop_y_um)):
+        if v is not None:
+            if not (v > 0):
+                raise ConfigError(f"--stop-{a}-um must be positive, got {v}")
+            limits[a] = v * 1e-6
+
+    data = cal.read_probe_csv(args.data, axes=tuple(args.axes))
+    result = cal.calibrate(data, pixel_m=args.pixel_um * 1e-6, deflection_limit_m=limits)
+    summary = result.summary()
+    if args.robot is not None:
+        summary["robot"] = args.robot
+
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        entry = cal.catalog_entry(result, base)
+        sources = ", ".join(f"{a}: {f.range_source}" for a, f in result.axes.items())
+        cal.write_catalog_entry(
+            args.out / "catalog_entry.yaml",
+            entry,
+            comment=(
+                f"Calibrated by `ufsmm-sim calibrate` from {args.data}"
+                + (f" (base robot {args.robot})" if args.robot is not None else "")
+                + f"\nrange source per axis: {sources}; resolution = K x {args.pixel_um} um"
+            ),
+        )
+        (args.out / "calibration.json").write_text(
+            json.dumps(summary, indent=2) + "\n", encoding="utf-8"
+        )
+        cal.plot_calibration(result, args.out / "calibration.png")
+
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for a, f in result.axes.items():
+            lo, hi = f.fit.ci95_N_per_m
+            rng = "n/a" if f.range_N is None else f"{f.range_N * 1e6:.2f} uN"
+            print(
+                f"K{a} = {f.k_N_per_m:.4f} N/m (95% {lo:.4f}..{hi:.4f}), r2 {f.fit.r2:.4f}, "
+                f"rms {f.fit.rms_N * 1e6:.3f} uN, n {f.fit.n_used}, excluded "
+                f"{f.count(cal.PRE_CONTACT)} pre-contact + {f.count(cal.POST_KNEE)} post-knee; "
+                f"range {rng} ({f.range_source}); res {f.resolution_N * 1e6:.3f} uN"
+            )
+            if f.sessions is not None:
+                s = f.sessions
+                print(
+                    f"  {len(s.names)} sessions: mean {s.mean_N_per_m:.4f} N/m, std "
+                    f"{s.std_N_per_m:.4f} N/m -> {s.drift_N_per_px * 1e6:.3f} uN per px"
+                )
+        if args.out is not None:
+            print(f"wrote {args.out}/catalog_entry.yaml, calibration.json, calibration.png")
+    return 0
