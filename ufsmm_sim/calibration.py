@@ -958,21 +958,52 @@ def plot_calibration(result: CalibrationResult, path: str | Path, title: str = "
             f = (p.force_N - f0) * 1e6
             first = pi == 0
             m = p.labels == CONTACT
-            ax.plot(d[m], f[m], "o", ms=3.5, color=c, alpha=0.75,
-                    label=f"contact ({counts[1]})" if first else None)  # fmt: skip
+            ax.plot(
+                d[m],
+                f[m],
+                "o",
+                ms=3.5,
+                color=c,
+                alpha=0.75,
+                label=f"contact ({counts[1]})" if first else None,
+            )
             dmax, fmax = max(dmax, float(np.max(d[m]))), max(fmax, float(np.max(f[m])))
             m = p.labels == PRE_CONTACT
-            ax.plot(d[m], f[m], "o", ms=4, mfc="none", color="0.5",
-                    label=f"excluded: pre-contact ({counts[0]})" if first else None)  # fmt: skip
+            ax.plot(
+                d[m],
+                f[m],
+                "o",
+                ms=4,
+                mfc="none",
+                color="0.5",
+                label=f"excluded: pre-contact ({counts[0]})" if first else None,
+            )
             m = p.labels == POST_KNEE
-            ax.plot(d[m], f[m], "x", ms=5, color="tab:red",
-                    label=f"excluded: post-knee ({counts[2]})" if first else None)  # fmt: skip
+            ax.plot(
+                d[m],
+                f[m],
+                "x",
+                ms=5,
+                color="tab:red",
+                label=f"excluded: post-knee ({counts[2]})" if first else None,
+            )
         dd = np.array([0.0, dmax])
-        ax.plot(dd, k * dd, "-", color="k", lw=1.3,
-                label=f"K{a} = {k:.4f} N/m\n95% [{lo:.4f}, {hi:.4f}], r² {fit.fit.r2:.4f}")  # fmt: skip
+        ax.plot(
+            dd,
+            k * dd,
+            "-",
+            color="k",
+            lw=1.3,
+            label=f"K{a} = {k:.4f} N/m\n95% [{lo:.4f}, {hi:.4f}], r² {fit.fit.r2:.4f}",
+        )
         if fit.range_N is not None:
-            ax.axhline(fit.range_N * 1e6, color=c, ls=":", lw=1.0,
-                       label=f"range {fit.range_N * 1e6:.1f} µN ({fit.range_source})")  # fmt: skip
+            ax.axhline(
+                fit.range_N * 1e6,
+                color=c,
+                ls=":",
+                lw=1.0,
+                label=f"range {fit.range_N * 1e6:.1f} µN ({fit.range_source})",
+            )
         ax.set_ylim(top=1.5 * max(fmax, 1e-3))
         ax.set_xlabel(f"{a} deflection from contact (µm)")
         ax.set_ylabel(f"{a} force (µN)")
