@@ -790,6 +790,13 @@ def _fit_axis(
 
     fit = pooled_slope_fit(contact_arrays(pushes))
     k = fit.k_N_per_m
+    if not fit.ci95_N_per_m[0] > 0:
+        lo, hi = fit.ci95_N_per_m
+        raise ConfigError(
+            f"{path}:{first}-{last}: axis {axis}: force vs displacement slope is not "
+            f"significantly positive (95% interval {lo:.3g}..{hi:.3g} N/m); did the probe "
+            "touch the end-effector?"
+        )
     knees = tuple(
         k * (p.segmentation.knee_m - p.segmentation.contact_m)
         for p in pushes
