@@ -30,8 +30,12 @@ Physically impossible splits are rejected (contact slope must be > 0, pre-contac
 ``pre_slope_ratio`` x contact slope, post-knee slope above ``knee_slope_ratio`` x contact
 slope). The four structures (contact only, pre+contact, contact+post, pre+contact+post) are
 compared by the Bayesian information criterion, so a segment is only split off when it
-explains much more than noise. Points right at a boundary (the first contact point, whose
-force is within noise of zero) can go either way: expect +/- 1-2 points there.
+explains much more than noise. Then the boundaries are refined: every point is relabelled by
+its position against the crossing of the fitted pre-contact and contact lines (and of the
+contact and post-knee lines), refitting until the labels are stable, so a boundary point is
+judged by lines fitted to all points rather than by its own noisy reading. Points right at a
+boundary (the first contact point, whose force is within noise of zero) can still go either
+way: expect +/- 1 point there, +/- 2 where one step's force change is under 2 sigma.
 
 Fit (:func:`calibrate`): K is the least-squares slope through the contact points of all pushes
 of an axis, with one intercept per push (each push may start from a different position) and a
@@ -394,8 +398,9 @@ class Segmentation:
     model : str
         Chosen structure: "contact", "pre+contact", "contact+post" or "pre+contact+post".
     contact_m : float
-        Displacement at contact onset: where the contact line meets the pre-contact line, or
-        its zero-force crossing if there is no pre-contact segment.
+        Displacement at contact onset: where the contact line meets the pre-contact line
+        (clamped between the last pre-contact and first contact point), or its zero-force
+        crossing if there is no pre-contact segment.
     knee_m : float or None
         Displacement of the hard-stop knee (contact line meets post-knee line), clamped between
         the last contact point and the first post-knee point; None without a post segment.
@@ -528,32 +533,55 @@ def segment_push(
         raise ValueError("no segmentation with a positive contact slope")
 
     _, model, i0, j0 = min(candidates, key=lambda c: c[0])
+    has_pre, has_post = i0 > 0, j0 < n
+
+    def boundaries(i0: int, j0: int):
+        _, kc, xc, yc = (float(v) for v in _seg(pre, i0, j0))
+        k_pre = k_post = None
+        if has_pre:
+            _, k_pre, xp, yp = (float(v) for v in _seg(pre, 0, i0))
+            if i0 < 3 or not np.isfinite(k_pre):  # too short for a slope: use its level
+                k_pre, yp = 0.0, float(np.mean(y[:i0]))
+            contact = _intersect(kc, xc, yc, k_pre, xp, yp)
+        else:
+            contact = xc - yc / kc - y_off * 1e6 / kc  # zero crossing of the absolute force
+        knee = None
+        if has_post:
+            _, k_post, xq, yq = (float(v) for v in _seg(pre, j0, n))
+            knee = _intersect(kc, xc, yc, k_post, xq, yq)
+        return contact, knee, (k_pre, kc, k_post)
+
+    # Refine: the discontinuous split may hand a boundary point whose force is within noise of
+    # the other segment's line to the wrong side. Relabel by position against the crossings
+    # of the fitted lines (estimated from all points of both segments) until stable.
+    for _ in range(10):
+        contact, knee, _slopes = boundaries(i0, j0)
+        ni = int(np.searchsorted(x, contact, side="left")) if has_pre else 0
+        nj = int(np.searchsorted(x, knee, side="right")) if has_post else n
+        if has_pre:
+            ni = max(ni, min_side)
+        if has_post:
+            nj = min(nj, n - min_side)
+        if nj - ni < min_contact or (ni, nj) == (i0, j0):
+            break
+        i0, j0 = ni, nj
+    contact, knee, slopes = boundaries(i0, j0)
+    if has_pre:
+        contact = min(max(contact, x[i0 - 1]), x[i0])
+    if has_post:
+        knee = min(max(knee, x[j0 - 1]), x[j0]) * 1e-6 + x_off
+
     labels_sorted = np.full(n, CONTACT, dtype=int)
     labels_sorted[:i0] = PRE_CONTACT
     labels_sorted[j0:] = POST_KNEE
     labels = np.empty(n, dtype=int)
     labels[order] = labels_sorted
-
-    _, kc, xc, yc = (float(v) for v in _seg(pre, i0, j0))
-    k_pre = k_post = None
-    if i0 > 0:
-        _, k_pre, xp, yp = (float(v) for v in _seg(pre, 0, i0))
-        contact = _intersect(kc, xc, yc, k_pre, xp, yp)
-        contact = min(max(contact, x[i0 - 1]), x[i0])
-    else:
-        contact = xc - yc / kc - y_off * 1e6 / kc  # zero crossing of the absolute force
-    knee = None
-    if j0 < n:
-        _, k_post, xq, yq = (float(v) for v in _seg(pre, j0, n))
-        knee = _intersect(kc, xc, yc, k_post, xq, yq)
-        knee = min(max(knee, x[j0 - 1]), x[j0])
-        knee = knee * 1e-6 + x_off
     return Segmentation(
         labels=labels,
         model=model,
         contact_m=contact * 1e-6 + x_off,
         knee_m=knee,
-        slopes_N_per_m=(k_pre, kc, k_post),
+        slopes_N_per_m=slopes,
     )
 
 
