@@ -132,6 +132,21 @@ def test_pure_contact_push_excludes_nothing():
     assert no_limit.range_source == "none" and no_limit.range_N is None
 
 
+def test_push_starting_in_contact_with_knee_is_not_read_as_approach():
+    """Contact from the first reading, then the hard stop: 'pre-contact + contact' (the
+    contact line as the approach, the knee as contact) fits as well by least squares; the
+    flatness test must reject it. K within 2 %, the 5 knee points excluded, at most the first
+    2 contact points (force 0.025-0.075 uN, within noise of 0) called pre-contact."""
+    for seed in range(10):
+        p = cal.synthetic_push(0.2, 10.0, NOISE_UN, 0.0, n_contact=40, seed=seed)
+        seg = cal.segment_push(p.displacement_m, p.force_N)
+        assert np.sum(seg.labels == cal.POST_KNEE) == 5
+        assert np.sum(seg.labels == cal.PRE_CONTACT) <= 2
+        m = seg.labels == cal.CONTACT
+        fit = cal.pooled_slope_fit([(p.displacement_m[m], p.force_N[m])])
+        assert fit.k_N_per_m == pytest.approx(0.2, rel=0.02)
+
+
 def test_several_pushes_with_offsets_share_one_slope(tmp_path):
     """Three pushes of one axis starting at different positions and with a +0.5 uN tare
     offset: pooled within-push regression recovers K within 1 % (3 x 40 contact points,

@@ -26,16 +26,19 @@ Segmentation (:func:`segment_push`): each push is split into those three segment
 squares. Every split of the point sequence into pre | contact | post (each segment its own
 straight line; pre and post may be empty, else have >= 2 points; contact >= 5 points) is
 scored by its residual sum of squares, evaluated for all splits at once from prefix sums.
-Physically impossible splits are rejected (contact slope must be > 0, pre-contact slope below
-``pre_slope_ratio`` x contact slope, post-knee slope above ``knee_slope_ratio`` x contact
-slope). The four structures (contact only, pre+contact, contact+post, pre+contact+post) are
-compared by the Bayesian information criterion, so a segment is only split off when it
-explains much more than noise. Then the boundaries are refined: every point is relabelled by
-its position against the crossing of the fitted pre-contact and contact lines (and of the
-contact and post-knee lines), refitting until the labels are stable, so a boundary point is
-judged by lines fitted to all points rather than by its own noisy reading. Points right at a
-boundary (the first contact point, whose force is within noise of zero) can still go either
-way: expect +/- 1 point there, +/- 2 where one step's force change is under 2 sigma.
+Physically impossible splits are rejected: the contact slope must be significantly positive
+(t > ``t_min`` = 4); the pre-contact slope must be below ``pre_slope_ratio`` x the contact
+slope and not significantly positive (t < 4: the approach is flat; an approach with a real
+drag slope must be detrended first); the post-knee slope must exceed ``knee_slope_ratio`` x
+the contact slope. Without the flatness test a contact + knee push fits as well as
+"pre-contact + contact". The four structures (contact only, pre+contact, contact+post,
+pre+contact+post) are compared by the Bayesian information criterion, so a segment is only
+split off when it explains much more than noise. Then the boundaries are refined: every point
+is relabelled by its position against the crossing of the fitted pre-contact and contact
+lines (and of the contact and post-knee lines), refitting until the labels are stable, so a
+boundary point is judged by lines fitted to all points rather than by its own noisy reading.
+The first contact point (force within noise of zero) can still go either way: expect +/- 1
+point at that boundary.
 
 Fit (:func:`calibrate`): K is the least-squares slope through the contact points of all pushes
 of an axis, with one intercept per push (each push may start from a different position) and a
@@ -439,6 +442,19 @@ def _seg(pre: tuple[np.ndarray, ...], a, b):
         return sse, slope, sx / m, sy / m
 
 
+def _tstat(pre: tuple[np.ndarray, ...], a, b) -> np.ndarray:
+    """t statistic (slope / its standard error) of segments [a, b); nan below 3 points."""
+    c1, cx, _, cxx, _, _ = pre
+    m = c1[b] - c1[a]
+    sse, slope, _, _ = _seg(pre, a, b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sx = cx[b] - cx[a]
+        sxx = cxx[b] - cxx[a] - sx * sx / m
+        se = np.sqrt(sse / (m - 2) / sxx)
+        t = np.where(m > 2, slope / se, np.nan)
+        return np.where(np.isnan(t) & (m > 2), np.inf, t)  # exact line: infinitely sure
+
+
 def _intersect(k1, x1, y1, k2, x2, y2) -> float:
     """x where lines y = y1 + k1 (x - x1) and y = y2 + k2 (x - x2) cross."""
     return float((y2 - y1 + k1 * x1 - k2 * x2) / (k1 - k2))
@@ -452,6 +468,7 @@ def segment_push(
     min_side: int = 2,
     pre_slope_ratio: float = 0.5,
     knee_slope_ratio: float = 2.0,
+    t_min: float = 4.0,
 ) -> Segmentation:
     """Split one push into pre-contact, contact and post-knee points (module docstring).
 
@@ -466,6 +483,10 @@ def segment_push(
     pre_slope_ratio, knee_slope_ratio : float
         A pre-contact segment must be flatter than ``pre_slope_ratio`` x the contact slope, a
         post-knee segment steeper than ``knee_slope_ratio`` x the contact slope.
+    t_min : float
+        A contact segment's slope must exceed ``t_min`` standard errors, a pre-contact
+        segment's must not: this is what tells an approach (force ~ 0) from a contact region
+        and a contact region from the steeper post-knee one when only two segments are present.
 
     Raises
     ------
@@ -486,6 +507,13 @@ def segment_push(
 
     candidates: list[tuple[float, str, int, int]] = []  # (bic, model, i, j)
 
+    def rising(a, b, k_c):  # a contact segment rises significantly
+        return (k_c > 0) & (_tstat(pre, a, b) > t_min)
+
+    def flat(a, b, k_p, k_c):  # a pre-contact segment does not
+        t = _tstat(pre, a, b)
+        return (k_p < pre_slope_ratio * k_c) & ~(t >= t_min)  # nan (< 3 points) passes
+
     def bic(sse: np.ndarray, n_seg: int) -> np.ndarray:
         p = 3 * n_seg - 1  # slope + intercept per segment, one position per breakpoint
         floor = 1e-18 * (pre[4][-1] + 1e-30)
@@ -500,7 +528,7 @@ def segment_push(
     if i.size:
         s_p, k_p, _, _ = _seg(pre, 0, i)
         s_c, k_c, _, _ = _seg(pre, i, n)
-        ok = (k_c > 0) & (k_p < pre_slope_ratio * k_c)
+        ok = rising(i, n, k_c) & flat(0, i, k_p, k_c)
         tot = np.where(ok, s_p + s_c, np.inf)
         if np.isfinite(tot).any():
             b = int(np.argmin(tot))
@@ -510,7 +538,7 @@ def segment_push(
     if j.size:
         s_c, k_c, _, _ = _seg(pre, 0, j)
         s_q, k_q, _, _ = _seg(pre, j, n)
-        ok = (k_c > 0) & (k_q > knee_slope_ratio * k_c)
+        ok = rising(0, j, k_c) & (k_q > knee_slope_ratio * k_c)
         tot = np.where(ok, s_c + s_q, np.inf)
         if np.isfinite(tot).any():
             b = int(np.argmin(tot))
@@ -522,7 +550,7 @@ def segment_push(
         s_p, k_p, _, _ = _seg(pre, 0, ii)
         s_c, k_c, _, _ = _seg(pre, ii, jj)
         s_q, k_q, _, _ = _seg(pre, jj, n)
-        ok = (k_c > 0) & (k_p < pre_slope_ratio * k_c) & (k_q > knee_slope_ratio * k_c)
+        ok = rising(ii, jj, k_c) & flat(0, ii, k_p, k_c) & (k_q > knee_slope_ratio * k_c)
         tot = np.where(ok, s_p + s_c + s_q, np.inf)
         b = int(np.argmin(tot))
         if tot[b] < best[0]:
