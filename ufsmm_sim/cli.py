@@ -17,7 +17,11 @@ import sys
 from ufsmm_sim import __version__
 from ufsmm_sim.errors import ConfigError
 
-COMMAND_MODULES: tuple[str, ...] = ("twin",)
+# one module per line: parallel work adds lines without touching its neighbours
+COMMAND_MODULES: tuple[str, ...] = (
+    "twin",
+    "calibrate",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
