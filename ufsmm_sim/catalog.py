@@ -278,10 +278,11 @@ def load_robot(robot_id: int | str) -> Robot:
         Unknown id; the message lists the valid ids.
     """
     robots, pixel = _catalog()
-    try:
+    rid = None
+    if isinstance(robot_id, int) and not isinstance(robot_id, bool):
+        rid = robot_id
+    elif isinstance(robot_id, str) and robot_id.strip().isdigit():
         rid = int(robot_id)
-    except (TypeError, ValueError):
-        rid = None
     if rid not in robots:
         raise ConfigError(f"unknown robot id {robot_id!r}; valid ids are {robot_ids()}")
     return robot_from_entry(rid, robots[rid], f"robots.yaml: robots[{rid}]", pixel)

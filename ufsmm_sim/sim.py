@@ -308,15 +308,29 @@ class SimBackend:
         self.data.qvel[self._v_spring] = 0.0
         self._mj.mj_forward(self.model, self.data)
 
-    def apply_probe_force(self, force_N) -> None:
-        """Apply a constant external force on the probe, robot frame, N (until changed);
-        the calibration probe and tests use it."""
+    def apply_probe_force(self, force_N, hold_robot: bool = False) -> None:
+        """Apply a constant external force on the probe, robot frame at the current heading,
+        N (until changed).
+
+        With ``hold_robot`` the robot body receives the equal and opposite force on the same
+        line of action, as when the robot is held while a calibration probe pushes its
+        end-effector: the pair has no net force or torque, so only the spring deflects.
+        """
+        mj, m, d = self._mj, self.model, self.data
         fx, fy = (float(v) for v in force_N)
         th = self.robot_pose()[2]
         c, s = math.cos(th), math.sin(th)
-        self.data.xfrc_applied[self._body_probe, :3] = (
-            np.array([c * fx - s * fy, s * fx + c * fy, 0.0]) * U.FORCE
-        )
+        fw = np.array([c * fx - s * fy, s * fx + c * fy, 0.0])
+        d.xfrc_applied[self._body_probe, :3] = fw * U.FORCE
+        if hold_robot:
+            mj.mj_kinematics(m, d)
+            mj.mj_comPos(m, d)
+            lever = (d.xipos[self._body_probe] - d.xipos[self._body_robot]) / U.LENGTH
+            self._extra_force = -fw * U.FORCE
+            self._extra_torque = np.cross(lever, -fw) * U.TORQUE
+        else:
+            self._extra_force = np.zeros(3)
+            self._extra_torque = np.zeros(3)
 
     def apply_robot_force(self, force_N) -> None:
         """Apply a constant external force (world frame, N) on the robot's centre of mass in
@@ -326,6 +340,7 @@ class SimBackend:
         )
 
     _extra_force = np.zeros(3)
+    _extra_torque = np.zeros(3)
 
     def magnetic_wrench(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Force (N), torque (N*m) and field (T) on the Ni body at the current pose and
@@ -370,10 +385,10 @@ class SimBackend:
         comx, comy = ox + c * cx - s * cy, oy + s * cx + c * cy
         rx, ry = px - comx, py - comy
         tz = tau[2] + rx * F[1] - ry * F[0]
-        fs, ts, e = U.FORCE, U.TORQUE, self._extra_force
+        fs, ts, e, et = U.FORCE, U.TORQUE, self._extra_force, self._extra_torque
         xf = d.xfrc_applied[self._body_robot]
         xf[0], xf[1], xf[2] = F[0] * fs + e[0], F[1] * fs + e[1], F[2] * fs + e[2]
-        xf[3], xf[4], xf[5] = tau[0] * ts, tau[1] * ts, tz * ts
+        xf[3], xf[4], xf[5] = tau[0] * ts + et[0], tau[1] * ts + et[1], tz * ts + et[2]
 
     def _probe_contact_force(self, c: float, s: float) -> np.ndarray:
         """Sum of contact forces on the probe from other bodies, robot frame, N."""

@@ -1,0 +1,113 @@
+"""``ufsmm-sim render``: one camera-twin frame of a robot at a given pose and deflection."""
+
+from __future__ import annotations
+
+from ufsmm_sim.commands.twin import _floats
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "render",
+        help="render one camera frame of a robot at a pose and spring deflection",
+        description="Render one overhead-camera frame of the twin with the robot at POSE and the "
+        "spring set kinematically to DEFLECTION (no dynamics); writes OUT (PNG) and OUT with "
+        ".json (the ground-truth record).",
+    )
+    p.add_argument("--robot", default="3", help="robot id of Table I (1-7)")
+    p.add_argument("--rig", default=None, help="rig YAML file (default rig if omitted)")
+    p.add_argument(
+        "--pose",
+        default="0,0,0",
+        type=lambda s: _floats(s, 3, "--pose"),
+        help="X_UM,Y_UM,THETA_DEG: um from the dish centre, heading in degrees",
+    )
+    p.add_argument(
+        "--deflection",
+        default="0,0",
+        type=lambda s: _floats(s, 2, "--deflection"),
+        help="DX_UM,DY_UM spring deflection, robot frame, um",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=None,
+        metavar="DN",
+        help="read noise in DN (0 switches read and shot noise off; default: camera default)",
+    )
+    p.add_argument(
+        "--blur",
+        type=float,
+        default=None,
+        metavar="SIGMA_PX",
+        help="defocus blur sigma in px (default: camera default)",
+    )
+    p.add_argument(
+        "--vignetting", type=float, default=None, help="corner light loss 0-1 (default 0.12)"
+    )
+    p.add_argument("--bayer", action="store_true", help="add Bayer mosaic/demosaic artefacts")
+    p.add_argument("--clean", action="store_true", help="no image effects at all (exact render)")
+    p.add_argument(
+        "--roi",
+        default=None,
+        type=lambda s: [int(v) for v in _floats(s, 4, "--roi")],
+        help="COL0,ROW0,W,H: render only this sensor window",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output PNG path")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+    import math
+    from pathlib import Path
+
+    import cv2
+
+    from ufsmm_sim.camera import CameraEffects
+    from ufsmm_sim.errors import ConfigError
+    from ufsmm_sim.sim import SimBackend
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        raise ConfigError(f"--out {args.out!r}: must be a .png path (lossless)")
+    sim = SimBackend(robot=args.robot, rig=args.rig, seed=args.seed)
+    x, y, th = args.pose
+    dx, dy = args.deflection
+    try:
+        sim.reset(pose=(x * 1e-6, y * 1e-6, math.radians(th)))
+        sim.set_deflection((dx * 1e-6, dy * 1e-6))
+        eff = CameraEffects.clean() if args.clean else CameraEffects()
+        changes = {}
+        if args.noise is not None:
+            changes["read_noise_dn"] = args.noise
+            if args.noise == 0:
+                changes["full_well_e"] = 0.0
+        if args.blur is not None:
+            changes["defocus_sigma_px"] = args.blur
+        if args.vignetting is not None:
+            changes["vignetting"] = args.vignetting
+        if args.bayer:
+            changes["bayer"] = True
+        sim.camera.effects = eff
+        sim.camera.set_effects(**changes)
+        frame = sim.camera.grab(args.roi)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+    truth = dict(frame.truth)
+    truth["origin_px"] = list(frame.origin_px)
+    truth["robot_id"] = sim.robot.robot_id
+    truth["effects"] = {
+        k: getattr(sim.camera.effects, k) for k in sim.camera.effects.__dataclass_fields__
+    }
+    out.with_suffix(".json").write_text(json.dumps(truth, indent=2, default=float))
+    f = truth["probe_force_N"]
+    print(
+        f"wrote {out} ({frame.rgb.shape[1]}x{frame.rgb.shape[0]}) and {out.with_suffix('.json')}: "
+        f"robot {sim.robot.robot_id} at {truth['robot_px'][0]:.1f},{truth['robot_px'][1]:.1f} px, "
+        f"spring force {f[0] * 1e6:.2f},{f[1] * 1e6:.2f} uN"
+    )
+    sim.close()
+    return 0

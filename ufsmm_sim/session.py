@@ -1,0 +1,301 @@
+"""Recorded sessions (twin or rig), one format.
+
+A session folder holds::
+
+    meta.json     robot, rig, camera, calibration, software version, source, seed, frame count
+    frames/       000000.png, 000001.png, ...  lossless RGB frames (PNG)
+    frames.csv    one row per frame: timestamps, commanded and measured coil currents,
+                  tracked force/pose (when a tracker ran) and, in the twin, ground truth
+    video.mp4     optional lossy copy for viewing only (never read back)
+
+Columns of ``frames.csv`` (SI unless the name says otherwise; empty = not available)::
+
+    frame, t_s, file,
+    cmd_A_0..cmd_A_3           commanded currents (+x, -x, +y, -y)
+    meas_A_0..meas_A_3         measured currents (rig status; the twin repeats the command)
+    track_ok, track_fx_uN, track_fy_uN, track_dx_um, track_dy_um,
+    track_x_px, track_y_px, track_theta_deg
+    truth_x_m, truth_y_m, truth_theta_rad, truth_dx_m, truth_dy_m, truth_fx_N, truth_fy_N,
+    truth_parts                JSON {name: [x_m, y_m, theta_rad]}
+
+:class:`SessionReader` reads it back with validation; ``ufsmm-sim track DIR/frames`` runs the
+tracker on the frames, ``ufsmm-sim compare DIR`` replays the commands through the twin.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ufsmm_sim import __version__
+from ufsmm_sim.backend import Frame
+from ufsmm_sim.errors import ConfigError
+
+SCHEMA_VERSION = 1
+COLUMNS = (
+    ["frame", "t_s", "file"]
+    + [f"cmd_A_{i}" for i in range(4)]
+    + [f"meas_A_{i}" for i in range(4)]
+    + [
+        "track_ok",
+        "track_fx_uN",
+        "track_fy_uN",
+        "track_dx_um",
+        "track_dy_um",
+        "track_x_px",
+        "track_y_px",
+        "track_theta_deg",
+    ]
+    + [
+        "truth_x_m",
+        "truth_y_m",
+        "truth_theta_rad",
+        "truth_dx_m",
+        "truth_dy_m",
+        "truth_fx_N",
+        "truth_fy_N",
+        "truth_parts",
+    ]
+)
+
+
+def _num(v) -> str:
+    if v is None:
+        return ""
+    v = float(v)
+    return "" if math.isnan(v) else repr(v)
+
+
+class SessionWriter:
+    """Write a session folder (see module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+        Folder to create (must not contain a session already).
+    sim : SimBackend, optional
+        The twin being recorded: its robot, rig and camera go into ``meta.json``.
+    meta : dict, optional
+        Extra metadata (scenario, tracker settings, ...).
+    source : str
+        ``"twin"`` or ``"rig"``.
+    """
+
+    def __init__(
+        self, path, sim=None, meta: dict | None = None, source: str = "twin", command: str = ""
+    ) -> None:
+        self.path = Path(path)
+        if (self.path / "meta.json").exists():
+            raise ConfigError(
+                f"{self.path}: already holds a session (meta.json exists); choose a new folder"
+            )
+        (self.path / "frames").mkdir(parents=True, exist_ok=True)
+        self.meta = {
+            "schema_version": SCHEMA_VERSION,
+            "software": f"ufsmm-sim {__version__}",
+            "source": source,
+            "created_unix_s": time.time(),
+            "command": command,
+            "n_frames": 0,
+        }
+        if sim is not None:
+            self.meta.update(describe_twin(sim))
+        self.meta.update(meta or {})
+        self._csv = open(self.path / "frames.csv", "w", newline="")  # noqa: SIM115 - closed in close()
+        self._w = csv.writer(self._csv)
+        self._w.writerow(COLUMNS)
+        self._n = 0
+        self._write_meta()
+
+    def write(
+        self, frame: Frame, state=None, reading=None, commanded_A=None, measured_A=None
+    ) -> None:
+        """Append one frame with its commands, optional tracker reading and (twin) state."""
+        import cv2
+
+        name = f"{self._n:06d}.png"
+        # PNG compression 1: lossless and ~5x faster to write than the default level 3
+        ok = cv2.imwrite(
+            str(self.path / "frames" / name),
+            cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR),
+            [cv2.IMWRITE_PNG_COMPRESSION, 1],
+        )
+        if not ok:
+            raise OSError(f"could not write {self.path / 'frames' / name}")
+        cmd = (
+            commanded_A
+            if commanded_A is not None
+            else (state.currents_A if state is not None else [math.nan] * 4)
+        )
+        meas = measured_A if measured_A is not None else cmd
+        row = [self._n, repr(float(frame.t_s)), f"frames/{name}", *map(_num, cmd), *map(_num, meas)]
+        if reading is not None:
+            row += [
+                int(bool(reading.ok)),
+                _num(reading.fx_uN),
+                _num(reading.fy_uN),
+                _num(reading.dx_um),
+                _num(reading.dy_um),
+                _num(reading.x_px),
+                _num(reading.y_px),
+                _num(math.degrees(reading.theta_rad)),
+            ]
+        else:
+            row += [""] * 8
+        if state is not None and np.all(np.isfinite(state.robot_pose)):
+            parts = {p.name: [float(v) for v in p.pose] for p in state.parts}
+            row += [
+                *map(_num, state.robot_pose),
+                *map(_num, state.deflection_m),
+                *map(_num, state.probe_force_N),
+                json.dumps(parts),
+            ]
+        else:
+            row += [""] * 8
+        self._w.writerow(row)
+        self._n += 1
+
+    def _write_meta(self) -> None:
+        self.meta["n_frames"] = self._n
+        (self.path / "meta.json").write_text(json.dumps(self.meta, indent=2))
+
+    def close(self) -> None:
+        if not self._csv.closed:
+            self._csv.close()
+            self._write_meta()
+
+    def __enter__(self) -> SessionWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def describe_twin(sim) -> dict:
+    """Robot, rig and camera of a SimBackend as JSON-able metadata."""
+    r, rig = sim.robot, sim.rig
+    cam = rig.camera
+    return {
+        "robot": {
+            "id": r.robot_id,
+            "spring_colour": r.spring_colour,
+            "kx_N_per_m": float(r.k_N_per_m[0]),
+            "ky_N_per_m": float(r.k_N_per_m[1]),
+            "range_x_uN": float(r.range_N[0] * 1e6),
+            "range_y_uN": float(r.range_N[1] * 1e6),
+            "end_effector": r.end_effector,
+        },
+        "rig": {"name": rig.name, "file": rig.source, "timestep_s": rig.timestep_s},
+        "camera": {
+            "width_px": cam.width_px,
+            "height_px": cam.height_px,
+            "pixel_size_m": cam.pixel_size_m,
+            "fps": cam.fps,
+            "exposure_s": cam.exposure_s,
+        },
+        "seed": sim.seed,
+        "scene": {
+            "parts": [
+                {
+                    "name": p.name,
+                    "shape": p.shape,
+                    "size_m": list(p.size_m),
+                    "pose": list(p.pose),
+                    "thickness_m": p.thickness_m,
+                    "vertices_m": [list(v) for v in p.vertices_m],
+                }
+                for p in sim.scene.parts
+            ],
+            "obstacles": [
+                {
+                    "name": o.name,
+                    "size_m": list(o.size_m),
+                    "pose": list(o.pose),
+                    "thickness_m": o.thickness_m,
+                }
+                for o in sim.scene.obstacles
+            ],
+        },
+    }
+
+
+class SessionReader:
+    """Read a session folder written by :class:`SessionWriter` (twin) or the rig recorder.
+
+    Raises
+    ------
+    ConfigError
+        Missing ``meta.json``/``frames.csv``, unknown schema, wrong columns, missing frame
+        files, or a frame count that does not match ``meta.json`` (truncated session).
+    """
+
+    def __init__(self, path) -> None:
+        self.path = Path(path)
+        meta_p, csv_p = self.path / "meta.json", self.path / "frames.csv"
+        for p in (meta_p, csv_p):
+            if not p.exists():
+                raise ConfigError(f"{self.path}: not a session folder ({p.name} is missing)")
+        try:
+            self.meta = json.loads(meta_p.read_text())
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{meta_p}: not valid JSON ({exc})") from exc
+        if self.meta.get("schema_version") != SCHEMA_VERSION:
+            raise ConfigError(
+                f"{meta_p}: schema_version {self.meta.get('schema_version')!r} unsupported; use 1"
+            )
+        with open(csv_p, newline="") as fh:
+            rows = list(csv.reader(fh))
+        if not rows or rows[0] != COLUMNS:
+            raise ConfigError(f"{csv_p}: header does not match the session columns {COLUMNS}")
+        self.rows = []
+        for ln, row in enumerate(rows[1:], start=2):
+            if len(row) != len(COLUMNS):
+                raise ConfigError(
+                    f"{csv_p}:{ln}: {len(row)} fields, expected {len(COLUMNS)} (truncated row?)"
+                )
+            self.rows.append(dict(zip(COLUMNS, row, strict=True)))
+        n_meta = self.meta.get("n_frames")
+        if n_meta is not None and n_meta != len(self.rows):
+            raise ConfigError(
+                f"{self.path}: meta.json says {n_meta} frames, frames.csv has {len(self.rows)} (truncated?)"
+            )
+        if not self.rows:
+            raise ConfigError(f"{csv_p}: no frames")
+        for r in self.rows:
+            if not (self.path / r["file"]).exists():
+                raise ConfigError(
+                    f"{self.path}: frame file {r['file']} listed in frames.csv is missing"
+                )
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def column(self, name: str) -> np.ndarray:
+        """One numeric column as float array (NaN where empty)."""
+        if name not in COLUMNS or name in ("file", "truth_parts"):
+            raise KeyError(f"{name!r} is not a numeric session column")
+        return np.array([float(r[name]) if r[name] != "" else math.nan for r in self.rows])
+
+    def commands(self) -> np.ndarray:
+        """Commanded currents, shape (n, 4), A."""
+        return np.stack([self.column(f"cmd_A_{i}") for i in range(4)], axis=1)
+
+    def times(self) -> np.ndarray:
+        return self.column("t_s")
+
+    def frames(self):
+        """Yield the frames (no truth attached: trackers must not see it)."""
+        import cv2
+
+        for r in self.rows:
+            bgr = cv2.imread(str(self.path / r["file"]), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise ConfigError(f"{self.path / r['file']}: cannot be read as an image")
+            yield Frame(
+                rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), t_s=float(r["t_s"]), index=int(r["frame"])
+            )
