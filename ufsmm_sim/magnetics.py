@@ -38,10 +38,11 @@ NI_MS_A_M: float = 4.85e5
 """Saturation magnetisation of nickel at room temperature, A/m (FACTS "Standard constants")."""
 
 DEFAULT_N_LOOPS: int = 12
-"""Loops per finite solenoid. The midpoint rule over the winding length: with 12 loops the
-on-axis field of the default coil is within 0.1 % of the analytic finite-solenoid value even at
-its end face (tests/test_magnetics.py), and the 4-coil, 7-point stencil stays one numpy pass of
-336 elliptic-integral evaluations."""
+"""Loops per finite solenoid (midpoint rule over the winding: loop j at the centre of the j-th
+of n equal slices). On the axis of the default coil (R = 10 mm, L = 20 mm) 12 loops are within
+0.09 % of the analytic finite-solenoid field inside the winding, 0.24 % 8 mm past its end face
+and 0.17 % at the dish centre (8: 0.54 %, 16: 0.14 % worst), a bias the fitted core gain
+absorbs; the 4-coil, 7-point stencil stays one numpy pass of 336 elliptic evaluations."""
 
 FD_STEP_M: float = 1e-5
 """Central-difference step for the gradient, m. Truncation error is ``h^2/6 * d3B/dx3``, about
@@ -88,8 +89,9 @@ def loop_field_cyl(
     Exact closed form (e.g. Jackson 5.37; Simpson et al., NASA TM 2001), with
     ``m = k^2 = 4 a rho / ((a + rho)^2 + z^2)``::
 
-        B_z   = s / (2 pi sqrt((a+rho)^2+z^2)) * [K(m) + (a^2-rho^2-z^2)/((a-rho)^2+z^2) E(m)]
-        B_rho = s z / (2 pi rho sqrt((a+rho)^2+z^2)) * [-K(m) + (a^2+rho^2+z^2)/((a-rho)^2+z^2) E(m)]
+        alpha^2 = (a - rho)^2 + z^2,   beta^2 = (a + rho)^2 + z^2
+        B_z   = s / (2 pi beta)       * [ K(m) + (a^2 - rho^2 - z^2) / alpha^2 * E(m)]
+        B_rho = s z / (2 pi rho beta) * [-K(m) + (a^2 + rho^2 + z^2) / alpha^2 * E(m)]
 
     Near the axis the series ``B_z = B0 - rho^2 B0''/4``, ``B_rho = -rho B0'/2 + rho^3 B0'''/16``
     of the on-axis field ``B0 = s a^2 / (2 (a^2+z^2)^1.5)`` is used instead (see ``_SERIES_X``).
@@ -290,8 +292,7 @@ class Coil:
         if not np.any(axis):
             raise ConfigError(f"{where}: axis = {d['axis']!r} is invalid; allowed: non-zero")
         values = {
-            k: _positive(d[k], where, k)
-            for k in ("radius_m", "length_m", "turns", "max_current_A")
+            k: _positive(d[k], where, k) for k in ("radius_m", "length_m", "turns", "max_current_A")
         }
         gain = _positive(d.get("gain", 1.0), where, "gain")
         return cls(name=name, centre_m=centre, axis=axis, gain=gain, **values)
@@ -308,7 +309,9 @@ class _LoopArrays:
 
 
 # Central-difference stencil: centre, then +h and -h along x, y, z.
-_STENCIL = np.vstack([np.zeros(3), np.repeat(np.eye(3), 2, axis=0) * np.tile([1.0, -1.0], 3)[:, None]])
+_STENCIL = np.array(
+    [[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float
+)
 
 
 class CoilSystem:
@@ -712,3 +715,315 @@ def rot_z(theta_rad: float) -> np.ndarray:
     """Rotation matrix body -> world for a heading about +z, shape (3, 3)."""
     c, s = math.cos(theta_rad), math.sin(theta_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# --------------------------------------------------------------------------------------------
+# Forward model at a pose, and inverse allocation
+# --------------------------------------------------------------------------------------------
+
+
+def force_at(
+    system: CoilSystem,
+    magnet: SoftMagnet,
+    position_m: Any,
+    heading_rad: float,
+    currents_A: Any,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Magnetic force and torque on the body at a pose for given currents.
+
+    Parameters
+    ----------
+    system : CoilSystem
+    magnet : SoftMagnet
+    position_m : array_like, shape (3,)
+        Body centre, dish frame, m.
+    heading_rad : float
+        Body heading about +z, rad.
+    currents_A : array_like, shape (ncoils,)
+        Coil currents, A.
+
+    Returns
+    -------
+    F : ndarray, shape (3,)
+        Force, N.
+    tau : ndarray, shape (3,)
+        Torque, N*m.
+    """
+    B, G = system.field_gradient(position_m, currents_A)
+    F, tau, _ = magnetic_wrench(magnet, rot_z(heading_rad), B[0], G[0])
+    return F, tau
+
+
+def _wrench_and_jacobian(
+    x: np.ndarray,
+    bk: np.ndarray,
+    gk: np.ndarray,
+    R: np.ndarray,
+    magnet: SoftMagnet,
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """Force, torque_z and their derivatives w.r.t. currents, from cached unit fields.
+
+    ``x`` (C,) currents A; ``bk`` (C, 3); ``gk`` (C, 3, 3). Returns F (3,), tau_z,
+    dF/dI (3, C), dtau_z/dI (C,).
+    """
+    B = x @ bk
+    G = np.tensordot(x, gk, 1)
+    bb = R.T @ B
+    mlin = magnet.kappa * bb
+    mag = float(np.sqrt(mlin @ mlin))
+    cap = magnet.m_sat
+    if mag > cap:
+        u = mlin / mag
+        # d(cap * u)/d(mlin) = cap / |mlin| * (1 - u u^T)
+        dmb = (cap / mag) * (np.eye(3) - np.outer(u, u)) * magnet.kappa
+        mb = cap * u
+    else:
+        dmb = np.diag(magnet.kappa)
+        mb = mlin
+    m = R @ mb
+    dm_dB = R @ dmb @ R.T  # (3, 3)
+    dm = dm_dB @ bk.T  # (3, C)
+    F = G @ m
+    dF = np.einsum("cij,j->ic", gk, m) + G @ dm
+    tau_z = m[0] * B[1] - m[1] * B[0]
+    dtau = dm[0] * B[1] + m[0] * bk[:, 1] - dm[1] * B[0] - m[1] * bk[:, 0]
+    return F, float(tau_z), dF, dtau
+
+
+def _project_limits(y: np.ndarray, cap: np.ndarray, total: float | None) -> np.ndarray:
+    """Euclidean projection onto ``{|x_k| <= cap_k, sum |x_k| <= total}``.
+
+    The solution is ``x_k = sign(y_k) * clip(|y_k| - lam, 0, cap_k)`` with the smallest
+    ``lam >= 0`` meeting the total; ``sum`` is piecewise linear in ``lam``, so ``lam`` is found
+    exactly between breakpoints.
+    """
+    ay = np.abs(y)
+    x = np.minimum(ay, cap)
+    if total is None or x.sum() <= total:
+        return np.sign(y) * x
+    bps = np.unique(np.concatenate([np.maximum(ay - cap, 0.0), ay, [0.0]]))
+    phi = np.clip(ay[None, :] - bps[:, None], 0.0, cap[None, :]).sum(axis=1)  # decreasing
+    k = int(np.searchsorted(-phi, -total))  # first breakpoint with phi <= total
+    lo, hi = bps[k - 1], bps[k]
+    flo, fhi = phi[k - 1], phi[k]
+    lam = hi if flo == fhi else lo + (flo - total) * (hi - lo) / (flo - fhi)
+    return np.sign(y) * np.clip(ay - lam, 0.0, cap)
+
+
+def _initial_guess(
+    bk: np.ndarray,
+    gk: np.ndarray,
+    R: np.ndarray,
+    magnet: SoftMagnet,
+    cap: np.ndarray,
+    f_req: np.ndarray,
+) -> np.ndarray:
+    """Adjacent-pair policy: split the request between the two coils whose single-coil pulls
+    bracket it (force ~ I^2 below saturation, cross terms ignored); positive currents, so the
+    pair's fields add towards the pull."""
+    n = len(cap)
+    dirs = np.zeros((n, 2))
+    eff = np.zeros(n)
+    for k in range(n):
+        x = np.zeros(n)
+        x[k] = cap[k]
+        F, _, _, _ = _wrench_and_jacobian(x, bk, gk, R, magnet)
+        norm = float(np.hypot(F[0], F[1]))
+        if norm > 0.0:
+            dirs[k] = F[:2] / norm
+            eff[k] = norm / cap[k] ** 2
+    best: tuple[float, np.ndarray] | None = None
+    for a in range(n):
+        for b in range(a + 1, n):
+            mat = np.column_stack([dirs[a], dirs[b]])
+            if eff[a] == 0.0 or eff[b] == 0.0 or abs(np.linalg.det(mat)) < 1e-6:
+                continue
+            alpha, beta = np.linalg.solve(mat, f_req)
+            if alpha < 0.0 or beta < 0.0:
+                continue
+            x = np.zeros(n)
+            x[a] = math.sqrt(alpha / eff[a])
+            x[b] = math.sqrt(beta / eff[b])
+            if best is None or x.sum() < best[0]:
+                best = (float(x.sum()), x)
+    if best is not None:
+        return best[1]
+    # No bracketing pair: the single coil best aligned with the request.
+    k = int(np.argmax(dirs @ f_req))
+    x = np.zeros(n)
+    if eff[k] > 0.0:
+        x[k] = math.sqrt(float(np.hypot(*f_req)) / eff[k])
+    return x
+
+
+def allocate_currents(
+    system: CoilSystem,
+    magnet: SoftMagnet,
+    position_m: Any,
+    heading_rad: float,
+    force_N: Any,
+    *,
+    max_fraction: float = 1.0,
+    torque_weight: float = 3.0,
+    cross_weight: float = 10.0,
+    current_weight: float = 1e-3,
+    max_iter: int = 40,
+    unit_fields: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Coil currents that best produce a requested in-plane force on the body at a pose.
+
+    Parameters
+    ----------
+    system : CoilSystem
+    magnet : SoftMagnet
+    position_m : array_like, shape (3,)
+        Body (Ni) centre, dish frame, m.
+    heading_rad : float
+        Body heading, rad: body +y (the long, easy axis and the push direction) is
+        ``(-sin t, cos t)``.
+    force_N : array_like, shape (2,)
+        Requested force in the dish plane, N.
+    max_fraction : float
+        Use at most this fraction (0, 1] of the per-coil and total current limits.
+    torque_weight : float
+        Weight of the field component across the body's long axis, relative to the field one
+        coil makes there at full current. That component is what makes the aligning torque
+        (and a zero one with the field along the short axis is an unstable balance, which a
+        plain torque term would accept); keeping it zero keeps the robot facing its heading.
+    cross_weight : float
+        Weight of the force error across the requested direction relative to the error along
+        it. > 1 makes an infeasible request keep its direction and lose magnitude.
+    current_weight : float
+        Weight of ``I_k / I_max_k``: picks the smallest currents among equivalent solutions.
+    max_iter : int
+        Iteration cap of the solver.
+    unit_fields : (Bk, Gk), optional
+        Cached :meth:`CoilSystem.unit_fields` at ``position_m``, to skip recomputing them.
+
+    Returns
+    -------
+    ndarray, shape (ncoils,)
+        Currents, A, within ``max_fraction`` of every limit (they pass
+        :func:`ufsmm_sim.backend.validate_currents`).
+
+    Raises
+    ------
+    ValueError
+        Non-finite or wrongly shaped request, pose or ``max_fraction`` outside (0, 1].
+
+    Notes
+    -----
+    Method: bounded nonlinear least squares over the currents ``I``, solved by a projected
+    Levenberg-Marquardt iteration (deterministic; analytic Jacobian; Euclidean projection
+    onto the per-coil box intersected with the total-current L1 ball), started from the
+    adjacent-pair policy. Residuals, all dimensionless::
+
+        (F . u - |F_req|) / |F_req|                along-track force error
+        cross_weight  * (F . v) / |F_req|          cross-track error (v = u turned 90 deg)
+        torque_weight * B_xbody / B_ref            field across the body's long axis
+        current_weight * I_k / I_max_k             regularisation
+
+    The forward model is the full one (:class:`SoftMagnet` with shape anisotropy and
+    saturation, fields from the unit fields at the body). Below saturation every force is a
+    quadratic form in ``I`` (``F_i = I^T Q_i I``), which is precomputed per call so that each
+    iteration costs a few 4 x 4 products; saturation rescales it by ``m_sat / |m_lin|``.
+    Requests along the body's +/-y axis can be met with zero torque; requests across it are
+    traded against the torque term (the robot would otherwise turn). A request beyond the
+    coils' reach ends on the limits with the largest force near the requested direction (the
+    "saturated" answer). The out-of-plane force (into the floor) is not controlled. A zero
+    request returns zero currents.
+    """
+    f_req = np.asarray(force_N, dtype=float)
+    if f_req.shape != (2,) or not np.all(np.isfinite(f_req)):
+        raise ValueError(f"force_N must be 2 finite numbers (N), got {np.asarray(force_N)!r}")
+    pos = np.asarray(position_m, dtype=float)
+    if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+        raise ValueError(f"position_m must be 3 finite numbers (m), got {pos!r}")
+    if not math.isfinite(float(heading_rad)):
+        raise ValueError(f"heading_rad must be finite, got {heading_rad!r}")
+    if not (0.0 < max_fraction <= 1.0):
+        raise ValueError(f"max_fraction must be in (0, 1], got {max_fraction!r}")
+    n = system.n
+    f_mag = float(np.hypot(f_req[0], f_req[1]))
+    if f_mag == 0.0:
+        return np.zeros(n)
+
+    bk, gk = system.unit_fields(pos) if unit_fields is None else unit_fields
+    R = rot_z(float(heading_rad))
+    cap = system.max_current_A * max_fraction
+    total = system.total_max_current_A
+    total = None if total is None else total * max_fraction
+    u = f_req / f_mag
+    v = np.array([-u[1], u[0]])
+
+    # Quadratic forms of the unsaturated model: m_lin = P I, F = sum_k I_k Gk m_lin.
+    P = (R * magnet.kappa) @ R.T @ bk.T  # (3, C)
+    Q = np.einsum("kij,jl->ikl", gk[:, :2, :], P)  # (2, C, C): F_i = I^T Q_i I
+    qu = u[0] * Q[0] + u[1] * Q[1]
+    qv = v[0] * Q[0] + v[1] * Q[1]
+    qu = (qu + qu.T) / f_mag
+    qv = cross_weight * (qv + qv.T) / f_mag
+    b_ref = float(np.max(np.linalg.norm(bk, axis=1) * cap))
+    c_align = (torque_weight / b_ref) * (bk @ R[:, 0])  # body-x field component per A
+    reg = current_weight / cap
+    m_sat = magnet.m_sat
+    rows = np.empty((3 + n, n))
+    rows[3:] = np.diag(reg)
+
+    def residual(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        qux = qu @ x
+        qvx = qv @ x
+        fu = 0.5 * float(x @ qux)
+        fv = 0.5 * float(x @ qvx)
+        px = P @ x
+        mlin = math.sqrt(float(px @ px))
+        if mlin > m_sat:  # saturated: F = (m_sat / |P I|) * F_lin
+            sc = m_sat / mlin
+            dsc = (-sc / (mlin * mlin)) * (px @ P)
+            rows[0] = sc * qux + fu * dsc
+            rows[1] = sc * qvx + fv * dsc
+            fu *= sc
+            fv *= sc
+        else:
+            rows[0] = qux
+            rows[1] = qvx
+        rows[2] = c_align
+        r = np.concatenate([[fu - 1.0, fv, float(c_align @ x)], reg * x])
+        return r, rows.copy()
+
+    # Start: the pair policy, moved onto the aligned set {B_xbody = 0} (nearest point) and
+    # rescaled to the requested magnitude (F ~ I^2): starting off that set lets the torque
+    # term drag the currents towards I = 0, a stationary point of every force residual.
+    x = _initial_guess(bk, gk, R, magnet, cap, f_req)
+    cc = float(c_align @ c_align)
+    if cc > 0.0:
+        x_al = x - c_align * (float(c_align @ x) / cc)
+        fu_al = 0.5 * float(x_al @ qu @ x_al)
+        if fu_al > 0.0:
+            x = x_al / math.sqrt(fu_al)
+    x = _project_limits(x, cap, total)
+    r, J = residual(x)
+    cost = float(r @ r)
+    # Levenberg-Marquardt in scaled variables x / cap, so the damping treats coils alike.
+    Js = J * cap
+    mu = 1e-3 * float(np.max(np.sum(Js * Js, axis=0))) + 1e-12
+    eye = np.eye(n)
+    for _ in range(max_iter):
+        Js = J * cap
+        step = np.linalg.solve(Js.T @ Js + mu * eye, -(Js.T @ r)) * cap
+        x_new = x + step
+        if np.any(np.abs(x_new) > cap) or (total is not None and np.abs(x_new).sum() > total):
+            x_new = _project_limits(x_new, cap, total)
+        r_new, J_new = residual(x_new)
+        cost_new = float(r_new @ r_new)
+        if cost_new < cost:
+            done = cost - cost_new <= 1e-10 * cost + 1e-16
+            x, r, J, cost = x_new, r_new, J_new, cost_new
+            mu *= 0.3
+            if done:
+                break
+        else:
+            mu *= 10.0
+            if mu > 1e10:
+                break
+    return x
