@@ -820,14 +820,15 @@ def _initial_guess(
 ) -> np.ndarray:
     """Adjacent-pair policy: split the request between the two coils whose single-coil pulls
     bracket it (force ~ I^2 below saturation, cross terms ignored); positive currents, so the
-    pair's fields add towards the pull."""
+    pair's fields add towards the pull. ``R`` is unused: see the comment below."""
     n = len(cap)
     dirs = np.zeros((n, 2))
     eff = np.zeros(n)
+    # Each coil's pull on a body already turned to its field (m = kappa_long B, unsaturated),
+    # i.e. where the robot will face: pulls point at the coils whatever the current heading.
+    k_long = float(np.max(magnet.kappa))
     for k in range(n):
-        x = np.zeros(n)
-        x[k] = cap[k]
-        F, _, _, _ = _wrench_and_jacobian(x, bk, gk, R, magnet)
+        F = k_long * cap[k] ** 2 * (gk[k] @ bk[k])
         norm = float(np.hypot(F[0], F[1]))
         if norm > 0.0:
             dirs[k] = F[:2] / norm
@@ -868,6 +869,7 @@ def allocate_currents(
     cross_weight: float = 10.0,
     current_weight: float = 1e-3,
     max_iter: int = 40,
+    n_starts: int = 2,
     unit_fields: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Coil currents that best produce a requested in-plane force on the body at a pose.
@@ -896,7 +898,9 @@ def allocate_currents(
     current_weight : float
         Weight of ``I_k / I_max_k``: picks the smallest currents among equivalent solutions.
     max_iter : int
-        Iteration cap of the solver.
+        Iteration cap of the solver, per start.
+    n_starts : int
+        Number of starting points the solver runs from (see Notes).
     unit_fields : (Bk, Gk), optional
         Cached :meth:`CoilSystem.unit_fields` at ``position_m``, to skip recomputing them.
 
@@ -915,8 +919,10 @@ def allocate_currents(
     -----
     Method: bounded nonlinear least squares over the currents ``I``, solved by a projected
     Levenberg-Marquardt iteration (deterministic; analytic Jacobian; Euclidean projection
-    onto the per-coil box intersected with the total-current L1 ball), started from the
-    adjacent-pair policy. Residuals, all dimensionless::
+    onto the per-coil box intersected with the total-current L1 ball). Starts: the
+    adjacent-pair policy and the sign patterns of equal currents, each moved onto the
+    aligned set and scaled to the request; the ``n_starts`` cheapest are refined and the best
+    result returned. Residuals, all dimensionless::
 
         (F . u - |F_req|) / |F_req|                along-track force error
         cross_weight  * (F . v) / |F_req|          cross-track error (v = u turned 90 deg)
@@ -991,39 +997,54 @@ def allocate_currents(
         r = np.concatenate([[fu - 1.0, fv, float(c_align @ x)], reg * x])
         return r, rows.copy()
 
-    # Start: the pair policy, moved onto the aligned set {B_xbody = 0} (nearest point) and
-    # rescaled to the requested magnitude (F ~ I^2): starting off that set lets the torque
-    # term drag the currents towards I = 0, a stationary point of every force residual.
-    x = _initial_guess(bk, gk, R, magnet, cap, f_req)
-    cc = float(c_align @ c_align)
-    if cc > 0.0:
-        x_al = x - c_align * (float(c_align @ x) / cc)
-        fu_al = 0.5 * float(x_al @ qu @ x_al)
-        if fu_al > 0.0:
-            x = x_al / math.sqrt(fu_al)
-    x = _project_limits(x, cap, total)
-    r, J = residual(x)
-    cost = float(r @ r)
-    # Levenberg-Marquardt in scaled variables x / cap, so the damping treats coils alike.
-    Js = J * cap
-    mu = 1e-3 * float(np.max(np.sum(Js * Js, axis=0))) + 1e-12
-    eye = np.eye(n)
-    for _ in range(max_iter):
+    def start_from(x: np.ndarray) -> np.ndarray:
+        # Move a guess onto the aligned set {B_xbody = 0} (nearest point) and rescale it to
+        # the requested magnitude (F ~ I^2): starting off that set lets the torque term drag
+        # the currents towards I = 0, a stationary point of every force residual.
+        cc = float(c_align @ c_align)
+        if cc > 0.0:
+            x_al = x - c_align * (float(c_align @ x) / cc)
+            fu_al = 0.5 * float(x_al @ qu @ x_al)
+            if fu_al > 0.0:
+                x = x_al / math.sqrt(fu_al)
+        return _project_limits(x, cap, total)
+
+    def solve(x: np.ndarray) -> tuple[float, np.ndarray]:
+        r, J = residual(x)
+        cost = float(r @ r)
+        # Levenberg-Marquardt in scaled variables x / cap, so the damping treats coils alike.
         Js = J * cap
-        step = np.linalg.solve(Js.T @ Js + mu * eye, -(Js.T @ r)) * cap
-        x_new = x + step
-        if np.any(np.abs(x_new) > cap) or (total is not None and np.abs(x_new).sum() > total):
-            x_new = _project_limits(x_new, cap, total)
-        r_new, J_new = residual(x_new)
-        cost_new = float(r_new @ r_new)
-        if cost_new < cost:
-            done = cost - cost_new <= 1e-10 * cost + 1e-16
-            x, r, J, cost = x_new, r_new, J_new, cost_new
-            mu *= 0.3
-            if done:
-                break
-        else:
-            mu *= 10.0
-            if mu > 1e10:
-                break
+        mu = 1e-3 * float(np.max(np.sum(Js * Js, axis=0))) + 1e-12
+        eye = np.eye(n)
+        for _ in range(max_iter):
+            Js = J * cap
+            step = np.linalg.solve(Js.T @ Js + mu * eye, -(Js.T @ r)) * cap
+            x_new = x + step
+            if np.any(np.abs(x_new) > cap) or (total is not None and np.abs(x_new).sum() > total):
+                x_new = _project_limits(x_new, cap, total)
+            r_new, J_new = residual(x_new)
+            cost_new = float(r_new @ r_new)
+            if cost_new < cost:
+                done = cost - cost_new <= 1e-10 * cost + 1e-16
+                x, r, J, cost = x_new, r_new, J_new, cost_new
+                mu *= 0.3
+                if done:
+                    break
+            else:
+                mu *= 10.0
+                if mu > 1e10:
+                    break
+        return cost, x
+
+    # Deterministic multi-start (the force is quadratic in I, so there are local minima): the
+    # pair policy and the 2^(n-1) sign patterns of equal currents (I and -I are equivalent),
+    # each put on the aligned set; LM runs from the n_starts cheapest of them.
+    cands = [start_from(_initial_guess(bk, gk, R, magnet, cap, f_req))]
+    for k in range(2 ** (n - 1)):
+        signs = np.array([1.0] + [-1.0 if (k >> j) & 1 else 1.0 for j in range(n - 1)])
+        cands.append(start_from(0.5 * signs * cap))
+    costs = [float(np.sum(residual(c)[0] ** 2)) for c in cands]
+    order = np.argsort(costs, kind="stable")[:n_starts]
+    best = min((solve(cands[i]) for i in order), key=lambda t: t[0])
+    x = best[1]
     return x
