@@ -317,7 +317,8 @@ def test_wrench_torque_aligns_long_axis(rig, ni):
         ((0, 0, 0), 1.0, 25e-6),
         ((0.005, -0.003, 0), -math.pi / 2, 30e-6),
         ((0.005, -0.003, 0), math.pi / 4, 20e-6),
-        ((-0.004, 0.006, 0), 0.5, 5e-6),  # weak spot: about 9 uN at most
+        ((-0.004, 0.006, 0), 0.0, 15e-6),
+        ((-0.006, -0.004, 0), math.pi / 2, 15e-6),
     ],
 )
 def test_allocation_meets_feasible_request(rig, ni, pos, theta, fmag):
