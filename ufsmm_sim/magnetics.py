@@ -754,42 +754,6 @@ def force_at(
     return F, tau
 
 
-def _wrench_and_jacobian(
-    x: np.ndarray,
-    bk: np.ndarray,
-    gk: np.ndarray,
-    R: np.ndarray,
-    magnet: SoftMagnet,
-) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
-    """Force, torque_z and their derivatives w.r.t. currents, from cached unit fields.
-
-    ``x`` (C,) currents A; ``bk`` (C, 3); ``gk`` (C, 3, 3). Returns F (3,), tau_z,
-    dF/dI (3, C), dtau_z/dI (C,).
-    """
-    B = x @ bk
-    G = np.tensordot(x, gk, 1)
-    bb = R.T @ B
-    mlin = magnet.kappa * bb
-    mag = float(np.sqrt(mlin @ mlin))
-    cap = magnet.m_sat
-    if mag > cap:
-        u = mlin / mag
-        # d(cap * u)/d(mlin) = cap / |mlin| * (1 - u u^T)
-        dmb = (cap / mag) * (np.eye(3) - np.outer(u, u)) * magnet.kappa
-        mb = cap * u
-    else:
-        dmb = np.diag(magnet.kappa)
-        mb = mlin
-    m = R @ mb
-    dm_dB = R @ dmb @ R.T  # (3, 3)
-    dm = dm_dB @ bk.T  # (3, C)
-    F = G @ m
-    dF = np.einsum("cij,j->ic", gk, m) + G @ dm
-    tau_z = m[0] * B[1] - m[1] * B[0]
-    dtau = dm[0] * B[1] + m[0] * bk[:, 1] - dm[1] * B[0] - m[1] * bk[:, 0]
-    return F, float(tau_z), dF, dtau
-
-
 def _project_limits(y: np.ndarray, cap: np.ndarray, total: float | None) -> np.ndarray:
     """Euclidean projection onto ``{|x_k| <= cap_k, sum |x_k| <= total}``.
 
