@@ -443,6 +443,9 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
             stiffness=_fmt(k * U.STIFFNESS),
             damping=_fmt(damp[0] * U.DAMPING),
             range=_mm([-lim, lim]),
+            # the hard stop is silicon on silicon: as stiff as the contacts
+            solreflimit=solref,
+            solimplimit=CONTACT_SOLIMP,
         )
     pcol = {"contype": "4", "conaffinity": "0", "group": "0"}
     for b in probe:

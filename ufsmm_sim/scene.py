@@ -49,7 +49,9 @@ class PartSpec:
             raise ConfigError(f"{where}: shape {self.shape!r} is not one of {list(PART_SHAPES)}")
         need = {"square": 1, "rectangle": 2, "disk": 1, "polygon": 0}[self.shape]
         if len(self.size_m) != need:
-            raise ConfigError(f"{where}: shape {self.shape} needs {need} size value(s), got {self.size_m}")
+            raise ConfigError(
+                f"{where}: shape {self.shape} needs {need} size value(s), got {self.size_m}"
+            )
         vals = [*self.size_m, self.thickness_m, self.density_kg_m3]
         if not all(np.isfinite(v) and v > 0 for v in vals):
             raise ConfigError(f"{where}: sizes, thickness and density must be finite and > 0")
@@ -59,7 +61,8 @@ class PartSpec:
             v = np.asarray(self.vertices_m, dtype=float)
             if v.ndim != 2 or v.shape[0] < 3 or v.shape[1] != 2 or not np.all(np.isfinite(v)):
                 raise ConfigError(f"{where}: polygon needs >= 3 finite (x, y) vertices")
-            cross = np.cross(np.roll(v, -1, 0) - v, np.roll(v, -2, 0) - np.roll(v, -1, 0))
+            e1, e2 = np.roll(v, -1, 0) - v, np.roll(v, -2, 0) - np.roll(v, -1, 0)
+            cross = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
             if not (np.all(cross > 0) or np.all(cross < 0)):
                 raise ConfigError(f"{where}: polygon vertices must form a convex polygon")
 
@@ -75,7 +78,8 @@ class PartSpec:
             t = np.linspace(0, 2 * np.pi, 32, endpoint=False)
             return self.size_m[0] / 2 * np.stack([np.cos(t), np.sin(t)], 1)
         v = np.asarray(self.vertices_m, dtype=float)
-        return v if np.cross(v[1] - v[0], v[2] - v[1]) > 0 else v[::-1]
+        a, b = v[1] - v[0], v[2] - v[1]
+        return v if a[0] * b[1] - a[1] * b[0] > 0 else v[::-1]
 
     @property
     def area_m2(self) -> float:

@@ -332,12 +332,29 @@ class SimBackend:
             self._extra_force = np.zeros(3)
             self._extra_torque = np.zeros(3)
 
-    def apply_robot_force(self, force_N) -> None:
-        """Apply a constant external force (world frame, N) on the robot's centre of mass in
-        addition to the magnetic one (tests: drag and friction laws)."""
-        self._extra_force = (
-            np.array([float(v) for v in force_N][:3] + [0.0] * (3 - len(force_N))) * U.FORCE
-        )
+    def apply_robot_force(self, force_N, at_centroid: bool = False) -> None:
+        """Apply a constant external force (world frame, N) on the robot in addition to the
+        magnetic one (tests: drag and friction laws). It acts at the centre of mass, or with
+        ``at_centroid`` at the footprint centroid, where the film drag acts (no turning)."""
+        f = np.array([float(v) for v in force_N][:3] + [0.0] * (3 - len(force_N)))
+        self._extra_force = f * U.FORCE
+        self._extra_torque = np.zeros(3)
+        if at_centroid:
+            mj, m, d = self._mj, self.model, self.data
+            mj.mj_kinematics(m, d)
+            mj.mj_comPos(m, d)
+            x, y, th = self.robot_pose()
+            c, s = math.cos(th), math.sin(th)
+            hx, hy = self._hinge
+            centroid = np.array([x + c * hx - s * hy, y + s * hx + c * hy, 0.0])
+            lever = centroid - d.xipos[self._body_robot] / U.LENGTH
+            lever[2] = 0.0
+            self._extra_torque = np.cross(lever, f) * U.TORQUE
+
+    def centroid_velocity(self) -> np.ndarray:
+        """Velocity of the footprint centroid (the drag centre), world frame, m/s (2,)."""
+        va = self._v_robot
+        return np.array([self.data.qvel[va[0]], self.data.qvel[va[1]]]) / U.LENGTH
 
     _extra_force = np.zeros(3)
     _extra_torque = np.zeros(3)

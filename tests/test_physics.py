@@ -1,0 +1,313 @@
+"""Physics of the twin core: each test states the law it checks and the analytic number.
+
+Notation: K spring stiffness, F force, c = mu_f A / h thin-film (Couette) drag of a body of
+footprint area A on a liquid film of thickness h, W' apparent weight in water.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ufsmm_sim import magnetics
+from ufsmm_sim.catalog import load_rig, load_robot
+from ufsmm_sim.errors import ConfigError
+from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec
+from ufsmm_sim.sim import SimBackend
+
+G = 9.81
+
+
+def robot_footprint_area_m2() -> float:
+    """Silicon footprint of robot + probe from models/robot_geometry.yaml (independent of
+    the model builder): rear plate 730 x 560, two rails 60 x 370, probe stem 45 x 410,
+    T-bar 300 x 50 and a disc of 130 um diameter (um^2)."""
+    um2 = 730 * 560 + 2 * 60 * 370 + 45 * (550 - 140) + 300 * 50 + math.pi * 65**2
+    return um2 * 1e-12
+
+
+def apparent_weight_N(sim: SimBackend) -> float:
+    """Weight minus buoyancy of robot + probe: sum of m (1 - rho_f V / m) g over bodies."""
+    m = sim.model
+    w = 0.0
+    for name in ("robot", "probe"):
+        b = sim._mj.mj_name2id(m, sim._mj.mjtObj.mjOBJ_BODY, name)
+        w += m.body_mass[b] * 1e-6 * (1 - m.body_gravcomp[b]) * G
+    return w
+
+
+def settle(sim: SimBackend, seconds: float) -> None:
+    sim.step(round(seconds / sim.timestep_s) * sim.timestep_s)
+
+
+@pytest.mark.parametrize("robot_id", [2, 3])
+def test_spring_statics_deflection_is_force_over_k(robot_id):
+    """Spring statics: a constant force F on the probe of a held robot deflects the spring
+    by F / K per axis (Hooke), within 1%."""
+    sim = SimBackend(robot=robot_id)
+    k = sim.robot.k_N_per_m
+    for f in (
+        [0.5 * sim.robot.range_N[0], 0.0],
+        [0.0, -0.5 * sim.robot.range_N[1]],
+        [0.3 * sim.robot.range_N[0], 0.4 * sim.robot.range_N[1]],
+    ):
+        sim.reset()
+        sim.apply_probe_force(f, hold_robot=True)
+        settle(sim, 0.3)
+        d = sim.state().deflection_m
+        for axis in (0, 1):
+            expected = f[axis] / k[axis]
+            if expected == 0:
+                assert abs(d[axis]) < 0.01 * max(abs(np.asarray(f) / k))
+            else:
+                assert d[axis] == pytest.approx(expected, rel=0.01)
+        np.testing.assert_allclose(
+            sim.state().probe_force_N, -np.asarray(f), atol=0.01 * np.abs(f).max()
+        )
+
+
+@pytest.mark.parametrize("robot_id", [2, 3])
+def test_force_beyond_range_stops_at_hard_stop(robot_id):
+    """A force of 1.5x the sensing range drives the probe into the frame: the deflection
+    stops at range / K (the hard stop), not at 1.5 range / K."""
+    sim = SimBackend(robot=robot_id)
+    lim = sim.robot.deflection_limit_m
+    sim.apply_probe_force([0.0, -1.5 * sim.robot.range_N[1]], hold_robot=True)
+    settle(sim, 0.3)
+    dy = sim.state().deflection_m[1]
+    assert -lim[1] * 1.02 <= dy <= -lim[1] * 0.98
+
+
+def test_film_drag_terminal_velocity():
+    """Drag law (Couette flow in the film under the robot, FACTS 'What the numbers imply'):
+    terminal speed v = (F - mu W') / (mu_f A / h). Robot 3, F = 20 uN, A from the Fig. 2
+    geometry, h = 0.2 um, mu_f = 1e-3 Pa s. Within 10%."""
+    sim = SimBackend(robot=3)
+    rig = sim.rig
+    c = rig.dish.fluid_viscosity_Pa_s * robot_footprint_area_m2() / rig.substrate.film_gap_m
+    f = 20e-6
+    v_expected = (f - rig.substrate.friction * apparent_weight_N(sim)) / c
+    sim.apply_robot_force([f, 0.0, 0.0], at_centroid=True)
+    settle(sim, 0.05)
+    # soft-contact chatter modulates the speed by ~4% step to step: average 0.1 s
+    vs = []
+    for _ in range(200):
+        sim.step(sim.timestep_s)
+        vs.append(np.hypot(*sim.centroid_velocity()))
+    v = float(np.mean(vs))
+    assert v == pytest.approx(v_expected, rel=0.10)
+    assert 1e-3 < v < 1e-2  # mm/s regime of the rig's videos, not Stokes' 2 m/s
+
+
+def test_static_friction_holds_below_threshold():
+    """Coulomb friction: a pull of 0.5 mu W' does not slide the robot (free-drag motion would
+    be F / c * 0.5 s ~ 60 um); 2 mu W' slides it at (F - mu W') / c within 20%."""
+    sim = SimBackend(robot=3)
+    mu_w = sim.rig.substrate.friction * apparent_weight_N(sim)
+    settle(sim, 0.05)
+    x0 = np.array(sim.robot_pose()[:2])
+    sim.apply_robot_force([0.5 * mu_w, 0.0, 0.0], at_centroid=True)
+    settle(sim, 0.5)
+    moved = np.hypot(*(np.array(sim.robot_pose()[:2]) - x0))
+    assert moved < 1e-6
+    sim.apply_robot_force([2 * mu_w, 0.0, 0.0], at_centroid=True)
+    settle(sim, 0.1)
+    x1 = np.array(sim.robot_pose()[:2])
+    settle(sim, 0.2)
+    v = np.hypot(*(np.array(sim.robot_pose()[:2]) - x1)) / 0.2
+    c = sim.info.robot_drag_N_s_m
+    assert v == pytest.approx(mu_w / c, rel=0.2)
+
+
+def test_coil_pulls_robot_and_turns_it_to_the_field():
+    """A soft magnet is pulled toward the energised coil and turns its long axis (robot y)
+    to the field: +y coil at 1 A -> the robot moves to +y and theta -> 0 from 0.4 rad."""
+    sim = SimBackend(robot=3)
+    sim.reset(pose=(0.0, 0.0, 0.4))
+    sim.set_currents([0.0, 0.0, 1.0, 0.0])
+    settle(sim, 0.3)
+    x, y, th = sim.robot_pose()
+    assert y > 500e-6 and abs(x) < 0.2 * y
+    assert abs(th) < math.radians(1)
+
+
+def test_spring_force_balances_magnetic_pull_against_wall():
+    """Robot 2 pulled into a fixed wall by the +y coil: at rest, spring force K * deflection
+    equals the magnetic pull less at most the Coulomb friction mu W' (force balance)."""
+    scene = SceneSpec(obstacles=(ObstacleSpec("wall", (2e-3, 200e-6), (0.0, 1.4e-3, 0.0)),))
+    sim = SimBackend(robot=2, scene=scene)
+    sim.set_currents([0.0, 0.0, 2.0, 0.0])
+    settle(sim, 0.5)
+    st = sim.state()
+    fmag = st.magnetic_force_N[1]
+    fspring = st.probe_force_N[1]
+    mu_w = sim.rig.substrate.friction * apparent_weight_N(sim)
+    assert fspring > 10e-6
+    assert fmag - mu_w - 0.02 * fmag <= fspring <= fmag + 0.02 * fmag
+    np.testing.assert_allclose(st.probe_force_N, -sim.robot.k_N_per_m * st.deflection_m)
+
+
+def test_magnetic_force_in_sim_matches_magnetics_module():
+    """The force applied in the physics step (cached, extrapolated field) equals the
+    magnetics module's (m . grad) B evaluated afresh at the Ni centre, within 0.5%."""
+    sim = SimBackend(robot=3)
+    sim.reset(pose=(1e-3, -0.5e-3, 0.3))
+    sim.set_currents([0.5, 0.0, 1.2, 0.0])
+    sim.step(0.0405)  # 81 steps: the cache has been refreshed and extrapolated
+    applied = np.array(sim._last_wrench[0])
+    fresh, _, _ = sim.magnetic_wrench()
+    # one step of motion separates the two evaluations (~3 um), negligible at this scale
+    np.testing.assert_allclose(applied[:2], fresh[:2], atol=5e-3 * np.hypot(*fresh[:2]))
+    assert np.hypot(*fresh[:2]) > 1e-6
+
+
+def pushing_scene() -> SceneSpec:
+    return SceneSpec(
+        parts=(PartSpec("p1", "square", (150e-6,), (0.0, 0.9e-3, 0.0)),),
+        obstacles=(ObstacleSpec("wall", (1e-3, 100e-6), (0.0, 1.2e-3, 0.0)),),
+    )
+
+
+def test_contacts_do_not_sink_more_than_2um():
+    """Robot 2 pushes a 150 um SU-8 square into a wall with 50 uN (its experiments' top
+    force): at rest every contact (probe-part, part-wall, bodies-floor) penetrates < 2 um,
+    and the spring carries the 50 uN."""
+    sim = SimBackend(robot=2, scene=pushing_scene())
+    sim.apply_robot_force([0.0, 50e-6, 0.0])
+    settle(sim, 0.3)
+    d, m = sim.data, sim.model
+    assert d.ncon > 0
+    for i in range(d.ncon):
+        assert d.contact[i].dist > -2e-3, sim._mj.mj_id2name(
+            m, sim._mj.mjtObj.mjOBJ_GEOM, d.contact[i].geom2
+        )
+    assert sim.state().probe_force_N[1] == pytest.approx(50e-6, rel=0.03)
+    assert -2e-6 < sim.part_height("p1") < 5e-6
+
+
+def random_run(seed: int, seconds: float) -> tuple[np.ndarray, float, float, SimBackend]:
+    """Random currents every 25 ms (up to 1.5 A per coil) with four parts. Returns the
+    trajectory, the deepest penetration between movable bodies (robot, probe, parts) and
+    the deepest into the 1 mm dish wall, in metres."""
+    rng = np.random.default_rng(seed)
+    scene = SceneSpec(
+        parts=tuple(
+            PartSpec(
+                f"p{i}",
+                "square",
+                (150e-6,),
+                (rng.uniform(-1e-3, 1e-3), rng.uniform(-1e-3, 1e-3), 0.0),
+            )
+            for i in range(3)
+        )
+        + (
+            PartSpec(
+                "tri",
+                "polygon",
+                vertices_m=((0, 0), (200e-6, 0), (100e-6, 170e-6)),
+                pose=(1.5e-3, 0, 0),
+            ),
+        )
+    )
+    sim = SimBackend(robot=3, scene=scene)
+    sim.reset(pose=(0.0, -1.5e-3, 0.0))
+    worst_bodies = worst_wall = 0.0
+    traj = []
+    names = sim.model.names
+    wall_geoms = {
+        i
+        for i in range(sim.model.ngeom)
+        if names[sim.model.name_geomadr[i] :].split(b"\0", 1)[0].startswith(b"dish_wall")
+    }
+    floor = 0
+    for _ in range(int(seconds / 0.025)):
+        sim.set_currents(rng.uniform(-1, 1, 4) * 1.5)
+        for _ in range(10):
+            sim.step(0.0025)
+            d = sim.data
+            for k in range(d.ncon):
+                con = d.contact[k]
+                if floor in (con.geom1, con.geom2):
+                    continue
+                dist = con.dist / 1e3
+                if con.geom1 in wall_geoms or con.geom2 in wall_geoms:
+                    worst_wall = min(worst_wall, dist)
+                else:
+                    worst_bodies = min(worst_bodies, dist)
+        traj.append(d.qpos.copy())
+    return np.array(traj), worst_bodies, worst_wall, sim
+
+
+def test_determinism_same_inputs_same_trajectory():
+    """Same seed and commands -> bitwise identical trajectories (no hidden global state)."""
+    a = random_run(7, 1.0)[0]
+    b = random_run(7, 1.0)[0]
+    np.testing.assert_array_equal(a, b)
+
+
+def test_ten_seconds_of_random_currents_no_nan_no_tunnelling():
+    """10 s of random currents with four parts: the state stays finite, no contact between
+    robot, probe and parts penetrates deeper than 10 um (a 150 um part would have to be
+    crossed to tunnel), the 1 mm dish wall is never entered deeper than 100 um even when the
+    robot hits it at ~70 mm/s near a coil, and every body ends inside the dish."""
+    traj, worst_bodies, worst_wall, sim = random_run(3, 10.0)
+    assert np.all(np.isfinite(traj))
+    assert worst_bodies > -10e-6
+    assert worst_wall > -100e-6
+    r = sim.rig.dish.radius_m
+    assert np.hypot(*sim.robot_pose()[:2]) < r
+    for p in sim.state().parts:
+        assert np.hypot(*p.pose[:2]) < r
+
+
+def test_no_mujoco_warnings():
+    """MuJoCo counts warnings (bad inertia, contact buffer, instability) in data.warning;
+    after a contact-rich push none may have fired."""
+    sim = SimBackend(robot=2, scene=pushing_scene())
+    sim.set_currents([0.0, 0.0, 2.0, 0.0])
+    settle(sim, 0.5)
+    assert [int(w.number) for w in sim.data.warning] == [0] * len(sim.data.warning)
+
+
+@pytest.mark.parametrize(
+    "currents, match",
+    [
+        ([math.nan, 0, 0, 0], "finite"),
+        ([math.inf, 0, 0, 0], "finite"),
+        ([3.5, 0, 0, 0], "exceeds its limit"),
+        ([2.9, 2.9, 2.9, 0], "supply limit"),
+        ([1, 2, 3], "shape"),
+    ],
+)
+def test_bad_currents_are_errors(currents, match):
+    sim = SimBackend(robot=3)
+    with pytest.raises(ValueError, match=match):
+        sim.set_currents(currents)
+
+
+def test_bad_step_and_pose_are_errors():
+    sim = SimBackend(robot=3)
+    with pytest.raises(ValueError, match="multiple of the time step"):
+        sim.step(0.00073)
+    with pytest.raises(ValueError, match="outside the dish"):
+        sim.reset(pose=(0.05, 0.0, 0.0))
+    with pytest.raises(ValueError, match="hard stops"):
+        sim.set_deflection((0.0, 1e-3))
+    with pytest.raises(ConfigError, match="valid ids"):
+        SimBackend(robot=9)
+
+
+def test_magnetic_model_is_divergence_and_curl_free_at_robot():
+    """Sanity at the robot's working point: the default rig's gradient has zero trace and is
+    symmetric (div B = 0, curl B = 0 in the coil-free dish). The gradient is a 10 um central
+    difference (~1e-6 relative error), so 1e-5 of |G| is the bound; a model that is not
+    solenoidal would be off at order 1."""
+    rig = load_rig()
+    _, g = rig.coils.field_gradient(np.array([[1e-3, 2e-3, 1e-4]]), [1.0, 0.3, 2.0, 0.0])
+    scale = np.abs(g).max()
+    assert abs(np.trace(g[0])) < 1e-5 * scale
+    assert np.abs(g[0] - g[0].T).max() < 1e-5 * scale
+    assert magnetics.SoftMagnet().m_sat == pytest.approx(300e-6 * 555e-6 * 100e-6 * 4.85e5)
+    assert load_robot(3).geometry.ni_thickness == pytest.approx(100e-6)
