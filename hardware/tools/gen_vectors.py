@@ -45,8 +45,9 @@ def main() -> None:
         cobs.append({"decoded_hex": dec, "encoded_hex": got})
 
     hello = p.Hello(1, (1, 0, 0), 4, 3000, 8000, 20000, 200, 1, 5000).pack()
-    status = p.Status((1500, -1500, 0, 20), (12, 12, 0, 0), p.FAULT_RESET | p.FLAG_CLAMPED,
-                      True, 123456, 3, 17).pack()
+    status = p.Status(
+        (1500, -1500, 0, 20), (12, 12, 0, 0), p.FAULT_RESET | p.FLAG_CLAMPED, True, 123456, 3, 17
+    ).pack()
     frames_spec = [
         ("hello_req", p.HELLO_REQ, 0, b""),
         ("arm", p.ARM, 1, b""),
@@ -62,8 +63,13 @@ def main() -> None:
         ("status", p.STATUS, 5, status),
     ]
     frames = [
-        {"name": n, "type": t, "seq": s, "payload_hex": pl.hex(),
-         "frame_hex": p.encode_frame(t, s, pl).hex()}
+        {
+            "name": n,
+            "type": t,
+            "seq": s,
+            "payload_hex": pl.hex(),
+            "frame_hex": p.encode_frame(t, s, pl).hex(),
+        }
         for n, t, s, pl in frames_spec
     ]
     good = bytes.fromhex(frames[4]["frame_hex"])

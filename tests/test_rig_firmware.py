@@ -1,0 +1,252 @@
+"""End-to-end tests of the real firmware (hardware/firmware, ATmega2560 ELF) running in simavr
+behind a pty, driven over pyserial. Skipped, naming what is missing, without avr-gcc/simavr.
+
+Timing checks use the board's own uptime (simulated time, 1 ms tick) wherever the protocol
+lets us, so they are exact and independent of host load; the only wall-clock checks are the
+protocol-mandated watchdog (200 ms) with generous margins.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ufsmm_sim.rig import protocol as p
+from ufsmm_sim.rig.emulator import FirmwareEmulator, missing_tools
+
+MISSING = missing_tools()
+pytestmark = pytest.mark.skipif(
+    bool(MISSING), reason="firmware emulator needs: " + ", ".join(MISSING)
+)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def emu():
+    e = FirmwareEmulator()
+    e.start()
+    yield e
+    e.stop()
+
+
+@pytest.fixture
+def raw(emu):
+    from tests.rig.rawlink import RawLink
+
+    link = RawLink(emu.port)
+    yield link
+    link.close()
+
+
+def test_handshake_reports_limits_and_boots_faulted(emu):
+    from ufsmm_sim.rig.driver import CoilDriver
+
+    with CoilDriver(emu.port) as drv:
+        h = drv.hello
+        assert h.protocol_version == p.PROTOCOL_VERSION and h.n_coils == 4
+        assert (h.coil_limit_mA, h.total_limit_mA, h.watchdog_ms) == (3000, 8000, 200)
+        assert h.slew_mA_per_s == 20000
+        st = drv.get_status()
+        # Outputs disabled at reset: disarmed, zero, RESET latched until CLEAR_FAULT.
+        assert not st.armed and st.measured_mA == (0, 0, 0, 0)
+        assert st.faults & p.FAULT_RESET
+
+
+def test_arm_refused_until_reset_fault_cleared(raw):
+    assert raw.ack(p.ARM).code == p.ACK_FAULT_LATCHED
+    assert raw.set([100, 0, 0, 0]).code == p.ACK_FAULT_LATCHED
+    raw.clear_and_arm()
+    assert raw.status().armed
+
+
+def test_set_currents_and_read_back(emu):
+    from ufsmm_sim.rig.backend import RigBackend
+
+    with RigBackend(emu.port) as rig:
+        want = np.array([1.0, -0.5, 0.25, 0.0])
+        rig.set_currents(want)
+        rig.step(0.3)  # > 1.0 A / 20 A/s = 50 ms of ramp
+        s = rig.state()
+        np.testing.assert_allclose(s.currents_A, want, atol=1e-9)
+        assert np.isnan(s.robot_pose).all() and s.t_s > 0.29
+        rig.step(0.5)  # heartbeat alone keeps the 200 ms watchdog fed
+        np.testing.assert_allclose(rig.state().currents_A, want, atol=1e-9)
+        assert rig.driver.get_status().faults == 0
+
+
+def test_host_refuses_out_of_limit_requests(emu):
+    from ufsmm_sim.rig.backend import RigBackend
+
+    with RigBackend(emu.port) as rig:
+        with pytest.raises(ValueError, match="exceeds its limit"):
+            rig.set_currents([3.5, 0, 0, 0])
+        with pytest.raises(ValueError, match="supply limit"):
+            rig.set_currents([3.0, -3.0, 3.0, 0])
+        with pytest.raises(ValueError, match="finite"):
+            rig.set_currents([np.nan, 0, 0, 0])
+        assert rig.driver.get_status().faults & p.FLAG_CLAMPED == 0  # nothing reached the board
+
+
+def test_firmware_clamps_per_coil_and_total(raw):
+    raw.clear_and_arm()
+    assert raw.set([5000, -4000, 3000, 3000]).code == p.ACK_CLAMPED
+    for _ in range(20):  # ramp: 3000 mA at 20 mA/ms, keep feeding the watchdog
+        time.sleep(0.03)
+        raw.set([5000, -4000, 3000, 3000])
+    st = raw.status()
+    # per coil -> (3000, -3000, 3000, 3000), sum 12000 > 8000 -> scaled by 8000/12000.
+    assert st.measured_mA == (2000, -2000, 2000, 2000)
+    assert st.faults & p.FLAG_CLAMPED and st.armed
+    assert raw.set([1000, 0, 0, 0]).code == p.ACK_OK
+
+
+def test_slew_limit_in_board_time(raw):
+    raw.clear_and_arm()
+    ack = raw.set([3000, -3000, 0, 0])
+    samples = []
+    for _ in range(40):
+        st = raw.status()
+        samples.append((st.uptime_ms, st.measured_mA[0], st.measured_mA[1]))
+        raw.set([3000, -3000, 0, 0])
+        if st.measured_mA[0] == 3000:
+            break
+    # STATUS reads uptime and currents atomically; the ramp is exactly 20 mA per 1 ms tick,
+    # starting at the tick after the command (ack uptime is that ms or 1 ms later).
+    ramp = [(t, a, b) for t, a, b in samples if 0 < a < 3000]
+    assert len(ramp) >= 3, samples
+    for t, a, b in ramp:
+        assert b == -a
+        assert abs(a - 20 * (t - ack.uptime_ms)) <= 20, (t, a, ack.uptime_ms)
+    t_full = next(t for t, a, _ in samples if a == 3000)
+    assert t_full >= ack.uptime_ms + 149  # 3000 mA / 20 mA/ms = 150 ms
+
+
+def test_watchdog_trips_after_200ms_and_stays_latched(raw):
+    raw.clear_and_arm()
+    ack = raw.set([600, 0, 0, -600])
+    t_last = time.monotonic()
+    seen = []
+    while time.monotonic() - t_last < 1.5:
+        st = raw.status()  # GET_STATUS does not feed the watchdog
+        seen.append(st)
+        if st.faults & p.FAULT_WATCHDOG:
+            break
+        time.sleep(0.01)
+    wall = time.monotonic() - t_last
+    tripped = seen[-1]
+    assert tripped.faults & p.FAULT_WATCHDOG and not tripped.armed
+    # Board time: trips at the first tick with more than 200 ms since the command.
+    assert tripped.uptime_ms >= ack.uptime_ms + 200
+    ok = [s for s in seen if not s.faults & p.FAULT_WATCHDOG]
+    assert ok and ok[-1].uptime_ms <= ack.uptime_ms + 201
+    # Wall clock: the emulator is paced to real time; 0.18 s lower bound (pacing slack),
+    # 1.0 s upper bound (a loaded CI host may lag, the sim never runs ahead).
+    assert 0.18 <= wall <= 1.0, wall
+    time.sleep(0.1)  # ramped to zero (600 mA / 20 mA/ms = 30 ms)
+    st = raw.status()
+    assert st.measured_mA == (0, 0, 0, 0)
+    # Latched: commands and ARM refused until CLEAR_FAULT, however long we wait.
+    assert raw.set([100, 0, 0, 0]).code == p.ACK_FAULT_LATCHED
+    time.sleep(0.3)
+    assert raw.ack(p.ARM).code == p.ACK_FAULT_LATCHED
+    assert raw.status().faults & p.FAULT_WATCHDOG
+    raw.clear_and_arm()
+    assert raw.set([100, 0, 0, 0]).code == p.ACK_OK
+
+
+def test_corrupted_and_truncated_frames_rejected(raw):
+    base = raw.status().bad_frames
+    good = p.encode_frame(p.GET_STATUS, 77)
+    flipped = bytearray(p.encode_frame(p.SET_CURRENTS, 78, p.pack_currents([3000, 0, 0, 0])))
+    flipped[4] ^= 0x10
+    raw.write(b"\x01\x02\x03garbage\x00")  # noise
+    raw.write(bytes(flipped))  # CRC error
+    raw.write(good[:-3] + b"\x00")  # truncated
+    raw.write(b"\x55" * 200 + b"\x00")  # over-long run
+    assert raw.wait(78, 0.2) is None and raw.wait(77, 0.1) is None  # no reply to bad frames
+    st = raw.status()
+    assert st.bad_frames - base == 4
+    assert st.faults & p.FLAG_BAD_FRAME and st.measured_mA == (0, 0, 0, 0)
+    assert raw.ack(0x42).code == p.ACK_UNKNOWN_TYPE
+    assert raw.ack(p.SET_CURRENTS, b"\x00\x01").code == p.ACK_BAD_LENGTH
+
+
+def test_second_exclusive_open_refused(emu):
+    from ufsmm_sim.rig.driver import CoilDriver, LinkError
+
+    with CoilDriver(emu.port):
+        second = CoilDriver(emu.port)
+        with pytest.raises(LinkError, match="cannot open"):
+            second.open()
+        second.close()
+
+
+def test_killed_emulator_raises_clear_error(emu):
+    from ufsmm_sim.rig.backend import RigBackend
+    from ufsmm_sim.rig.driver import LinkError
+
+    rig = RigBackend(emu.port, reconnect_tries=2, reconnect_wait_s=0.1)
+    try:
+        rig.set_currents([0.5, 0, 0, 0])
+        emu.kill()
+        with pytest.raises(LinkError, match="could not reopen"):
+            for _ in range(300):
+                rig.step(0.01)
+    finally:
+        rig.close()
+
+
+SCRIPT = textwrap.dedent(
+    """
+    import os, signal, sys, time
+    from ufsmm_sim.rig.backend import RigBackend
+    mode, port = sys.argv[1], sys.argv[2]
+    rig = RigBackend(port)
+    rig.set_currents([1.0, 0.0, 0.5, 0.0])
+    rig.step(0.2)
+    print("SET", flush=True)
+    if mode == "exit":
+        sys.exit(0)
+    if mode == "raise":
+        raise RuntimeError("controller bug")
+    if mode == "sigterm":
+        with rig.signals_zero_coils():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)
+    if mode == "kill":
+        os.kill(os.getpid(), signal.SIGKILL)
+    """
+)
+
+
+@pytest.mark.parametrize("mode", ["exit", "raise", "sigterm", "kill"])
+def test_host_exit_leaves_currents_zero(emu, mode):
+    from tests.rig.rawlink import RawLink
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT, mode, emu.port],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=env,
+    )
+    assert "SET" in out.stdout, out.stderr
+    time.sleep(0.4)  # > watchdog 200 ms + ramp 50 ms: covers the SIGKILL case
+    link = RawLink(emu.port)
+    try:
+        st = link.status()
+    finally:
+        link.close()
+    assert st.measured_mA == (0, 0, 0, 0) and not st.armed
+    if mode == "kill":  # nobody zeroed it: the board's watchdog did
+        assert st.faults & p.FAULT_WATCHDOG
+    else:  # the host zeroed and disarmed cleanly
+        assert not st.faults & p.FAULT_WATCHDOG
