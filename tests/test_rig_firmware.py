@@ -250,3 +250,78 @@ def test_host_exit_leaves_currents_zero(emu, mode):
         assert st.faults & p.FAULT_WATCHDOG
     else:  # the host zeroed and disarmed cleanly
         assert not st.faults & p.FAULT_WATCHDOG
+
+
+# The CLI is driven through the rig module's own register(): ufsmm_sim.cli imports every
+# subcommand module, and those of other work in progress may be absent on this branch.
+RIG_MAIN = (
+    "import argparse, sys\n"
+    "from ufsmm_sim.commands import rig\n"
+    "ap = argparse.ArgumentParser(prog='ufsmm-sim')\n"
+    "rig.register(ap.add_subparsers(dest='command'))\n"
+    "a = ap.parse_args(sys.argv[1:])\n"
+    "sys.exit(a.func(a))\n"
+)
+
+
+def main(argv):
+    import argparse
+
+    from ufsmm_sim.commands import rig
+
+    ap = argparse.ArgumentParser(prog="ufsmm-sim")
+    rig.register(ap.add_subparsers(dest="command"))
+    a = ap.parse_args(argv)
+    return a.func(a)
+
+
+def test_cli_rig_check_against_emulated_firmware(emu, capsys):
+    assert main(["rig", "check", "--port", emu.port]) == 0
+    out = capsys.readouterr().out
+    assert "LIMITS 3000 mA/coil, 8000 mA total" in out and out.count(" ok") == 4
+    assert main(["rig", "check", "--port", "/dev/nonexistent-ufsmm"]) == 1
+
+
+def test_cli_rig_emulate_prints_port():
+    import signal
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", RIG_MAIN, "rig", "emulate"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("PORT /dev/pts/"), line + proc.stderr.read()
+        from tests.rig.rawlink import RawLink
+
+        link = RawLink(line.split()[1])
+        try:
+            assert link.status().faults & p.FAULT_RESET
+        finally:
+            link.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=10)
+    assert proc.returncode == 0
+
+
+def test_supervisor_trip_zeroes_board(emu):
+    from ufsmm_sim.errors import SafetyError
+    from ufsmm_sim.rig.backend import RigBackend
+
+    with RigBackend(emu.port) as rig:
+        rig.set_currents([0.4, 0, 0, 0])
+        rig.step(0.1)
+        with pytest.raises(SafetyError, match="workspace"):
+            rig.supervisor.report_pose(0.02, 0.0)
+        time.sleep(0.1)
+        st = rig.driver.get_status()
+        assert st.measured_mA == (0, 0, 0, 0) and not st.armed
+        with pytest.raises(SafetyError):
+            rig.set_currents([0.1, 0, 0, 0])
+        rig.reset()  # re-arms
+        rig.set_currents([0.1, 0, 0, 0])

@@ -19,6 +19,7 @@ from ufsmm_sim.errors import ConfigError
 
 COMMAND_MODULES: tuple[str, ...] = (
     "twin",
+    "rig",
 )
 
 
