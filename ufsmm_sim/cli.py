@@ -20,13 +20,9 @@ from ufsmm_sim.errors import ConfigError
 # one module per line: parallel work adds lines without touching its neighbours
 COMMAND_MODULES: tuple[str, ...] = (
     "twin",
-# one module per line: parallel work adds lines without touching its neighbours
-COMMAND_MODULES: tuple[str, ...] = (
-    "twin",
     "render",
     "calibrate",
     "rig",
-)
 )
 
 
