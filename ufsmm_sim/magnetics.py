@@ -583,6 +583,10 @@ class SoftMagnet:
     size_m: tuple[float, float, float] = (300e-6, 555e-6, 100e-6)
     Ms: float = NI_MS_A_M
     chi_intrinsic: float = math.inf
+    volume_scale: float = 1.0
+    """Multiplies the magnetic volume (hence moment) at fixed shape: the identifiable
+    "effective Ni moment" of twin-vs-real fitting (the real body's thickness, purity and
+    glue-line are unknown). Demagnetising factors stay those of ``size_m``."""
     N: tuple[float, float, float] = field(init=False)
     volume_m3: float = field(init=False)
     kappa: np.ndarray = field(init=False)
@@ -597,7 +601,9 @@ class SoftMagnet:
         if not (self.chi_intrinsic > 0):
             raise ValueError(f"chi_intrinsic must be > 0 (inf allowed), got {self.chi_intrinsic!r}")
         n = demag_factors_box(*size)
-        vol = size[0] * size[1] * size[2]
+        if not (math.isfinite(self.volume_scale) and self.volume_scale > 0):
+            raise ValueError(f"volume_scale must be finite and > 0, got {self.volume_scale!r}")
+        vol = size[0] * size[1] * size[2] * self.volume_scale
         kappa = np.array([vol / (MU0 * (ni + 1.0 / self.chi_intrinsic)) for ni in n])
         kappa.flags.writeable = False
         object.__setattr__(self, "size_m", size)
