@@ -19,6 +19,7 @@ from ufsmm_sim.errors import ConfigError
 
 # one module per line: parallel work adds lines without touching its neighbours
 COMMAND_MODULES: tuple[str, ...] = (
+    "scenario",
     "twin",
     "render",
     "calibrate",

@@ -113,27 +113,42 @@ class SessionWriter:
         self._write_meta()
 
     def write(
-        self, frame: Frame, state=None, reading=None, commanded_A=None, measured_A=None
+        self,
+        frame: Frame | None,
+        state=None,
+        reading=None,
+        commanded_A=None,
+        measured_A=None,
+        t_s: float | None = None,
     ) -> None:
-        """Append one frame with its commands, optional tracker reading and (twin) state."""
+        """Append one frame with its commands, optional tracker reading and (twin) state.
+
+        ``frame=None`` logs the row without storing an image (a strided recording: lossless
+        PNG of a noisy 1280 x 1024 frame costs ~100 ms here, more than a 25 ms frame period).
+        """
         import cv2
 
-        name = f"{self._n:06d}.png"
-        # PNG compression 1: lossless and ~5x faster to write than the default level 3
-        ok = cv2.imwrite(
-            str(self.path / "frames" / name),
-            cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR),
-            [cv2.IMWRITE_PNG_COMPRESSION, 1],
-        )
-        if not ok:
-            raise OSError(f"could not write {self.path / 'frames' / name}")
+        if frame is not None:
+            name = f"frames/{self._n:06d}.png"
+            # PNG compression 1: lossless and ~2x faster to write than the default level 3
+            ok = cv2.imwrite(
+                str(self.path / name),
+                cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_PNG_COMPRESSION, 1],
+            )
+            if not ok:
+                raise OSError(f"could not write {self.path / name}")
+            t = frame.t_s
+        else:
+            name = ""
+            t = t_s if t_s is not None else (state.t_s if state is not None else math.nan)
         cmd = (
             commanded_A
             if commanded_A is not None
             else (state.currents_A if state is not None else [math.nan] * 4)
         )
         meas = measured_A if measured_A is not None else cmd
-        row = [self._n, repr(float(frame.t_s)), f"frames/{name}", *map(_num, cmd), *map(_num, meas)]
+        row = [self._n, repr(float(t)), name, *map(_num, cmd), *map(_num, meas)]
         if reading is not None:
             row += [
                 int(bool(reading.ok)),
@@ -267,7 +282,7 @@ class SessionReader:
         if not self.rows:
             raise ConfigError(f"{csv_p}: no frames")
         for r in self.rows:
-            if not (self.path / r["file"]).exists():
+            if r["file"] and not (self.path / r["file"]).exists():
                 raise ConfigError(
                     f"{self.path}: frame file {r['file']} listed in frames.csv is missing"
                 )
@@ -289,10 +304,13 @@ class SessionReader:
         return self.column("t_s")
 
     def frames(self):
-        """Yield the frames (no truth attached: trackers must not see it)."""
+        """Yield the stored frames (no truth attached: trackers must not see it). Rows of a
+        strided recording without an image are skipped."""
         import cv2
 
         for r in self.rows:
+            if not r["file"]:
+                continue
             bgr = cv2.imread(str(self.path / r["file"]), cv2.IMREAD_COLOR)
             if bgr is None:
                 raise ConfigError(f"{self.path / r['file']}: cannot be read as an image")

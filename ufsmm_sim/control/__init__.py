@@ -1,0 +1,1 @@
+"""Controllers: force-guided autopilot, force -> current actuation, scripted commands."""

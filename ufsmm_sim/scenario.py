@@ -1,0 +1,279 @@
+"""Scenario runner: a validated scenario -> backend + camera + tracker + autopilot -> outputs.
+
+One loop at the camera rate (40 Hz): grab a frame, track the robot and its spring force,
+detect the parts, let the controller choose a force, turn it into currents at the *tracked*
+pose, command the backend, advance one frame. Ground truth (twin only) is read for scoring
+and logging, never by the controller. Outputs in the run folder:
+
+* ``summary.json``  the result (keys listed in :data:`SUMMARY_KEYS`)
+* ``log.csv``       per frame: phase, commands, tracked and true pose/force, ok flag
+* ``video.mp4``     the live overlay (force readout green below the threshold, red above)
+* ``force.png``     force vs frame with the threshold line (like Fig. 7 and 8)
+* ``session/``      the session recording (see :mod:`ufsmm_sim.session`): every frame's
+  commands, readings and truth; lossless frames every ``session_frame_stride``-th frame
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ufsmm_sim import __version__
+from ufsmm_sim.control.actuation import Actuator
+from ufsmm_sim.control.autopilot import (
+    Autopilot,
+    AutopilotSettings,
+    Observation,
+    PressTask,
+    PushTask,
+    ScriptedCommands,
+)
+from ufsmm_sim.scenario_spec import Scenario
+
+SUMMARY_KEYS = (
+    "success", "placement_error_um", "max_tracked_force_uN", "max_true_force_uN", "threshold_uN", "violations",
+    "time_above_threshold_s", "sim_time_s", "wall_time_s", "tracker_hz", "seed", "version",
+)
+LOG_COLUMNS = (
+    "frame", "t_s", "phase", "cmd_A_0", "cmd_A_1", "cmd_A_2", "cmd_A_3", "req_fx_uN", "req_fy_uN",
+    "track_ok", "track_x_um", "track_y_um", "track_theta_deg", "track_fx_uN", "track_fy_uN",
+    "true_x_um", "true_y_um", "true_theta_deg", "true_fx_uN", "true_fy_uN",
+)
+BASELINE_FRAMES = 5
+
+
+@dataclass
+class RunResult:
+    summary: dict
+    out_dir: Path
+
+
+def _force_metric(f_xy, axis: str) -> float:
+    return float(abs(f_xy[1])) if axis == "y" else float(np.hypot(f_xy[0], f_xy[1]))
+
+
+def build_backend(sc: Scenario, seed: int, backend: str | None = None, port: str | None = None, camera=None):
+    """The scenario's backend: the twin (default) or the rig."""
+    kind = backend or sc.backend
+    if kind == "sim":
+        from ufsmm_sim.camera import CameraEffects
+        from ufsmm_sim.sim import SimBackend
+
+        sim = SimBackend(robot=sc.robot, rig=sc.rig, seed=seed, scene=sc.scene)
+        sim.reset(pose=sc.start_pose)
+        sim.camera.effects = CameraEffects.clean() if sc.camera_effects == "clean" else CameraEffects()
+        return sim
+    from ufsmm_sim.rig.backend import RigBackend
+
+    if port is None:
+        from ufsmm_sim.errors import ConfigError
+
+        raise ConfigError("--backend rig needs --port URL (serial device or emulator pty)")
+    return RigBackend(port=port, camera=camera)
+
+
+def make_controller(sc: Scenario, robot, settings: AutopilotSettings):
+    if sc.controller["type"] == "scripted":
+        return ScriptedCommands.from_csv(sc.controller["commands"])
+    tasks = []
+    for t in sc.tasks:
+        if t.kind == "push":
+            tasks.append(PushTask(t.part, t.goal_m, t.tolerance_m))
+        else:
+            tasks.append(PressTask(t.goal_m, t.heading_rad, t.force_N, t.repeat))
+    radii = {}
+    for p in sc.scene.parts:
+        radii[p.name] = float(np.max(np.hypot(*p.outline_m().T))) * 0.75
+    obstacles = [o.pose[:2] for o in sc.scene.obstacles]
+    return Autopilot(tasks, robot.geometry.probe_front_y, radii, settings, obstacles=obstacles)
+
+
+def run_scenario(
+    sc: Scenario,
+    out_dir: Path,
+    seed: int | None = None,
+    guiding: bool | None = None,
+    backend: str | None = None,
+    port: str | None = None,
+    progress=None,
+    max_frames: int | None = None,
+) -> RunResult:
+    """Run a scenario and write its outputs into ``out_dir``.
+
+    Parameters
+    ----------
+    sc : Scenario
+    out_dir : Path
+    seed : int, optional
+        Overrides the scenario's seed.
+    guiding : bool, optional
+        Overrides ``controller.guiding`` (force limiting on the tracked force).
+    backend, port : str, optional
+        ``"sim"`` or ``"rig"`` (with the rig's serial URL).
+    progress : callable, optional
+        Called as ``progress(t_s, phase, max_tracked_uN)`` once per frame.
+    """
+    import cv2
+
+    from ufsmm_sim.control.perception import Perception
+    from ufsmm_sim.session import SessionWriter
+
+    seed = sc.seed if seed is None else int(seed)
+    guiding = sc.controller["guiding"] if guiding is None else bool(guiding)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    be = build_backend(sc, seed, backend, port)
+    robot = be.robot
+    cam = be.rig.camera
+    period = be.timestep_s * max(1, round(1 / cam.fps / be.timestep_s))
+    settings = AutopilotSettings(
+        travel_speed_m_s=sc.controller["travel_speed_m_s"],
+        push_speed_m_s=sc.controller["push_speed_m_s"],
+        max_pull_N=sc.controller["max_pull_N"],
+        drag_N_s_m=getattr(getattr(be, "info", None), "robot_drag_N_s_m", 2.5e-3),
+        guiding=guiding,
+        threshold_N=sc.threshold_N,
+    )
+    ctrl = make_controller(sc, robot, settings)
+    actuator = Actuator(be.rig.coils, be.magnet, be.info.ni_centre_m if hasattr(be, "info") else (0, -0.3e-3, 1.3e-4))
+    perception = Perception(robot, cam, sc.scene, tracker=sc.tracker)
+    stride = 4
+    session = SessionWriter(out_dir / "session", sim=be, source="twin" if sc.backend == "sim" else "rig",
+                            meta={"scenario": sc.name, "scenario_file": str(sc.path), "guiding": guiding,
+                                  "session_frame_stride": stride}) if sc.outputs["session"] else None
+    video = None
+    if sc.outputs["video"]:
+        vw, vh = cam.width_px // 2, cam.height_px // 2
+        video = cv2.VideoWriter(str(out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), cam.fps, (vw, vh))
+        if not video.isOpened():
+            raise OSError(f"cannot open {out_dir / 'video.mp4'} for writing (OpenCV mp4v)")
+    log_fh = open(out_dir / "log.csv", "w", newline="")  # noqa: SIM115
+    log = csv.writer(log_fh)
+    log.writerow(LOG_COLUMNS)
+
+    n_max = int(math.ceil(sc.duration_s / period)) if max_frames is None else max_frames
+    thr = sc.threshold_N
+    tracked_f, true_f, ok_flags, times = [], [], [], []
+    violations = 0
+    tracker_time = 0.0
+    wall0 = time.perf_counter()
+    currents = np.zeros(4)
+    phase = "baseline"
+    try:
+        for i in range(n_max):
+            frame = be.grab_frame()
+            t0 = time.perf_counter()
+            reading, parts = perception.update(frame)
+            tracker_time += time.perf_counter() - t0
+            st = be.state()
+            pose_est = np.array([reading.x_m, reading.y_m, reading.theta_rad])
+            f_est = np.array([reading.fx_uN, reading.fy_uN]) * 1e-6
+            if i < BASELINE_FRAMES or not reading.ok:
+                # the tracker's first frames record the undeformed spring: hold still
+                req, hd = np.zeros(2), float(pose_est[2]) if reading.ok else 0.0
+                phase = "baseline" if i < BASELINE_FRAMES else "lost"
+                currents = np.zeros(4)
+            else:
+                obs = Observation(frame.t_s, reading.ok, pose_est, f_est, parts)
+                req, hd = ctrl.act(obs)
+                phase = ctrl.describe()
+                currents = actuator.currents(pose_est, req, hd)
+            be.set_currents(currents)
+            true_xy = st.probe_force_N
+            tf = _force_metric(true_xy, sc.threshold_axis)
+            trk = _force_metric(f_est, sc.threshold_axis) if reading.ok else math.nan
+            violations += int(tf > thr)
+            tracked_f.append(trk)
+            true_f.append(tf)
+            ok_flags.append(reading.ok)
+            times.append(frame.t_s)
+            log.writerow([
+                i, f"{frame.t_s:.4f}", phase, *(f"{c:.5f}" for c in currents), f"{req[0] * 1e6:.4f}",
+                f"{req[1] * 1e6:.4f}", int(reading.ok), f"{reading.x_m * 1e6:.2f}", f"{reading.y_m * 1e6:.2f}",
+                f"{math.degrees(reading.theta_rad):.3f}", f"{reading.fx_uN:.4f}", f"{reading.fy_uN:.4f}",
+                f"{st.robot_pose[0] * 1e6:.2f}", f"{st.robot_pose[1] * 1e6:.2f}",
+                f"{math.degrees(st.robot_pose[2]):.3f}", f"{true_xy[0] * 1e6:.4f}", f"{true_xy[1] * 1e6:.4f}",
+            ])
+            if video is not None:
+                video.write(cv2.cvtColor(perception.overlay(frame, reading, thr, parts, scale=0.5), cv2.COLOR_RGB2BGR))
+            if session is not None:
+                session.write(frame if i % stride == 0 else None, state=st, reading=reading, commanded_A=currents)
+            if progress is not None:
+                progress(frame.t_s, phase, np.nanmax(tracked_f) * 1e6 if np.any(np.isfinite(tracked_f)) else 0.0)
+            if getattr(ctrl, "done", False) and i >= BASELINE_FRAMES:
+                break
+            be.step(period)
+    finally:
+        be.set_currents(np.zeros(4))
+        log_fh.close()
+        if video is not None:
+            video.release()
+        if session is not None:
+            session.close()
+    wall = time.perf_counter() - wall0
+    st = be.state()
+    placement = {}
+    for t in sc.tasks:
+        if t.kind == "push":
+            p = st.part(t.part).pose
+            placement[t.part] = float(np.hypot(p[0] - t.goal_m[0], p[1] - t.goal_m[1]) * 1e6)
+    tol = {t.part: t.tolerance_m * 1e6 for t in sc.tasks if t.kind == "push"}
+    placed = all(placement[k] <= tol[k] for k in placement)
+    tracked = np.array(tracked_f)
+    summary = {
+        "success": bool(placed and violations == 0 and getattr(ctrl, "done", False)),
+        "placement_error_um": {k: round(v, 2) for k, v in placement.items()},
+        "max_tracked_force_uN": float(np.nanmax(tracked) * 1e6) if np.any(np.isfinite(tracked)) else None,
+        "max_true_force_uN": float(np.max(true_f) * 1e6),
+        "threshold_uN": thr * 1e6,
+        "violations": int(violations),
+        "time_above_threshold_s": float(violations * period),
+        "sim_time_s": float(st.t_s),
+        "wall_time_s": round(wall, 3),
+        "tracker_hz": round(len(times) / tracker_time, 1) if tracker_time > 0 else None,
+        "seed": seed,
+        "version": __version__,
+        # more than the contract asks:
+        "scenario": sc.name,
+        "guiding": guiding,
+        "tasks_done": getattr(ctrl, "task_i", None),
+        "tasks_total": len(sc.tasks),
+        "frames": len(times),
+        "tracking_lost_frames": int(len(ok_flags) - sum(ok_flags)),
+        "threshold_axis": sc.threshold_axis,
+        "backend": backend or sc.backend,
+    }
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    (out_dir / "autopilot.log").write_text("\n".join(getattr(ctrl, "log", [])) + "\n")
+    plot_forces(out_dir / "force.png", np.array(tracked_f), np.array(true_f), thr, sc)
+    be.close()
+    return RunResult(summary, out_dir)
+
+
+def plot_forces(path: Path, tracked: np.ndarray, true: np.ndarray, thr: float, sc: Scenario) -> None:
+    """Force vs frame with the threshold line, like Fig. 7 and 8 of the paper."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
+    frames = np.arange(len(true))
+    ax.plot(frames, true * 1e6, color="0.6", lw=1.0, label="twin truth")
+    ax.plot(frames, tracked * 1e6, color="tab:blue", lw=1.2, label="tracked (vision)")
+    ax.axhline(thr * 1e6, color="tab:red", ls="--", lw=1.2, label=f"threshold {thr * 1e6:g} uN")
+    what = "|F_y|" if sc.threshold_axis == "y" else "|F|"
+    ax.set_xlabel("frame (40 Hz)")
+    ax.set_ylabel(f"{what} (uN)")
+    ax.set_title(f"{sc.name}: spring force")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
