@@ -17,7 +17,7 @@ import sys
 from ufsmm_sim import __version__
 from ufsmm_sim.errors import ConfigError
 
-COMMAND_MODULES: tuple[str, ...] = ("twin",)
+COMMAND_MODULES: tuple[str, ...] = ("twin", "track")
 
 
 def build_parser() -> argparse.ArgumentParser:
