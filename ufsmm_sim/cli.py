@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "render",
     "calibrate",
     "rig",
+    "teleop",
 )
 
 

@@ -1,0 +1,225 @@
+"""``ufsmm-sim teleop``: the force-guided teleoperation console in the browser (issue 10)."""
+
+from __future__ import annotations
+
+import math
+
+DEFAULT_SCENE_NOTE = (
+    "default scene: a 150 um SU-8 square 1 mm ahead of the robot and a fixed wall 2.2 mm ahead"
+)
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "teleop",
+        help="drive the twin or the rig from a browser with live video and force readout",
+        description="Start a local web console (127.0.0.1 only, access token in the printed "
+        "URL) that runs the twin or the rig in real time at the camera rate: live video with "
+        "the tracked pose, force readout green below / red above the threshold, force plot, "
+        "keyboard (arrows/WASD) and gamepad driving, STOP, optional force-limit assistance and "
+        "session recording. The coils are zeroed within 200 ms when the page closes, its "
+        "heartbeat stops, the video goes stale or tracking is lost. " + DEFAULT_SCENE_NOTE + ".",
+    )
+    p.add_argument("--scenario", default=None, metavar="FILE", help="scene YAML (see below)")
+    p.add_argument("--robot", type=int, default=None, help="robot id 1-7 (default 3)")
+    p.add_argument("--backend", choices=["sim", "rig"], default="sim")
+    p.add_argument(
+        "--port",
+        default="8765",
+        help="HTTP port of the console (default 8765; 0 = any free port). With --backend rig "
+        "a serial URL here is taken as --rig-port",
+    )
+    p.add_argument(
+        "--rig-port",
+        default=None,
+        help="rig: serial URL of the coil driver (/dev/ttyACM0, socket://h:p)",
+    )
+    p.add_argument("--driver", choices=["ufsmm", "legacy"], default="ufsmm")
+    p.add_argument(
+        "--camera", default="0", help="rig: camera (UVC index, video file or PNG folder)"
+    )
+    p.add_argument("--rig", default=None, help="rig YAML file (default: the shipped rig)")
+    p.add_argument("--threshold", type=float, default=None, help="force threshold, uN")
+    p.add_argument("--max-request", type=float, default=60.0, help="largest request, uN")
+    p.add_argument("--record", default=None, metavar="DIR", help="record a session to DIR")
+    p.add_argument(
+        "--force-source",
+        choices=["tracker", "truth"],
+        default="tracker",
+        help="twin only: 'truth' shows the twin's spring force, labelled, instead of the tracker",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run)
+
+
+def load_scene_file(path):
+    """Read a scene YAML: ``robot``, ``start_pose`` [x_m, y_m, theta_rad], ``threshold_uN``,
+    ``parts`` and ``obstacles`` lists whose keys are :class:`~ufsmm_sim.scene.PartSpec` /
+    :class:`~ufsmm_sim.scene.ObstacleSpec` fields (SI). Returns ``(SceneSpec, dict)``."""
+    from pathlib import Path
+
+    import yaml
+
+    from ufsmm_sim.errors import ConfigError
+    from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec
+
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{p}: cannot read scenario: {exc}") from exc
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{p}: a scenario must be a mapping")
+    scene_doc = doc.get("scene", doc)
+
+    def spec(cls, d):
+        if not isinstance(d, dict):
+            raise ConfigError(f"{p}: each part/obstacle must be a mapping, got {d!r}")
+        d = dict(d)
+        for k in ("size_m", "pose"):
+            if k in d:
+                d[k] = tuple(float(v) for v in d[k])
+        if "vertices_m" in d:
+            d["vertices_m"] = tuple(tuple(float(c) for c in v) for v in d["vertices_m"])
+        try:
+            return cls(**d)
+        except TypeError as exc:
+            raise ConfigError(f"{p}: bad {cls.__name__} entry {d}: {exc}") from exc
+
+    parts = tuple(spec(PartSpec, d) for d in scene_doc.get("parts", []) or [])
+    obstacles = tuple(spec(ObstacleSpec, d) for d in scene_doc.get("obstacles", []) or [])
+    extra = {k: doc[k] for k in ("robot", "start_pose", "threshold_uN") if k in doc}
+    return SceneSpec(parts=parts, obstacles=obstacles), extra
+
+
+def default_scene():
+    from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec
+
+    return SceneSpec(
+        parts=(PartSpec("square", "square", (150e-6,), (0.0, 1.0e-3, 0.0)),),
+        obstacles=(ObstacleSpec("wall", (1.5e-3, 0.2e-3), (0.0, 2.2e-3, 0.0)),),
+    )
+
+
+def sim_factory(scene, rig=None, seed: int = 0, force_source: str = "tracker", start_pose=None):
+    """``factory(robot_id) -> Session`` for the twin (used by the CLI and the tests)."""
+    from ufsmm_sim.sim import SimBackend
+    from ufsmm_sim.teleop.control import Allocator
+    from ufsmm_sim.teleop.force import default_source
+    from ufsmm_sim.teleop.server import Session
+
+    def make(robot_id: int) -> Session:
+        sim = SimBackend(robot=robot_id, rig=rig, seed=seed, scene=scene)
+        src = default_source(sim.robot, sim.rig.camera, prefer=force_source)
+        return Session(
+            backend=sim,
+            source=src,
+            allocator=Allocator.for_sim(sim),
+            robot_id=robot_id,
+            kind="twin",
+            reset_pose=tuple(start_pose) if start_pose is not None else None,
+        )
+
+    return make
+
+
+def rig_factory(port: str, driver: str, camera: str, rig=None):
+    """``factory(robot_id) -> Session`` for the real rig (one RigBackend for all robots)."""
+    from pathlib import Path
+
+    from ufsmm_sim.catalog import load_rig, load_robot
+    from ufsmm_sim.rig import camera as rigcam
+    from ufsmm_sim.rig.backend import RigBackend
+    from ufsmm_sim.teleop.control import Allocator
+    from ufsmm_sim.teleop.force import default_source
+    from ufsmm_sim.teleop.server import Session
+
+    rig_cfg = load_rig(rig)
+    cam = (
+        rigcam.ReplayCamera(camera, fps=rig_cfg.camera.fps, loop=True, live_clock=True)
+        if Path(camera).is_dir()
+        else rigcam.VideoCaptureCamera(
+            int(camera) if camera.isdigit() else camera, exposure_s=rig_cfg.camera.exposure_s
+        )
+    )
+    backend = RigBackend(port, driver=driver, camera=cam, rig=rig)
+    backend.close = _keep_open(backend)  # robot switches reuse the one rig link
+
+    def make(robot_id: int) -> Session:
+        robot = load_robot(robot_id)
+        return Session(
+            backend=backend,
+            source=default_source(robot, rig_cfg.camera, prefer="tracker"),
+            allocator=Allocator.for_robot(robot, rig_cfg),
+            robot_id=robot_id,
+            kind="rig",
+        )
+
+    return make, backend
+
+
+def _keep_open(backend):
+    real_close = backend.close
+
+    def close() -> None:  # zero only; the link is closed by the command at exit
+        backend.set_currents([0.0] * backend.n_coils)
+
+    backend._real_close = real_close
+    return close
+
+
+def run(args) -> int:
+    import time
+
+    from ufsmm_sim.errors import ConfigError
+    from ufsmm_sim.teleop.server import TeleopServer
+
+    extra = {}
+    if args.scenario:
+        scene, extra = load_scene_file(args.scenario)
+    else:
+        scene = default_scene()
+    robot = args.robot or int(extra.get("robot", 3))
+    threshold = args.threshold or float(extra.get("threshold_uN", 5.0))
+    if not (math.isfinite(threshold) and threshold > 0):
+        raise ConfigError(f"--threshold must be > 0 uN, got {threshold}")
+    http_port, rig_port = 8765, args.rig_port
+    if args.port.isdigit():
+        http_port = int(args.port)
+    elif args.backend == "rig" and rig_port is None:
+        rig_port = args.port
+    else:
+        raise ConfigError(f"--port {args.port!r}: expected a TCP port number")
+    backend = None
+    if args.backend == "rig":
+        if not rig_port:
+            raise ConfigError("--backend rig needs --rig-port URL (the coil driver's serial port)")
+        factory, backend = rig_factory(rig_port, args.driver, args.camera, args.rig)
+    else:
+        factory = sim_factory(
+            scene, args.rig, args.seed, args.force_source, extra.get("start_pose")
+        )
+    server = TeleopServer(
+        factory,
+        robot=robot,
+        threshold_uN=threshold,
+        max_request_uN=args.max_request,
+        port=http_port,
+        record=args.record,
+    )
+    try:
+        url = server.start()
+        print(f"teleop console: {url}", flush=True)
+        print("open it in a browser on this machine; Ctrl-C to quit", flush=True)
+        while server.error is None:
+            time.sleep(0.5)
+        print(f"teleop: loop stopped: {server.error!r}")
+        return 1
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        server.stop()
+        if backend is not None:
+            backend._real_close()
+        if args.record:
+            print(f"session recorded in {args.record} (commands in {args.record}/commands.csv)")
