@@ -150,6 +150,7 @@ class TeleopServer:
         self._clients: list[_Client] = []
         self._request = ZERO
         self._last_hb: float | None = None
+        self._last_hb_seen: float | None = None  # kept when the page goes (for zero_events)
         self._last_client_ms: float | None = None
         self._cmd_latency_ms = math.nan
         self._stopped = False
@@ -157,7 +158,8 @@ class TeleopServer:
         self._last_frame_wall: float | None = None
         self._reading: Reading = LOST
         self._currents_on = False
-        self.zero_events: list[tuple[float, str]] = []  # (monotonic s, reason) of each trip
+        # each trip: (monotonic s, reason, monotonic s of the last heartbeat before it or None)
+        self.zero_events: list[tuple[float, str, float | None]] = []
         self._reason: str | None = "no client"
         self._status = "starting"
         self._n_sessions = 0
@@ -269,7 +271,8 @@ class TeleopServer:
             self._recorder = SessionWriter(
                 path, sim=sim, meta=meta, source=s.kind, command="ufsmm-sim teleop"
             )
-            self._commands = open(path / "commands.csv", "w", newline="")  # noqa: SIM115
+            # line-buffered: the commands survive a crash of the console
+            self._commands = open(path / "commands.csv", "w", newline="", buffering=1)  # noqa: SIM115
             self._cmd_w = csv.writer(self._commands)
             self._cmd_w.writerow(["t_s", "fx_uN", "fy_uN"])
         self._n_sessions += 1
@@ -310,7 +313,7 @@ class TeleopServer:
         b = self._session.backend
         b.set_currents(np.zeros(b.n_coils))
         if self._currents_on:
-            self.zero_events.append((time.monotonic(), reason))
+            self.zero_events.append((time.monotonic(), reason, self._last_hb_seen))
         self._currents_on = False
 
     def _watchdog(self) -> None:
@@ -629,7 +632,7 @@ class TeleopServer:
             cms = msg.get("client_ms")
             with self._lock:
                 self._request = req
-                self._last_hb = now
+                self._last_hb = self._last_hb_seen = now
                 client.video_age_s = age_s
                 if isinstance(cms, int | float):
                     self._cmd_latency_ms = time.time() * 1e3 - float(cms)

@@ -1,0 +1,207 @@
+"""Teleoperation console without a browser: the pure control logic, the access token, the
+server-side watchdog driven by a scripted WebSocket client, and recording for replay.
+
+Browser tests (real headless Chromium) are in ``test_teleop_browser.py``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+
+from ufsmm_sim.teleop.control import Assist, Request, WatchdogConfig, watchdog_reason
+
+websockets = pytest.importorskip("websockets", reason="teleop server needs 'websockets' (pip)")
+
+
+# ------------------------------------------------------------------------------ pure logic
+def test_request_parse_clips_magnitude_and_rejects_garbage():
+    r = Request.parse(30, 40, max_uN=10)  # |(30, 40)| = 50 -> scaled to 10 along (0.6, 0.8)
+    assert (r.fx_uN, r.fy_uN) == pytest.approx((6.0, 8.0))
+    assert Request.parse(1, 2, max_uN=10) == Request(1.0, 2.0)
+    for bad in [("x", 1), (math.nan, 0), (math.inf, 0), (None, 0)]:
+        with pytest.raises(ValueError):
+            Request.parse(*bad, max_uN=10)
+
+
+def test_assist_scales_only_the_push_component():
+    a = Assist(start_fraction=0.5)
+    thr = 10.0
+    # linear ramp: 1 below 5 uN, 0.5 at 7.5 uN, 0 at and above 10 uN
+    assert a.scale(2.0, thr) == 1.0
+    assert a.scale(7.5, thr) == pytest.approx(0.5)
+    assert a.scale(12.0, thr) == 0.0
+    assert a.scale(math.nan, thr) == 0.0  # unknown force: no pushing
+    # heading 0: robot +y = dish +y. A push (0, 8) at 7.5 uN is halved, sideways x untouched
+    r = a.apply(Request(3.0, 8.0), 0.0, 7.5, thr)
+    assert (r.fx_uN, r.fy_uN) == pytest.approx((3.0, 4.0))
+    # backing off (dish -y) is never scaled
+    assert a.apply(Request(0.0, -8.0), 0.0, 20.0, thr) == Request(0.0, -8.0)
+    # heading 90 deg: robot +y = dish (-1, 0); pushing means dish -x
+    r = a.apply(Request(-8.0, 0.0), math.pi / 2, 12.0, thr)
+    assert (r.fx_uN, r.fy_uN) == pytest.approx((0.0, 0.0), abs=1e-12)
+
+
+def test_watchdog_reasons():
+    cfg = WatchdogConfig()
+    ok = dict(
+        connected=True,
+        last_heartbeat_s=9.95,
+        last_frame_s=9.98,
+        client_video_age_s=0.03,
+        tracking_ok=True,
+        stopped=False,
+        cfg=cfg,
+    )
+    assert watchdog_reason(10.0, **ok) is None
+    cases = {
+        "stop": dict(stopped=True),
+        "no client": dict(connected=False),
+        "heartbeat lost": dict(last_heartbeat_s=10.0 - cfg.heartbeat_timeout_s - 0.001),
+        "video stale (server)": dict(last_frame_s=10.0 - cfg.frame_timeout_s - 0.001),
+        "video stale (page)": dict(client_video_age_s=cfg.client_video_timeout_s + 0.001),
+        "tracking lost": dict(tracking_ok=False),
+    }
+    for want, change in cases.items():
+        assert watchdog_reason(10.0, **{**ok, **change}) == want
+    # the timeouts leave the 200 ms budget of issue 10 room for the poll and a rig command
+    assert cfg.heartbeat_timeout_s + cfg.poll_s < 0.2 - 0.05
+
+
+# ------------------------------------------------------------------------------- server
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    from ufsmm_sim.commands.teleop import sim_factory
+    from ufsmm_sim.scene import ObstacleSpec, SceneSpec
+    from ufsmm_sim.teleop.server import TeleopServer
+
+    scene = SceneSpec(obstacles=(ObstacleSpec("wall", (1.5e-3, 0.2e-3), (0.0, 0.8e-3, 0.0)),))
+    rec = tmp_path_factory.mktemp("teleop") / "session"
+    srv = TeleopServer(
+        sim_factory(scene, force_source="truth"), robot=3, threshold_uN=3.0, port=0, record=rec
+    )
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+def _get(url: str) -> int:
+    try:
+        with urllib.request.urlopen(url, timeout=5) as resp:
+            return resp.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+def test_every_request_needs_the_token(server):
+    base = f"http://127.0.0.1:{server.port}"
+    assert server.host == "127.0.0.1"
+    assert _get(f"{base}/") == 401
+    assert _get(f"{base}/?token=wrong") == 403
+    assert _get(f"{base}/ws") == 401
+    assert _get(f"{base}/?token={server.token}") == 200
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    for q, code in (("", 401), ("?token=nope", 403)):
+        with pytest.raises(InvalidStatus) as exc:
+            connect(f"ws://127.0.0.1:{server.port}/ws{q}", open_timeout=5)
+        assert exc.value.response.status_code == code
+
+
+def _drive(ws, fx, fy):
+    ws.send(
+        json.dumps(
+            {"type": "hb", "fx": fx, "fy": fy, "video_age_ms": 10, "client_ms": time.time() * 1e3}
+        )
+    )
+
+
+def _wait(pred, timeout=5.0, every=0.005):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(every)
+    return False
+
+
+def test_watchdog_zeroes_when_heartbeats_stop_and_records_commands(server):
+    """A client that drives and then goes silent (socket still open): the watchdog must zero
+    the coils within 200 ms of the last heartbeat (its timeout is 120 ms + 10 ms poll)."""
+    from websockets.sync.client import connect
+
+    url = f"ws://127.0.0.1:{server.port}/ws?token={server.token}"
+    with connect(url, open_timeout=5) as ws:
+        hello = json.loads(ws.recv(timeout=5))
+        assert hello["type"] == "hello" and hello["robot"] == 3
+        t_end = time.monotonic() + 0.5
+        while time.monotonic() < t_end:  # a page's 40 ms heartbeat, here 20 ms
+            _drive(ws, 0.0, 6.0)
+            time.sleep(0.02)
+        assert np.any(server.backend_currents() != 0)
+        n0 = len(server.zero_events)
+        assert _wait(lambda: len(server.zero_events) > n0, timeout=2)
+        t_zero, why, last_hb = server.zero_events[n0]
+        assert why == "heartbeat lost"
+        assert t_zero - last_hb < 0.2, f"coils zeroed {1e3 * (t_zero - last_hb):.0f} ms late"
+        assert np.all(server.backend_currents() == 0)
+    # recording: the applied requests went to commands.csv (t_s, fx_uN, fy_uN)
+    path = server.record_dir
+    time.sleep(0.1)  # a few more loop periods with the coils off
+    with open(path / "commands.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["t_s", "fx_uN", "fy_uN"]
+    fy = np.array([float(r["fy_uN"]) for r in rows])
+    t = np.array([float(r["t_s"]) for r in rows])
+    assert np.all(np.diff(t) > 0)
+    assert np.any(np.isclose(fy, 6.0)) and fy[-1] == 0.0
+    assert (path / "meta.json").exists() and (path / "frames.csv").exists()
+
+
+def test_stop_latches_until_resume(server):
+    from websockets.sync.client import connect
+
+    url = f"ws://127.0.0.1:{server.port}/ws?token={server.token}"
+    with connect(url, open_timeout=5) as ws:
+        ws.recv(timeout=5)
+        _drive(ws, 0.0, 5.0)
+        assert _wait(lambda: np.any(server.backend_currents() != 0), timeout=2)
+        ws.send(json.dumps({"type": "stop"}))
+        assert _wait(lambda: np.all(server.backend_currents() == 0), timeout=1)
+        for _ in range(10):  # driving on is ignored while stopped
+            _drive(ws, 0.0, 5.0)
+            time.sleep(0.02)
+        assert np.all(server.backend_currents() == 0)
+        ws.send(json.dumps({"type": "resume"}))
+        for _ in range(10):
+            _drive(ws, 0.0, 5.0)
+            time.sleep(0.02)
+        assert np.any(server.backend_currents() != 0)
+    # closing the socket zeroes at once (not after the heartbeat timeout)
+    assert _wait(lambda: np.all(server.backend_currents() == 0), timeout=0.2)
+
+
+def test_scene_file_round_trip(tmp_path):
+    from ufsmm_sim.commands.teleop import load_scene_file
+    from ufsmm_sim.errors import ConfigError
+
+    f = tmp_path / "s.yaml"
+    f.write_text(
+        "robot: 2\nthreshold_uN: 20\nstart_pose: [0.0, 0.0, 0.0]\n"
+        "parts:\n  - {name: p, shape: square, size_m: [1.5e-4], pose: [0, 1.0e-3, 0]}\n"
+        "obstacles:\n  - {name: w, size_m: [1.0e-3, 2.0e-4], pose: [0, 2.0e-3, 0]}\n"
+    )
+    scene, extra = load_scene_file(f)
+    assert scene.parts[0].size_m == (1.5e-4,) and scene.obstacles[0].pose == (0, 2e-3, 0)
+    assert extra == {"robot": 2, "threshold_uN": 20, "start_pose": [0.0, 0.0, 0.0]}
+    f.write_text("parts:\n  - {name: p, shape: blob}\n")
+    with pytest.raises(ConfigError):
+        load_scene_file(f)
