@@ -205,3 +205,36 @@ def test_scene_file_round_trip(tmp_path):
     f.write_text("parts:\n  - {name: p, shape: blob}\n")
     with pytest.raises(ConfigError):
         load_scene_file(f)
+
+
+def test_cli_prints_a_tokened_url_and_serves_it(tmp_path):
+    """``ufsmm-sim teleop --port 0 --record DIR`` as a person runs it; Ctrl-C ends it cleanly."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "PYTHONPATH": str(repo)}
+    rec = tmp_path / "rec"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ufsmm_sim.cli", "teleop", "--port", "0", "--record", str(rec)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        cwd=repo,
+    )
+    try:
+        line = proc.stdout.readline()
+        m = re.search(r"(http://127\.0\.0\.1:\d+/\?token=[\w-]+)", line)
+        assert m, line
+        assert _get(m.group(1)) == 200
+        assert _get(m.group(1).split("?")[0]) == 401
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out
+    assert (rec / "commands.csv").exists() and (rec / "meta.json").exists()
