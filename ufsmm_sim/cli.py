@@ -24,7 +24,11 @@ COMMAND_MODULES: tuple[str, ...] = (
     "render",
     "calibrate",
     "rig",
+# one module per line: parallel work adds lines without touching its neighbours
+COMMAND_MODULES: tuple[str, ...] = (
     "track",
+    "teleop",
+)
 )
 
 
