@@ -12,3 +12,9 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"
+
+# Gymnasium ids ``ufsmm_sim/...``: entry-point strings, so this imports neither mujoco nor the
+# env modules (gymnasium itself is a required dependency).
+from ufsmm_sim.envs import register_envs as _register_envs  # noqa: E402
+
+_register_envs()

@@ -1,0 +1,380 @@
+"""Shared machinery of the push environments: actuation, force source, observation, reward.
+
+The concrete tasks (:mod:`ufsmm_sim.envs.push`) differ only in the scene, the start-state
+sampler and a few defaults; their class docstrings are the environment cards.
+
+Actuation (``action_type="force"``)
+-----------------------------------
+The action ``a`` in ``[-1, 1]^2`` requests the in-plane magnetic force ``F = a * max_force_uN``
+(dish frame; ``|a| > 1`` after the norm is clipped to the unit disc). The robot is a soft
+magnet: it turns its long axis (robot +y) to the field within milliseconds, so the field
+direction *is* the heading command. The env therefore steers: the field is put along a
+commanded heading that turns towards the requested direction by at most
+``max_turn_rad`` per control step (the robot faces where it is pulled and pushes with its
+probe), except for requests more than ``reverse_cone_rad`` away from the heading, which are
+met by backing up without turning (a soft magnet has no polarity: a field along the heading
+axis pulls either way). Currents then come from
+:func:`ufsmm_sim.magnetics.allocate_currents` at the robot's Ni centre and the commanded
+heading (one Levenberg-Marquardt start, 10 iterations: requests along the heading converge in
+a few; ~0.6-0.9 ms).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ufsmm_sim.envs import layout as L
+from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec
+
+CONTROL_DT_S = 0.025  # 40 Hz: the camera rate of the rig
+UN = 1e-6
+MM = 1e-3
+
+
+def wrap(a: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def heading_of(direction: np.ndarray) -> float:
+    """Heading theta whose robot +y axis ``(-sin t, cos t)`` points along ``direction``."""
+    return math.atan2(-float(direction[0]), float(direction[1]))
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the reward terms (all per control step).
+
+    ``reward = -distance * sum_i |part_i - goal_i| (mm) + success * [all placed]
+    - force * sum(max(0, |f| - threshold) / threshold) - ctrl * |a|^2``
+    """
+
+    distance: float = 1.0
+    success: float = 1.0
+    force: float = 1.0
+    ctrl: float = 0.0
+
+
+class MicroPushEnv(gym.Env):
+    """Base class; see the environment cards of the subclasses."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 40}
+
+    def __init__(
+        self,
+        *,
+        robot: int,
+        part_specs: tuple[PartSpec, ...],
+        obstacles: tuple[ObstacleSpec, ...] = (),
+        action_type: str = "force",
+        force_source: str = "truth",
+        render_mode: str | None = None,
+        max_force_uN: float = 20.0,
+        threshold_uN: float | None = None,
+        fail_margin: float | None = None,
+        success_tolerance_m: float = 50e-6,
+        max_turn_rad: float = 0.5,
+        reverse_cone_rad: float = 2.4,
+        terminate_on_success: bool = True,
+        workspace_radius_m: float = 6e-3,
+        reward_weights: RewardWeights | None = None,
+        render_roi_px: int = 512,
+        seed: int | None = None,
+    ) -> None:
+        from ufsmm_sim.sim import SimBackend
+
+        if action_type not in ("force", "currents"):
+            raise ValueError(f"action_type must be 'force' or 'currents', got {action_type!r}")
+        if force_source not in ("truth", "vision"):
+            raise ValueError(f"force_source must be 'truth' or 'vision', got {force_source!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not (math.isfinite(max_force_uN) and max_force_uN > 0):
+            raise ValueError(f"max_force_uN must be finite and > 0, got {max_force_uN!r}")
+        if threshold_uN is not None and not threshold_uN > 0:
+            raise ValueError(f"threshold_uN must be > 0 or None, got {threshold_uN!r}")
+        self.action_type = action_type
+        self.force_source = force_source
+        self.render_mode = render_mode
+        self.max_force_uN = float(max_force_uN)
+        self.threshold_uN = None if threshold_uN is None else float(threshold_uN)
+        self.fail_margin = fail_margin
+        self.success_tolerance_m = float(success_tolerance_m)
+        self.max_turn_rad = float(max_turn_rad)
+        self.reverse_cone_rad = float(reverse_cone_rad)
+        self.terminate_on_success = bool(terminate_on_success)
+        self.workspace_radius_m = float(workspace_radius_m)
+        self.weights = reward_weights or RewardWeights()
+        self.render_roi_px = int(render_roi_px)
+        self.part_specs = tuple(part_specs)
+        self.part_names = tuple(p.name for p in self.part_specs)
+        self.n_parts = len(self.part_specs)
+        self.sim = SimBackend(
+            robot=robot,
+            seed=0 if seed is None else seed,
+            scene=SceneSpec(parts=self.part_specs, obstacles=tuple(obstacles)),
+        )
+        self._tracker = None
+        if force_source == "vision":
+            self._tracker = self._make_tracker()
+
+        coils = self.sim.rig.coils
+        self._max_A = np.asarray(coils.max_current_A, dtype=float)
+        self._total_A = coils.total_max_current_A
+        if action_type == "force":
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        else:
+            m = self._max_A.astype(np.float32)
+            self.action_space = spaces.Box(-m, m, dtype=np.float32)
+        n2 = 2 * self.n_parts
+        inf = np.float32(np.inf)
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(-inf, inf, (L.obs_dim(self.n_parts),), np.float32),
+                "achieved_goal": spaces.Box(-inf, inf, (n2,), np.float32),
+                "desired_goal": spaces.Box(-inf, inf, (n2,), np.float32),
+            }
+        )
+        self.goals_m = np.zeros((self.n_parts, 2))
+        self._cmd_heading = 0.0
+        self._force_uN = np.zeros(2)
+        self._force_ok = True
+        self._reading = None
+        self._steps = 0
+
+    # ------------------------------------------------------------------------ for subclasses
+    def _sample_start(self) -> tuple[tuple[float, float, float], dict, np.ndarray]:
+        """Return ``(robot_pose, {part: pose}, goals (n, 2))`` in SI, using ``self.np_random``."""
+        raise NotImplementedError
+
+    # ---------------------------------------------------------------------------- Gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        robot_pose, parts, goals = self._sample_start()
+        if options:
+            robot_pose = tuple(options.get("robot_pose", robot_pose))
+            parts = dict(options.get("parts", parts))
+            goals = np.asarray(options.get("goals", goals), dtype=float)
+        self.goals_m = np.asarray(goals, dtype=float).reshape(self.n_parts, 2)
+        self.sim.reset(pose=robot_pose, parts=parts)
+        self._cmd_heading = float(robot_pose[2])
+        self._steps = 0
+        self._force_uN = np.zeros(2)
+        self._force_ok = True
+        self._reading = None
+        if self.sim._camera is not None or self._tracker is not None:
+            # camera noise reproducible per episode seed
+            self.sim.camera.rng = np.random.default_rng(int(self.np_random.integers(2**63)))
+        if self._tracker is not None:
+            self._tracker.reset()
+            # the rig's start-up: frames of the undeformed robot record the baseline
+            for _ in range(self._tracker.n_baseline):
+                self._read_force()
+                self.sim.step(CONTROL_DT_S)
+        st = self.sim.state()
+        self._read_force(st)
+        obs = self._obs(st)
+        return obs, self._info(st, obs, np.zeros(self.action_space.shape))
+
+    def step(self, action):
+        a = np.asarray(action, dtype=float)
+        if a.shape != self.action_space.shape or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite with shape {self.action_space.shape}")
+        currents, scaled = self._currents_for(a)
+        self.sim.set_currents(currents)
+        self.sim.step(CONTROL_DT_S)
+        self._steps += 1
+        st = self.sim.state()
+        self._read_force(st)
+        obs = self._obs(st)
+        info = self._info(st, obs, a)
+        info["currents_A"] = currents
+        info["currents_scaled"] = scaled
+        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+        terminated = False
+        if info["is_success"] and self.terminate_on_success:
+            terminated = True
+        if info["force_failure"] or info["out_of_workspace"]:
+            terminated = True
+        return obs, reward, terminated, False, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray | float:
+        """Reward from goals (batched over leading axes, mm) plus the non-goal terms in
+        ``info`` (``reward_force``, ``reward_ctrl``; a dict or a sequence of dicts): equal to
+        the step reward when given that step's ``info`` (goal relabelling as in
+        Gymnasium-Robotics)."""
+        ag = np.asarray(achieved_goal, dtype=float)
+        dg = np.asarray(desired_goal, dtype=float)
+        d = np.linalg.norm((ag - dg).reshape(*ag.shape[:-1], self.n_parts, 2), axis=-1)
+        tol_mm = self.success_tolerance_m / MM
+        success = np.all(d < tol_mm, axis=-1).astype(float)
+        r = -self.weights.distance * d.sum(axis=-1) + self.weights.success * success
+        if info is not None:
+            if isinstance(info, dict):
+                r = r + info.get("reward_force", 0.0) + info.get("reward_ctrl", 0.0)
+            else:
+                extra = [i.get("reward_force", 0.0) + i.get("reward_ctrl", 0.0) for i in info]
+                r = r + np.asarray(extra).reshape(r.shape)
+        return r
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self._grab().rgb
+
+    def close(self) -> None:
+        self.sim.close()
+
+    # --------------------------------------------------------------------------- actuation
+    def _ni_position(self) -> tuple[np.ndarray, float]:
+        x, y, th = self.sim.robot_pose()
+        nx, ny, nz = self.sim.info.ni_centre_m
+        c, s = math.cos(th), math.sin(th)
+        p = np.array([x + c * nx - s * ny, y + s * nx + c * ny, nz + self.sim.robot_height()])
+        return p, th
+
+    def _currents_for(self, a: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Coil currents for an action, and whether they were scaled down to the limits."""
+        if self.action_type == "currents":
+            cur = np.clip(a, -self._max_A, self._max_A)
+            scaled = bool(np.any(cur != a))
+            tot = float(np.abs(cur).sum())
+            if self._total_A is not None and tot > self._total_A:
+                cur = cur * (self._total_A / tot) * (1 - 1e-9)
+                scaled = True
+            return cur, scaled
+        from ufsmm_sim.magnetics import allocate_currents
+
+        n = float(np.hypot(a[0], a[1]))
+        if n > 1.0:
+            a = a / n
+            n = 1.0
+        if n < 1e-6:
+            return np.zeros(len(self._max_A)), False
+        p, th = self._ni_position()
+        u = a / n
+        diff = wrap(heading_of(u) - th)
+        if abs(diff) > self.reverse_cone_rad:  # back up: keep the heading
+            target = th
+        else:
+            target = th + max(-self.max_turn_rad, min(self.max_turn_rad, diff))
+        self._cmd_heading = target
+        force = a * self.max_force_uN * UN
+        currents = allocate_currents(
+            self.sim.rig.coils, self.sim.magnet, p, target, force, n_starts=1, max_iter=10
+        )
+        return currents, False
+
+    # ------------------------------------------------------------------------- force source
+    def _make_tracker(self):
+        try:
+            from ufsmm_sim.tracking.color import ColorTracker
+        except ModuleNotFoundError as e:
+            raise RuntimeError(
+                "force_source='vision' needs the colour tracker ufsmm_sim.tracking.color "
+                "(ColorTracker), which this checkout does not have; use force_source='truth'"
+            ) from e
+        return ColorTracker(self.sim.robot, self.sim.rig.camera)
+
+    def _grab(self):
+        """Camera frame: a square ROI of ``render_roi_px`` around the robot (only which
+        pixels are rendered depends on the true pose; equivalent to cropping a full frame)."""
+        from ufsmm_sim.camera import world_to_px
+
+        cam = self.sim.rig.camera
+        x, y, _ = self.sim.robot_pose()
+        col, row = world_to_px([x, y], cam)
+        w = self.render_roi_px
+        c0 = int(np.clip(round(col - w / 2), 0, cam.width_px - w))
+        r0 = int(np.clip(round(row - w / 2), 0, cam.height_px - w))
+        return self.sim.camera.grab(roi=(c0, r0, w, w))
+
+    def _read_force(self, st=None) -> None:
+        """Update the tracked force (uN, robot frame) from the force source."""
+        if self._tracker is None:
+            st = st or self.sim.state()
+            self._force_uN = st.probe_force_N / UN
+            self._force_ok = True
+            return
+        reading = self._tracker.update(self._grab())
+        self._reading = reading
+        if reading.ok and math.isfinite(reading.fx_uN) and math.isfinite(reading.fy_uN):
+            self._force_uN = np.array([reading.fx_uN, reading.fy_uN])
+            self._force_ok = True
+        else:
+            self._force_ok = False  # hold the last valid reading
+
+    # --------------------------------------------------------------------- observation, info
+    def _obs(self, st) -> dict[str, np.ndarray]:
+        x, y, th = st.robot_pose
+        c, s = math.cos(th), math.sin(th)
+        o = np.empty(L.obs_dim(self.n_parts))
+        o[:7] = [x / MM, y / MM, c, s, st.robot_vel[0] / MM, st.robot_vel[1] / MM, st.robot_vel[2]]
+        ag = np.empty(2 * self.n_parts)
+        for i, ps in enumerate(st.parts):
+            px, py, pth = ps.pose
+            dx, dy = px - x, py - y
+            gx, gy = self.goals_m[i, 0] - x, self.goals_m[i, 1] - y
+            b = L.ROBOT_DIM + L.PART_DIM * i
+            o[b : b + 6] = [
+                (c * dx + s * dy) / MM,
+                (-s * dx + c * dy) / MM,
+                math.cos(pth - th),
+                math.sin(pth - th),
+                (c * gx + s * gy) / MM,
+                (-s * gx + c * gy) / MM,
+            ]
+            ag[2 * i : 2 * i + 2] = px / MM, py / MM
+        f = L.ROBOT_DIM + L.PART_DIM * self.n_parts
+        thr = L.NO_THRESHOLD_UN if self.threshold_uN is None else self.threshold_uN
+        o[f : f + 4] = [self._force_uN[0], self._force_uN[1], float(self._force_ok), thr]
+        return {
+            "observation": o.astype(np.float32),
+            "achieved_goal": ag.astype(np.float32),
+            "desired_goal": (self.goals_m.reshape(-1) / MM).astype(np.float32),
+        }
+
+    def _info(self, st, obs, a) -> dict[str, Any]:
+        true_f = st.probe_force_N / UN
+        tracked = self._force_uN.copy()
+        mag = float(np.hypot(*tracked))
+        thr = self.threshold_uN
+        excess = 0.0 if thr is None else max(0.0, mag - thr) / thr
+        parts = np.array([ps.pose[:2] for ps in st.parts])
+        err = np.linalg.norm(parts - self.goals_m, axis=1)
+        placed = err < self.success_tolerance_m
+        fail = (
+            thr is not None
+            and self.fail_margin is not None
+            and mag > thr * (1.0 + self.fail_margin)
+        )
+        r = self.workspace_radius_m
+        out = bool(math.hypot(*st.robot_pose[:2]) > r or np.any(np.linalg.norm(parts, axis=1) > r))
+        info = {
+            "true_force_uN": true_f,
+            "tracked_force_uN": tracked,
+            "force_ok": self._force_ok,
+            "threshold_uN": thr,
+            "threshold_violation": bool(thr is not None and mag > thr),
+            "true_threshold_violation": bool(thr is not None and np.hypot(*true_f) > thr),
+            "force_failure": bool(fail),
+            "placement_error_m": err,
+            "parts_placed": placed,
+            "is_success": bool(np.all(placed)),
+            "out_of_workspace": out,
+            "reward_force": -self.weights.force * excess,
+            "reward_ctrl": -self.weights.ctrl * float(np.dot(a, a)),
+            "reward_distance": -self.weights.distance * float(err.sum() / MM),
+            "reward_success": self.weights.success * float(np.all(placed)),
+            "commanded_heading_rad": self._cmd_heading,
+            "t_s": st.t_s,
+        }
+        if self._reading is not None:
+            info["force_reading"] = self._reading
+        return info
