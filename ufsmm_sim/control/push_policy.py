@@ -182,6 +182,15 @@ class ScriptedPushPolicy:
             herr = abs(math.atan2(heading[0] * u[1] - heading[1] * u[0], heading @ u))
             if float(np.hypot(*(r - pre))) > 3 * cfg.at_point_mm + 0.1:
                 self.phase, self._stage = "approach", 0
+            elif herr > 1.2:
+                # facing away: a request this far back would reverse, so turn through a
+                # direction 1.2 rad off the heading, the shorter way towards u
+                sgn = 1.0 if heading[0] * u[1] - heading[1] * u[0] > 0 else -1.0
+                c, s_ = math.cos(1.2 * sgn), math.sin(1.2 * sgn)
+                turn = np.array(
+                    [c * heading[0] - s_ * heading[1], s_ * heading[0] + c * heading[1]]
+                )
+                return self._act(turn * cfg.align_uN)
             elif herr > cfg.align_tol_rad:
                 return self._act(u * cfg.align_uN)
             else:

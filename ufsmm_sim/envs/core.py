@@ -16,7 +16,11 @@ met by backing up without turning (a soft magnet has no polarity: a field along 
 axis pulls either way). Currents then come from
 :func:`ufsmm_sim.magnetics.allocate_currents` at the robot's Ni centre and the commanded
 heading (one Levenberg-Marquardt start, 10 iterations: requests along the heading converge in
-a few; ~0.6-0.9 ms).
+a few; ~0.6-0.9 ms). The pull is requested along the commanded heading axis, scaled by the
+cosine of the turn still to go (at least 0.5; turns of more than 0.1 rad pull with at
+least ``turn_force_uN``, 4 uN, because the aligning torque grows with the field):
+along-axis requests are met within 2 %, whereas sideways ones trade force against the
+aligning torque and can flip the heading.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec
 CONTROL_DT_S = 0.025  # 40 Hz: the camera rate of the rig
 UN = 1e-6
 MM = 1e-3
+OBS_BOUND = 1e6  # |observation| <= this (mm, mm/s, uN); values are clipped to it
 
 
 def wrap(a: float) -> float:
@@ -81,6 +86,7 @@ class MicroPushEnv(gym.Env):
         success_tolerance_m: float = 50e-6,
         max_turn_rad: float = 0.5,
         reverse_cone_rad: float = 2.4,
+        turn_force_uN: float = 4.0,
         terminate_on_success: bool = True,
         workspace_radius_m: float = 6e-3,
         reward_weights: RewardWeights | None = None,
@@ -108,6 +114,7 @@ class MicroPushEnv(gym.Env):
         self.success_tolerance_m = float(success_tolerance_m)
         self.max_turn_rad = float(max_turn_rad)
         self.reverse_cone_rad = float(reverse_cone_rad)
+        self.turn_force_uN = float(turn_force_uN)
         self.terminate_on_success = bool(terminate_on_success)
         self.workspace_radius_m = float(workspace_radius_m)
         self.weights = reward_weights or RewardWeights()
@@ -133,7 +140,7 @@ class MicroPushEnv(gym.Env):
             m = self._max_A.astype(np.float32)
             self.action_space = spaces.Box(-m, m, dtype=np.float32)
         n2 = 2 * self.n_parts
-        inf = np.float32(np.inf)
+        inf = np.float32(OBS_BOUND)  # finite, so the checker and normalisers are happy
         self.observation_space = spaces.Dict(
             {
                 "observation": spaces.Box(-inf, inf, (L.obs_dim(self.n_parts),), np.float32),
@@ -262,10 +269,21 @@ class MicroPushEnv(gym.Env):
         diff = wrap(heading_of(u) - th)
         if abs(diff) > self.reverse_cone_rad:  # back up: keep the heading
             target = th
+            along = -np.array([-math.sin(th), math.cos(th)])
+            gain = -math.cos(diff)
         else:
             target = th + max(-self.max_turn_rad, min(self.max_turn_rad, diff))
+            along = np.array([-math.sin(target), math.cos(target)])
+            gain = max(0.5, math.cos(diff - (target - th)))
         self._cmd_heading = target
-        force = a * self.max_force_uN * UN
+        # pull along the commanded heading axis (met within 2 %; a sideways request would be
+        # traded against the aligning torque and can flip the soft magnet's heading)
+        mag = n * abs(gain) * self.max_force_uN
+        if abs(diff) > 0.1 and abs(diff) <= self.reverse_cone_rad:
+            # the aligning torque grows with the field: a weak pull cannot turn the robot
+            # against floor friction, so turns use at least turn_force_uN
+            mag = max(mag, min(self.turn_force_uN, self.max_force_uN))
+        force = along * (math.copysign(mag, gain) * UN)
         currents = allocate_currents(
             self.sim.rig.coils, self.sim.magnet, p, target, force, n_starts=1, max_iter=10
         )
@@ -335,7 +353,7 @@ class MicroPushEnv(gym.Env):
         thr = L.NO_THRESHOLD_UN if self.threshold_uN is None else self.threshold_uN
         o[f : f + 4] = [self._force_uN[0], self._force_uN[1], float(self._force_ok), thr]
         return {
-            "observation": o.astype(np.float32),
+            "observation": np.clip(o, -OBS_BOUND, OBS_BOUND).astype(np.float32),
             "achieved_goal": ag.astype(np.float32),
             "desired_goal": (self.goals_m.reshape(-1) / MM).astype(np.float32),
         }

@@ -6,8 +6,13 @@ Action space (``action_type="force"``, default)
     ``Box(-1, 1, (2,), float32)``; requested magnetic force on the robot, dish frame,
     ``F = a * max_force_uN`` (norm clipped to 1). The env steers the field, hence the robot's
     heading, towards the requested direction (at most ``max_turn_rad`` per step; requests
-    within ``pi - reverse_cone_rad`` of straight back reverse without turning) and allocates
-    coil currents at the robot's pose.
+    within ``pi - reverse_cone_rad`` of straight back reverse without turning) and pulls
+    along the commanded heading axis with ``|F| * max(0.5, cos(remaining turn))`` (at least
+    ``turn_force_uN`` = 4 uN while turning by more than 0.1 rad: the aligning torque grows
+    with the field), the
+    currents allocated at the robot's pose. The robot thus drives like a car that turns
+    within a few steps; a sideways pull (which the coils can only trade against the aligning
+    torque) is never requested.
 
     =====  ==================  ======  =================
     index  meaning             range   unit
