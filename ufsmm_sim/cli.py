@@ -22,13 +22,10 @@ COMMAND_MODULES: tuple[str, ...] = (
     "scenario",
     "twin",
     "render",
+    "track",
     "calibrate",
     "rig",
-# one module per line: parallel work adds lines without touching its neighbours
-COMMAND_MODULES: tuple[str, ...] = (
-    "track",
     "teleop",
-)
 )
 
 
