@@ -37,13 +37,40 @@ from ufsmm_sim.control.autopilot import (
 from ufsmm_sim.scenario_spec import Scenario
 
 SUMMARY_KEYS = (
-    "success", "placement_error_um", "max_tracked_force_uN", "max_true_force_uN", "threshold_uN", "violations",
-    "time_above_threshold_s", "sim_time_s", "wall_time_s", "tracker_hz", "seed", "version",
+    "success",
+    "placement_error_um",
+    "max_tracked_force_uN",
+    "max_true_force_uN",
+    "threshold_uN",
+    "violations",
+    "time_above_threshold_s",
+    "sim_time_s",
+    "wall_time_s",
+    "tracker_hz",
+    "seed",
+    "version",
 )
 LOG_COLUMNS = (
-    "frame", "t_s", "phase", "cmd_A_0", "cmd_A_1", "cmd_A_2", "cmd_A_3", "req_fx_uN", "req_fy_uN",
-    "track_ok", "track_x_um", "track_y_um", "track_theta_deg", "track_fx_uN", "track_fy_uN",
-    "true_x_um", "true_y_um", "true_theta_deg", "true_fx_uN", "true_fy_uN",
+    "frame",
+    "t_s",
+    "phase",
+    "cmd_A_0",
+    "cmd_A_1",
+    "cmd_A_2",
+    "cmd_A_3",
+    "req_fx_uN",
+    "req_fy_uN",
+    "track_ok",
+    "track_x_um",
+    "track_y_um",
+    "track_theta_deg",
+    "track_fx_uN",
+    "track_fy_uN",
+    "true_x_um",
+    "true_y_um",
+    "true_theta_deg",
+    "true_fx_uN",
+    "true_fy_uN",
 )
 BASELINE_FRAMES = 5
 
@@ -58,7 +85,9 @@ def _force_metric(f_xy, axis: str) -> float:
     return float(abs(f_xy[1])) if axis == "y" else float(np.hypot(f_xy[0], f_xy[1]))
 
 
-def build_backend(sc: Scenario, seed: int, backend: str | None = None, port: str | None = None, camera=None):
+def build_backend(
+    sc: Scenario, seed: int, backend: str | None = None, port: str | None = None, camera=None
+):
     """The scenario's backend: the twin (default) or the rig."""
     kind = backend or sc.backend
     if kind == "sim":
@@ -67,7 +96,9 @@ def build_backend(sc: Scenario, seed: int, backend: str | None = None, port: str
 
         sim = SimBackend(robot=sc.robot, rig=sc.rig, seed=seed, scene=sc.scene)
         sim.reset(pose=sc.start_pose)
-        sim.camera.effects = CameraEffects.clean() if sc.camera_effects == "clean" else CameraEffects()
+        sim.camera.effects = (
+            CameraEffects.clean() if sc.camera_effects == "clean" else CameraEffects()
+        )
         return sim
     from ufsmm_sim.rig.backend import RigBackend
 
@@ -141,16 +172,34 @@ def run_scenario(
         threshold_N=sc.threshold_N,
     )
     ctrl = make_controller(sc, robot, settings)
-    actuator = Actuator(be.rig.coils, be.magnet, be.info.ni_centre_m if hasattr(be, "info") else (0, -0.3e-3, 1.3e-4))
+    actuator = Actuator(
+        be.rig.coils,
+        be.magnet,
+        be.info.ni_centre_m if hasattr(be, "info") else (0, -0.3e-3, 1.3e-4),
+    )
     perception = Perception(robot, cam, sc.scene, tracker=sc.tracker)
     stride = 4
-    session = SessionWriter(out_dir / "session", sim=be, source="twin" if sc.backend == "sim" else "rig",
-                            meta={"scenario": sc.name, "scenario_file": str(sc.path), "guiding": guiding,
-                                  "session_frame_stride": stride}) if sc.outputs["session"] else None
+    session = (
+        SessionWriter(
+            out_dir / "session",
+            sim=be,
+            source="twin" if sc.backend == "sim" else "rig",
+            meta={
+                "scenario": sc.name,
+                "scenario_file": str(sc.path),
+                "guiding": guiding,
+                "session_frame_stride": stride,
+            },
+        )
+        if sc.outputs["session"]
+        else None
+    )
     video = None
     if sc.outputs["video"]:
         vw, vh = cam.width_px // 2, cam.height_px // 2
-        video = cv2.VideoWriter(str(out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), cam.fps, (vw, vh))
+        video = cv2.VideoWriter(
+            str(out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), cam.fps, (vw, vh)
+        )
         if not video.isOpened():
             raise OSError(f"cannot open {out_dir / 'video.mp4'} for writing (OpenCV mp4v)")
     log_fh = open(out_dir / "log.csv", "w", newline="")  # noqa: SIM115
@@ -193,19 +242,46 @@ def run_scenario(
             true_f.append(tf)
             ok_flags.append(reading.ok)
             times.append(frame.t_s)
-            log.writerow([
-                i, f"{frame.t_s:.4f}", phase, *(f"{c:.5f}" for c in currents), f"{req[0] * 1e6:.4f}",
-                f"{req[1] * 1e6:.4f}", int(reading.ok), f"{reading.x_m * 1e6:.2f}", f"{reading.y_m * 1e6:.2f}",
-                f"{math.degrees(reading.theta_rad):.3f}", f"{reading.fx_uN:.4f}", f"{reading.fy_uN:.4f}",
-                f"{st.robot_pose[0] * 1e6:.2f}", f"{st.robot_pose[1] * 1e6:.2f}",
-                f"{math.degrees(st.robot_pose[2]):.3f}", f"{true_xy[0] * 1e6:.4f}", f"{true_xy[1] * 1e6:.4f}",
-            ])
+            log.writerow(
+                [
+                    i,
+                    f"{frame.t_s:.4f}",
+                    phase,
+                    *(f"{c:.5f}" for c in currents),
+                    f"{req[0] * 1e6:.4f}",
+                    f"{req[1] * 1e6:.4f}",
+                    int(reading.ok),
+                    f"{reading.x_m * 1e6:.2f}",
+                    f"{reading.y_m * 1e6:.2f}",
+                    f"{math.degrees(reading.theta_rad):.3f}",
+                    f"{reading.fx_uN:.4f}",
+                    f"{reading.fy_uN:.4f}",
+                    f"{st.robot_pose[0] * 1e6:.2f}",
+                    f"{st.robot_pose[1] * 1e6:.2f}",
+                    f"{math.degrees(st.robot_pose[2]):.3f}",
+                    f"{true_xy[0] * 1e6:.4f}",
+                    f"{true_xy[1] * 1e6:.4f}",
+                ]
+            )
             if video is not None:
-                video.write(cv2.cvtColor(perception.overlay(frame, reading, thr, parts, scale=0.5), cv2.COLOR_RGB2BGR))
+                video.write(
+                    cv2.cvtColor(
+                        perception.overlay(frame, reading, thr, parts, scale=0.5), cv2.COLOR_RGB2BGR
+                    )
+                )
             if session is not None:
-                session.write(frame if i % stride == 0 else None, state=st, reading=reading, commanded_A=currents)
+                session.write(
+                    frame if i % stride == 0 else None,
+                    state=st,
+                    reading=reading,
+                    commanded_A=currents,
+                )
             if progress is not None:
-                progress(frame.t_s, phase, np.nanmax(tracked_f) * 1e6 if np.any(np.isfinite(tracked_f)) else 0.0)
+                progress(
+                    frame.t_s,
+                    phase,
+                    np.nanmax(tracked_f) * 1e6 if np.any(np.isfinite(tracked_f)) else 0.0,
+                )
             if getattr(ctrl, "done", False) and i >= BASELINE_FRAMES:
                 break
             be.step(period)
@@ -229,7 +305,9 @@ def run_scenario(
     summary = {
         "success": bool(placed and violations == 0 and getattr(ctrl, "done", False)),
         "placement_error_um": {k: round(v, 2) for k, v in placement.items()},
-        "max_tracked_force_uN": float(np.nanmax(tracked) * 1e6) if np.any(np.isfinite(tracked)) else None,
+        "max_tracked_force_uN": float(np.nanmax(tracked) * 1e6)
+        if np.any(np.isfinite(tracked))
+        else None,
         "max_true_force_uN": float(np.max(true_f) * 1e6),
         "threshold_uN": thr * 1e6,
         "violations": int(violations),
@@ -256,7 +334,9 @@ def run_scenario(
     return RunResult(summary, out_dir)
 
 
-def plot_forces(path: Path, tracked: np.ndarray, true: np.ndarray, thr: float, sc: Scenario) -> None:
+def plot_forces(
+    path: Path, tracked: np.ndarray, true: np.ndarray, thr: float, sc: Scenario
+) -> None:
     """Force vs frame with the threshold line, like Fig. 7 and 8 of the paper."""
     import matplotlib
 

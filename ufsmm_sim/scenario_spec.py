@@ -148,11 +148,15 @@ class _Checker:
         ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
         if ok and integer:
             ok = float(v).is_integer()
-        bounds = f"{'' if lo is None else f'>= {lo}'}{' and ' if lo is not None and hi is not None else ''}" \
-                 f"{'' if hi is None else f'<= {hi}'}"
+        bounds = (
+            f"{'' if lo is None else f'>= {lo}'}{' and ' if lo is not None and hi is not None else ''}"
+            f"{'' if hi is None else f'<= {hi}'}"
+        )
         if not ok or (lo is not None and v < lo) or (hi is not None and v > hi):
             kind = "an integer" if integer else "a finite number"
-            self.fail((*path, key), f"value {v!r} is not allowed; expected {kind} {bounds}".rstrip())
+            self.fail(
+                (*path, key), f"value {v!r} is not allowed; expected {kind} {bounds}".rstrip()
+            )
         return int(v) if integer else float(v)
 
     def choice(self, d, key, path, allowed, default=None):
@@ -169,8 +173,11 @@ class _Checker:
 
     def pose(self, d, path) -> tuple[float, float, float]:
         self.mapping(d, path, {"x_um", "y_um"}, {"theta_deg"})
-        return (self.number(d, "x_um", path) * UM, self.number(d, "y_um", path) * UM,
-                math.radians(self.number(d, "theta_deg", path, default=0.0)))
+        return (
+            self.number(d, "x_um", path) * UM,
+            self.number(d, "y_um", path) * UM,
+            math.radians(self.number(d, "theta_deg", path, default=0.0)),
+        )
 
     def point(self, d, path) -> tuple[float, float]:
         self.mapping(d, path, {"x_um", "y_um"})
@@ -193,12 +200,26 @@ def resolve_scenario_path(name: str | Path) -> Path:
     shipped = shipped_scenarios()
     if p.name in shipped and (len(p.parts) == 1 or p.parent.name == "scenarios"):
         return shipped[p.name]
-    raise ConfigError(f"scenario {str(name)!r} not found here, nor among the shipped scenarios {sorted(shipped)}")
+    raise ConfigError(
+        f"scenario {str(name)!r} not found here, nor among the shipped scenarios {sorted(shipped)}"
+    )
 
 
 TOP_REQUIRED = {"schema_version", "name", "robot", "threshold_uN", "start_pose", "tasks"}
-TOP_OPTIONAL = {"description", "rig", "backend", "seed", "duration_s", "threshold_axis", "parts", "obstacles",
-                "controller", "tracker", "camera", "outputs"}
+TOP_OPTIONAL = {
+    "description",
+    "rig",
+    "backend",
+    "seed",
+    "duration_s",
+    "threshold_axis",
+    "parts",
+    "obstacles",
+    "controller",
+    "tracker",
+    "camera",
+    "outputs",
+}
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -227,7 +248,11 @@ def load_scenario(path: str | Path) -> Scenario:
     rig = data.get("rig", "default")
     if not isinstance(rig, str):
         ck.fail(("rig",), f"value {rig!r} is not allowed; expected 'default' or a rig file path")
-    rig_path = None if rig == "default" else str((path.parent / rig) if not Path(rig).is_absolute() else Path(rig))
+    rig_path = (
+        None
+        if rig == "default"
+        else str((path.parent / rig) if not Path(rig).is_absolute() else Path(rig))
+    )
     if rig_path is not None and not Path(rig_path).exists():
         ck.fail(("rig",), f"rig file {rig_path} does not exist")
 
@@ -235,7 +260,12 @@ def load_scenario(path: str | Path) -> Scenario:
     names: set[str] = set()
     for i, p in enumerate(data.get("parts") or []):
         pp = ("parts", i)
-        ck.mapping(p, pp, {"name", "shape", "pose"}, {"size_um", "thickness_um", "vertices_um", "density_kg_m3"})
+        ck.mapping(
+            p,
+            pp,
+            {"name", "shape", "pose"},
+            {"size_um", "thickness_um", "vertices_um", "density_kg_m3"},
+        )
         if not isinstance(p["name"], str) or p["name"] in names:
             ck.fail((*pp, "name"), f"value {p['name']!r} is not allowed; expected a unique string")
         names.add(p["name"])
@@ -243,11 +273,17 @@ def load_scenario(path: str | Path) -> Scenario:
         size = tuple(float(v) * UM for v in p.get("size_um", []))
         verts = tuple((float(a) * UM, float(b) * UM) for a, b in p.get("vertices_um", []))
         try:
-            parts.append(PartSpec(
-                name=p["name"], shape=shape, size_m=size, pose=ck.pose(p["pose"], (*pp, "pose")),
-                thickness_m=ck.number(p, "thickness_um", pp, lo=1, default=70.0) * UM,
-                density_kg_m3=ck.number(p, "density_kg_m3", pp, lo=1, default=1190.0), vertices_m=verts,
-            ))
+            parts.append(
+                PartSpec(
+                    name=p["name"],
+                    shape=shape,
+                    size_m=size,
+                    pose=ck.pose(p["pose"], (*pp, "pose")),
+                    thickness_m=ck.number(p, "thickness_um", pp, lo=1, default=70.0) * UM,
+                    density_kg_m3=ck.number(p, "density_kg_m3", pp, lo=1, default=1190.0),
+                    vertices_m=verts,
+                )
+            )
         except ConfigError as exc:
             ck.fail(pp, str(exc))
     obstacles = []
@@ -259,10 +295,18 @@ def load_scenario(path: str | Path) -> Scenario:
         names.add(o["name"])
         size = o["size_um"]
         if not (isinstance(size, list) and len(size) == 2):
-            ck.fail((*op, "size_um"), f"value {size!r} is not allowed; expected [width_um, height_um]")
+            ck.fail(
+                (*op, "size_um"), f"value {size!r} is not allowed; expected [width_um, height_um]"
+            )
         try:
-            obstacles.append(ObstacleSpec(o["name"], (size[0] * UM, size[1] * UM), ck.pose(o["pose"], (*op, "pose")),
-                                          ck.number(o, "thickness_um", op, lo=1, default=100.0) * UM))
+            obstacles.append(
+                ObstacleSpec(
+                    o["name"],
+                    (size[0] * UM, size[1] * UM),
+                    ck.pose(o["pose"], (*op, "pose")),
+                    ck.number(o, "thickness_um", op, lo=1, default=100.0) * UM,
+                )
+            )
         except (ConfigError, TypeError) as exc:
             ck.fail(op, str(exc))
     part_names = {p.name for p in parts}
@@ -274,27 +318,53 @@ def load_scenario(path: str | Path) -> Scenario:
         if isinstance(t, dict) and "push" in t:
             ck.mapping(t, tp, {"push", "to"}, {"tolerance_um"})
             if t["push"] not in part_names:
-                ck.fail((*tp, "push"), f"value {t['push']!r} is not allowed; expected a part name {sorted(part_names)}")
-            tasks.append(TaskSpec("push", part=t["push"], goal_m=ck.point(t["to"], (*tp, "to")),
-                                  tolerance_m=ck.number(t, "tolerance_um", tp, lo=1, default=50.0) * UM))
+                ck.fail(
+                    (*tp, "push"),
+                    f"value {t['push']!r} is not allowed; expected a part name {sorted(part_names)}",
+                )
+            tasks.append(
+                TaskSpec(
+                    "push",
+                    part=t["push"],
+                    goal_m=ck.point(t["to"], (*tp, "to")),
+                    tolerance_m=ck.number(t, "tolerance_um", tp, lo=1, default=50.0) * UM,
+                )
+            )
         elif isinstance(t, dict) and "press" in t:
             ck.mapping(t, tp, {"press", "heading_deg", "force_uN"}, {"repeat"})
-            tasks.append(TaskSpec("press", goal_m=ck.point(t["press"], (*tp, "press")),
-                                  heading_rad=math.radians(ck.number(t, "heading_deg", tp)),
-                                  force_N=ck.number(t, "force_uN", tp, lo=0.1, hi=500) * UM,
-                                  repeat=ck.number(t, "repeat", tp, lo=1, hi=20, default=1, integer=True)))
+            tasks.append(
+                TaskSpec(
+                    "press",
+                    goal_m=ck.point(t["press"], (*tp, "press")),
+                    heading_rad=math.radians(ck.number(t, "heading_deg", tp)),
+                    force_N=ck.number(t, "force_uN", tp, lo=0.1, hi=500) * UM,
+                    repeat=ck.number(t, "repeat", tp, lo=1, hi=20, default=1, integer=True),
+                )
+            )
         else:
-            ck.fail(tp, f"value {t!r} is not allowed; a task is {{push: PART, to: {{x_um, y_um}}}} or "
-                        "{press: {x_um, y_um}, heading_deg, force_uN}")
+            ck.fail(
+                tp,
+                f"value {t!r} is not allowed; a task is {{push: PART, to: {{x_um, y_um}}}} or "
+                "{press: {x_um, y_um}, heading_deg, force_uN}",
+            )
 
     ctrl = data.get("controller") or {}
     cp = ("controller",)
-    ck.mapping(ctrl, cp, set(), {"type", "guiding", "commands", "travel_speed_um_s", "push_speed_um_s", "max_pull_uN"})
+    ck.mapping(
+        ctrl,
+        cp,
+        set(),
+        {"type", "guiding", "commands", "travel_speed_um_s", "push_speed_um_s", "max_pull_uN"},
+    )
     controller = {
         "type": ck.choice(ctrl, "type", cp, ("autopilot", "scripted"), default="autopilot"),
         "guiding": ck.boolean(ctrl, "guiding", cp, True),
-        "travel_speed_m_s": ck.number(ctrl, "travel_speed_um_s", cp, lo=10, hi=20000, default=1500.0) * UM,
-        "push_speed_m_s": ck.number(ctrl, "push_speed_um_s", cp, lo=10, hi=20000, default=600.0) * UM,
+        "travel_speed_m_s": ck.number(
+            ctrl, "travel_speed_um_s", cp, lo=10, hi=20000, default=1500.0
+        )
+        * UM,
+        "push_speed_m_s": ck.number(ctrl, "push_speed_um_s", cp, lo=10, hi=20000, default=600.0)
+        * UM,
         "max_pull_N": ck.number(ctrl, "max_pull_uN", cp, lo=0.5, hi=200, default=20.0) * UM,
         "commands": None,
     }
@@ -321,14 +391,20 @@ def load_scenario(path: str | Path) -> Scenario:
         seed=ck.number(data, "seed", (), lo=0, default=0, integer=True),
         duration_s=ck.number(data, "duration_s", (), lo=0.1, hi=3600, default=60.0),
         threshold_N=ck.number(data, "threshold_uN", (), lo=0.01, hi=1000) * UM,
-        threshold_axis=ck.choice(data, "threshold_axis", (), ("magnitude", "y"), default="magnitude"),
+        threshold_axis=ck.choice(
+            data, "threshold_axis", (), ("magnitude", "y"), default="magnitude"
+        ),
         start_pose=ck.pose(data["start_pose"], ("start_pose",)),
         scene=SceneSpec(parts=tuple(parts), obstacles=tuple(obstacles)),
         tasks=tuple(tasks),
         controller=controller,
         tracker=ck.choice(tr, "type", ("tracker",), ("color", "feature"), default="color"),
-        camera_effects=ck.choice(cam, "effects", ("camera",), ("default", "clean"), default="default"),
-        outputs={"video": ck.boolean(out, "video", ("outputs",), True),
-                 "session": ck.boolean(out, "session", ("outputs",), True)},
+        camera_effects=ck.choice(
+            cam, "effects", ("camera",), ("default", "clean"), default="default"
+        ),
+        outputs={
+            "video": ck.boolean(out, "video", ("outputs",), True),
+            "session": ck.boolean(out, "session", ("outputs",), True),
+        },
         raw=data,
     )

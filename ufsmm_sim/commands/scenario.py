@@ -11,12 +11,20 @@ def register(sub) -> None:
         "tracker, and the force-guided autopilot. A bare file name not found here is looked up "
         "among the shipped scenarios. Exit status: 0 success, 1 task failure, 2 invalid input.",
     )
-    p.add_argument("file", nargs="?", help="scenario YAML (path, or the name of a shipped scenario)")
+    p.add_argument(
+        "file", nargs="?", help="scenario YAML (path, or the name of a shipped scenario)"
+    )
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
-    p.add_argument("--out", default=None, help="output folder (default runs/<scenario>-<timestamp>/)")
+    p.add_argument(
+        "--out", default=None, help="output folder (default runs/<scenario>-<timestamp>/)"
+    )
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    p.add_argument("--guiding", choices=("on", "off"), default=None, help="force guiding on/off (override)")
-    p.add_argument("--backend", choices=("sim", "rig"), default=None, help="override the scenario's backend")
+    p.add_argument(
+        "--guiding", choices=("on", "off"), default=None, help="force guiding on/off (override)"
+    )
+    p.add_argument(
+        "--backend", choices=("sim", "rig"), default=None, help="override the scenario's backend"
+    )
     p.add_argument("--port", default=None, help="rig serial URL (with --backend rig)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -32,14 +40,18 @@ def run(args) -> int:
     if args.list:
         for name, path in shipped_scenarios().items():
             sc = load_scenario(path)
-            print(f"{name:28s} robot {sc.robot}, threshold {sc.threshold_N * 1e6:g} uN: {sc.description}")
+            print(
+                f"{name:28s} robot {sc.robot}, threshold {sc.threshold_N * 1e6:g} uN: {sc.description}"
+            )
         return 0
     if not args.file:
         raise ConfigError("give a scenario file (or --list)")
     sc = load_scenario(args.file)
     from ufsmm_sim.scenario import run_scenario
 
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = (
+        Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
     guiding = None if args.guiding is None else args.guiding == "on"
     progress = None
     bar = None
@@ -47,9 +59,13 @@ def run(args) -> int:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
         bar = Progress(
-            TextColumn("[bold]{task.fields[name]}"), BarColumn(),
-            TextColumn("t={task.completed:5.2f}/{task.total:.0f} s"), TextColumn("{task.fields[phase]}"),
-            TextColumn("max F {task.fields[fmax]:5.2f} uN"), TimeElapsedColumn(), transient=False,
+            TextColumn("[bold]{task.fields[name]}"),
+            BarColumn(),
+            TextColumn("t={task.completed:5.2f}/{task.total:.0f} s"),
+            TextColumn("{task.fields[phase]}"),
+            TextColumn("max F {task.fields[fmax]:5.2f} uN"),
+            TimeElapsedColumn(),
+            transient=False,
         )
         bar.start()
         task = bar.add_task("run", total=sc.duration_s, name=sc.name, phase="", fmax=0.0)
@@ -58,8 +74,15 @@ def run(args) -> int:
             bar.update(task, completed=t, phase=phase[:40], fmax=fmax)
 
     try:
-        result = run_scenario(sc, out, seed=args.seed, guiding=guiding, backend=args.backend, port=args.port,
-                              progress=progress)
+        result = run_scenario(
+            sc,
+            out,
+            seed=args.seed,
+            guiding=guiding,
+            backend=args.backend,
+            port=args.port,
+            progress=progress,
+        )
     finally:
         if bar is not None:
             bar.stop()
@@ -67,13 +90,18 @@ def run(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"{sc.name} ({'guiding on' if s['guiding'] else 'guiding off'}, seed {s['seed']})")
+    t = Table(
+        title=f"{sc.name} ({'guiding on' if s['guiding'] else 'guiding off'}, seed {s['seed']})"
+    )
     t.add_column("figure")
     t.add_column("value", justify="right")
     t.add_row("success", "[green]yes[/green]" if s["success"] else "[red]no[/red]")
     for name, err in s["placement_error_um"].items():
         t.add_row(f"placement error {name}", f"{err:.1f} um")
-    t.add_row("max tracked force", f"{s['max_tracked_force_uN']:.2f} uN" if s["max_tracked_force_uN"] is not None else "-")
+    t.add_row(
+        "max tracked force",
+        f"{s['max_tracked_force_uN']:.2f} uN" if s["max_tracked_force_uN"] is not None else "-",
+    )
     t.add_row("max true force", f"{s['max_true_force_uN']:.2f} uN")
     t.add_row("threshold", f"{s['threshold_uN']:g} uN ({s['threshold_axis']})")
     t.add_row("frames above threshold", str(s["violations"]))

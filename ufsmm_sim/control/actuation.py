@@ -88,4 +88,6 @@ class Actuator:
         c, s = math.cos(th), math.sin(th)
         nx, ny, nz = self.ni_offset_m
         p = np.array([x + c * nx - s * ny, y + s * nx + c * ny, nz])
-        return allocate_currents(self.coils, self.magnet, p, self._heading_cmd, f, max_fraction=self.max_fraction)
+        return allocate_currents(
+            self.coils, self.magnet, p, self._heading_cmd, f, max_fraction=self.max_fraction
+        )

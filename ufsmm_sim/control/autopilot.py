@@ -118,8 +118,14 @@ class Autopilot:
     settings : AutopilotSettings
     """
 
-    def __init__(self, tasks, probe_front_m: float, part_radius_m: dict[str, float],
-                 settings: AutopilotSettings | None = None, obstacles: list | None = None) -> None:
+    def __init__(
+        self,
+        tasks,
+        probe_front_m: float,
+        part_radius_m: dict[str, float],
+        settings: AutopilotSettings | None = None,
+        obstacles: list | None = None,
+    ) -> None:
         self.tasks = list(tasks)
         self.front = probe_front_m
         self.part_r = dict(part_radius_m)
@@ -203,7 +209,10 @@ class Autopilot:
         if self.phase == "align":
             g = self._goto
             f = self._hold(xy, g.target, slow=True)
-            if abs(wrap(th - g.heading)) < s.heading_tol_rad and np.hypot(*(g.target - xy)) < 2 * s.position_tol_m:
+            if (
+                abs(wrap(th - g.heading)) < s.heading_tol_rad
+                and np.hypot(*(g.target - xy)) < 2 * s.position_tol_m
+            ):
                 self._set("push", obs.t_s)
             elif obs.t_s - self.phase_t0 > 3.0:
                 self._set("plan", obs.t_s)
@@ -218,8 +227,10 @@ class Autopilot:
                 self._set("retreat", obs.t_s)
                 return np.zeros(2), th
             if abs(lateral) > s.lateral_tol_m or ahead < -r or ahead > r + 3 * s.clearance_m:
-                self.log.append(f"{obs.t_s:7.3f} s  part {task.part} off the probe (lateral "
-                                f"{lateral * 1e6:.0f} um, ahead {ahead * 1e6:.0f} um): re-plan")
+                self.log.append(
+                    f"{obs.t_s:7.3f} s  part {task.part} off the probe (lateral "
+                    f"{lateral * 1e6:.0f} um, ahead {ahead * 1e6:.0f} um): re-plan"
+                )
                 self._set("back_off", obs.t_s)
                 return np.zeros(2), th
             u = to_goal / dist_goal
@@ -267,7 +278,12 @@ class Autopilot:
                 goal_force = min(goal_force, s.limit_fraction * s.threshold_N * 1.4)
             if fy >= 0.95 * goal_force or obs.t_s - self.phase_t0 > 4.0:
                 self._set("hold", obs.t_s)
-            pull = s.friction_N + 0.4e-3 * s.drag_N_s_m + max(0.0, goal_force - fy) * 1.5 + max(0.0, fy)
+            pull = (
+                s.friction_N
+                + 0.4e-3 * s.drag_N_s_m
+                + max(0.0, goal_force - fy) * 1.5
+                + max(0.0, fy)
+            )
             pull = self._limit(min(pull, 1.3 * goal_force + s.friction_N), obs)
             return pull * push_axis(task.heading_rad), task.heading_rad
         if self.phase == "hold":
@@ -351,7 +367,11 @@ class Autopilot:
                 if L2 < 1e-18:
                     break
                 t = float(np.clip((c - a) @ ab / L2, 0, 1))
-                if np.hypot(*(a + t * ab - c)) < R and 0 < t < 1 and np.hypot(*(goal - c)) > 0.5 * R:
+                if (
+                    np.hypot(*(a + t * ab - c)) < R
+                    and 0 < t < 1
+                    and np.hypot(*(goal - c)) > 0.5 * R
+                ):
                     hit = c
                     break
             if hit is None:
