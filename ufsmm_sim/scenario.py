@@ -73,6 +73,32 @@ LOG_COLUMNS = (
     "true_fy_uN",
 )
 BASELINE_FRAMES = 5
+SESSION_FRAME_STRIDE = 8
+"""Lossless full frames are stored every 8th frame (5 Hz): PNG of a noisy 1280 x 1024 frame
+takes ~100 ms on this CPU, four camera periods. Every frame's commands, readings and truth
+are logged."""
+VIDEO_SCALE = 0.75
+
+
+def _roi_around(px, size: int, cam) -> tuple[int, int, int, int]:
+    """A ``size`` square sensor window centred near ``px``, on a 16 px grid (a steady
+    background for the tracker), clipped to the sensor."""
+    c0 = int(np.clip(round((px[0] - size / 2) / 16) * 16, 0, cam.width_px - size))
+    r0 = int(np.clip(round((px[1] - size / 2) / 16) * 16, 0, cam.height_px - size))
+    return (c0, r0, size, size)
+
+
+def _composite(canvas: np.ndarray, frame):
+    """The last full frame with this (ROI) frame pasted in, as a full-sensor Frame."""
+    from ufsmm_sim.backend import Frame
+
+    if frame.rgb.shape == canvas.shape:
+        return frame
+    img = canvas.copy()
+    c0, r0 = frame.origin_px
+    h, w = frame.rgb.shape[:2]
+    img[r0 : r0 + h, c0 : c0 + w] = frame.rgb
+    return Frame(rgb=img, t_s=frame.t_s, index=frame.index)
 
 
 @dataclass
@@ -178,7 +204,7 @@ def run_scenario(
         be.info.ni_centre_m if hasattr(be, "info") else (0, -0.3e-3, 1.3e-4),
     )
     perception = Perception(robot, cam, sc.scene, tracker=sc.tracker)
-    stride = 4
+    stride = SESSION_FRAME_STRIDE
     session = (
         SessionWriter(
             out_dir / "session",
@@ -196,7 +222,7 @@ def run_scenario(
     )
     video = None
     if sc.outputs["video"]:
-        vw, vh = cam.width_px // 2, cam.height_px // 2
+        vw, vh = round(cam.width_px * VIDEO_SCALE), round(cam.height_px * VIDEO_SCALE)
         video = cv2.VideoWriter(
             str(out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), cam.fps, (vw, vh)
         )
@@ -214,12 +240,28 @@ def run_scenario(
     wall0 = time.perf_counter()
     currents = np.zeros(4)
     phase = "baseline"
+    last_ok, last_px = True, (cam.width_px / 2, cam.height_px / 2)
+    roi_px = 512
+    canvas = None
+    twin_camera = getattr(be, "camera", None) if hasattr(be, "model") else None
     try:
         for i in range(n_max):
-            frame = be.grab_frame()
+            # Full frames while the tracker acquires (baseline, after a loss) and for the
+            # strided session; else a window around the tracked robot: parts away from the
+            # robot are not moving (nothing touches them), and the window costs ~1/4.
+            full = i < BASELINE_FRAMES or i % stride == 0 or twin_camera is None or not last_ok
+            if full:
+                frame = be.grab_frame()
+                canvas = frame.rgb
+            else:
+                frame = twin_camera.grab(_roi_around(last_px, roi_px, cam))
+            t0 = time.perf_counter()
             t0 = time.perf_counter()
             reading, parts = perception.update(frame)
             tracker_time += time.perf_counter() - t0
+            last_ok = bool(reading.ok) or i < BASELINE_FRAMES
+            if reading.ok:
+                last_px = (reading.x_px, reading.y_px)
             st = be.state()
             pose_est = np.array([reading.x_m, reading.y_m, reading.theta_rad])
             f_est = np.array([reading.fx_uN, reading.fy_uN]) * 1e-6
@@ -264,18 +306,12 @@ def run_scenario(
                 ]
             )
             if video is not None:
-                video.write(
-                    cv2.cvtColor(
-                        perception.overlay(frame, reading, thr, parts, scale=0.5), cv2.COLOR_RGB2BGR
-                    )
-                )
+                view = _composite(canvas, frame)
+                img = perception.overlay(view, reading, thr, parts, scale=VIDEO_SCALE, mode=sc.threshold_axis)
+                video.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
             if session is not None:
-                session.write(
-                    frame if i % stride == 0 else None,
-                    state=st,
-                    reading=reading,
-                    commanded_A=currents,
-                )
+                stored = frame if (full and i % stride == 0) else None
+                session.write(stored, state=st, reading=reading, commanded_A=currents, t_s=frame.t_s)
             if progress is not None:
                 progress(
                     frame.t_s,

@@ -22,6 +22,11 @@ import numpy as np
 from ufsmm_sim.control.actuation import heading_of, push_axis, wrap
 
 
+ALIGN_PULL_N = 0.6e-6
+"""Pull along the wanted heading while aligning: below static friction, so the robot turns
+on the spot (the field's torque beats friction by ~20x at this force)."""
+
+
 @dataclass(frozen=True)
 class Observation:
     """What the controller may know at one frame (all from the camera).
@@ -81,10 +86,12 @@ class AutopilotSettings:
     """Pull needed to overcome the robot's Coulomb friction (velocity law floor)."""
     max_pull_N: float = 20e-6
     position_tol_m: float = 25e-6
-    heading_tol_rad: float = math.radians(4)
+    final_zone_m: float = 70e-6
+    """Within this distance of a target the robot stops turning towards it."""
+    heading_tol_rad: float = math.radians(6)
     clearance_m: float = 120e-6
     """Gap kept between the probe front and a part while approaching it."""
-    lateral_tol_m: float = 60e-6
+    lateral_tol_m: float = 90e-6
     """A part this far off the probe's centre line is re-approached."""
     retreat_m: float = 350e-6
     avoid_radius_m: float = 820e-6
@@ -208,7 +215,7 @@ class Autopilot:
             return f, hd
         if self.phase == "align":
             g = self._goto
-            f = self._hold(xy, g.target, slow=True)
+            f = self._hold(xy, g.target, slow=True) + ALIGN_PULL_N * push_axis(g.heading)
             if (
                 abs(wrap(th - g.heading)) < s.heading_tol_rad
                 and np.hypot(*(g.target - xy)) < 2 * s.position_tol_m
@@ -270,7 +277,7 @@ class Autopilot:
             g = self._goto
             if abs(wrap(th - g.heading)) < s.heading_tol_rad:
                 self._set("press", obs.t_s)
-            return self._hold(xy, g.target, slow=True), g.heading
+            return self._hold(xy, g.target, slow=True) + ALIGN_PULL_N * push_axis(g.heading), g.heading
         if self.phase == "press":
             fy = float(obs.force_N[1])
             goal_force = task.force_N
@@ -327,28 +334,37 @@ class Autopilot:
         return e / d * (v * s.drag_N_s_m + s.friction_N)
 
     def _travel(self, obs: Observation):
-        """Follow the waypoints to the goto target; returns (force, heading, arrived)."""
+        """Follow the waypoints to the goto target; returns (force, heading, arrived).
+
+        The robot can only be pulled along its long axis, so it turns to face (or back
+        along) the direction of travel; within ``final_zone_m`` of the last target it stops
+        turning and only closes the error along its axis (the lateral remainder, at most
+        the zone, is what the align and push phases steer out).
+        """
         s = self.s
         xy, th = obs.robot_pose[:2], float(obs.robot_pose[2])
         g = self._goto
-        while self._waypoints and np.hypot(*(self._waypoints[0] - xy)) < 3 * s.position_tol_m:
+        while self._waypoints and np.hypot(*(self._waypoints[0] - xy)) < 4 * s.position_tol_m:
             self._waypoints.pop(0)
         target = self._waypoints[0] if self._waypoints else g.target
         e = target - xy
         d = float(np.hypot(*e))
         final = not self._waypoints
-        if final and d < s.position_tol_m:
-            return np.zeros(2), g.heading, True
-        # face the direction of travel far from the target, the task's heading near it
-        if final and d < 250e-6:
-            hd = g.heading
-        else:
-            hd = heading_of(e)
-            # moving backwards along the axis is fine: pick the nearer of the two faces
-            if abs(wrap(hd - th)) > math.radians(100) and d < 600e-6:
-                hd = wrap(hd + math.pi)
+        if final and d < s.final_zone_m:
+            a = push_axis(th)
+            along = float(e @ a)
+            if abs(along) < s.position_tol_m:
+                return np.zeros(2), th, True
+            pull = min(s.travel_speed_m_s * 0.3, abs(along) / 0.25) * s.drag_N_s_m + s.friction_N
+            return math.copysign(pull, along) * a, th, False
+        hd = heading_of(e)
+        if abs(wrap(hd - th)) > math.radians(100) and d < 600e-6:
+            hd = wrap(hd + math.pi)  # short hop: back up along the axis instead of turning round
         v = min(s.travel_speed_m_s, d / 0.3)
-        return e / max(d, 1e-12) * (v * s.drag_N_s_m + s.friction_N), hd, False
+        # pull only once roughly facing the way: a soft magnet turns in ~ms, moves in ~s
+        facing = abs(math.sin(wrap(hd - th))) < 0.5
+        pull = (v * s.drag_N_s_m + s.friction_N) if facing else 0.5 * s.friction_N
+        return e / max(d, 1e-12) * pull, hd, False
 
     def _route(self, start, goal, exclude: str | None, parts: dict) -> list[np.ndarray]:
         """Waypoints from ``start`` to ``goal`` keeping ``avoid_radius_m`` from every part
