@@ -23,6 +23,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "render",
     "calibrate",
     "rig",
+    "compare",
+    "fit",
 )
 
 
