@@ -19,10 +19,13 @@ from ufsmm_sim.errors import ConfigError
 
 # one module per line: parallel work adds lines without touching its neighbours
 COMMAND_MODULES: tuple[str, ...] = (
+    "scenario",
     "twin",
     "render",
+    "track",
     "calibrate",
     "rig",
+    "teleop",
     "compare",
     "fit",
 )
