@@ -98,8 +98,10 @@ def sessions(tmp_path_factory):
 def fitted(sessions):
     """Fit on the train session, validate on the other; write rig_fitted.yaml."""
     base, src = load_rig_dict(None)
-    train = [load_session(sessions["train"])]
-    val = [load_session(sessions["validate"])]
+    # ground-truth observations, said explicitly: with the tracker's readings the recovery is
+    # limited by the tracker's pose bias (see the report in comparison.json / the issue)
+    train = [load_session(sessions["train"], observe="truth")]
+    val = [load_session(sessions["validate"], observe="truth")]
     res = fit(train, base, validate=val, max_nfev=25, workers=2)
     path = sessions["root"] / "rig_fitted.yaml"
     write_fitted_rig(path, base, res, base_source=src)
@@ -110,15 +112,20 @@ def test_session_meta_does_not_leak_hidden_rig(sessions):
     meta = json.loads((sessions["train"] / "meta.json").read_text())
     assert meta["rig"]["file"] == "hidden-rig"
     s = load_session(sessions["train"])
-    assert s.n == 130 and s.init_pose == (0.0, 0.0, 0.0)
+    assert s.n == 130
+    if default_tracker_factory() is None:
+        assert s.obs_source == "truth" and s.init_pose == (0.0, 0.0, 0.0)
+    else:  # the start pose comes from the tracker's first frames, within a pixel
+        assert s.obs_source == "track" and "tracker" in s.init_source
+        assert np.hypot(*s.init_pose[:2]) < 6.17e-6
 
 
 def test_compare_with_default_rig_shows_clear_discrepancy(sessions, tmp_path):
     r = compare_session(sessions["train"], tmp_path, rig=data_path("rig_default.yaml"))
     res = min(r["robot"]["resolution_uN"])
     fm = r["forces"]["session_vs_twin_true"]
-    # the default twin pulls 14 % weaker (1.4x Ni -> kappa x1.16) and rubs harder: it lags
-    # the session by ~100 um and pushes the wall ~1-2 uN softer
+    # hidden: +y pulls x1.16 (Ni) x0.81 (gain^2) = 0.94, others x1.16, friction x0.7: the
+    # default twin is off by ~100 um and pushes the wall ~0.5 uN harder
     assert r["trajectory"]["position_rms_um"] > 50
     assert fm["rmse_uN"] > res
     assert not r["force_rmse_below_resolution"]
@@ -127,13 +134,16 @@ def test_compare_with_default_rig_shows_clear_discrepancy(sessions, tmp_path):
         assert (tmp_path / f).stat().st_size > 500, f
     j = json.loads((tmp_path / "comparison.json").read_text())
     assert j["rig"]["chosen_by"] == "--rig"
-    assert "ground truth" in j["initial_pose"]["source"]
-    if r["tracker"] is None:  # never a silent stand-in for the tracker
+    if r["tracker"] is None:
+        assert (
+            "ground truth" in j["initial_pose"]["source"]
+        )  # never a silent stand-in for the tracker
         assert "session ground truth" in j["session_trace"]
         assert any("twin-tracked trace is missing" in n for n in j["notes"])
         assert "twin_true_vs_twin_tracked" not in j["forces"]
     else:
         assert "twin_true_vs_twin_tracked" in j["forces"]
+        assert "tracker" in j["initial_pose"]["source"]
     assert "Twin vs session" in (tmp_path / "report.md").read_text()
 
 
@@ -156,11 +166,17 @@ def test_compare_with_fitted_rig_is_below_resolution(fitted, sessions, tmp_path)
     rig = load_rig(path)  # the written file is a valid rig
     assert rig.extra["fitted"]["ni_moment_scale"] == pytest.approx(1.4, rel=0.05)
     for name in ("train", "validate"):
-        r = compare_session(sessions[name], tmp_path / name, rig=path, plots=name == "train")
+        r = compare_session(  # render + track the twin once (train); validate: physics only
+            sessions[name],
+            tmp_path / name,
+            rig=path,
+            plots=name == "train",
+            tracker_factory="default" if name == "train" else None,
+        )
         fm = r["forces"]["session_vs_twin_true"]
         assert fm["rmse_uN"] < min(r["robot"]["resolution_uN"]), name
         assert r["force_rmse_below_resolution"]
-        assert r["trajectory"]["position_rms_um"] < 10
+        assert r["trajectory"]["position_rms_um"] < 3 * 6.17  # within 3 px (tracker bias)
 
 
 def test_cli_compare_and_fit(sessions, tmp_path):

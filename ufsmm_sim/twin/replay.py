@@ -283,9 +283,13 @@ def load_session(path, observe: str = "auto", check_frames: bool = True) -> Sess
 
     notes = []
     if source == "track":
-        first = np.flatnonzero(ok)[:N_INIT_FRAMES]
+        # the tracker's calibration frames (robot at rest) are not "ok" (no force yet) but
+        # carry a pose: use the first frames with a pose
+        first = np.flatnonzero(np.all(np.isfinite(pose), axis=1))[:N_INIT_FRAMES]
+        if len(first) == 0:
+            raise ConfigError(f"{where}: no frame has a tracked pose for the initial state")
         p0 = np.median(pose[first], axis=0)
-        init_source = f"tracker (median of frames {first.tolist()})"
+        init_source = f"tracker (median pose of frames {first.tolist()})"
     else:
         p0 = tr[0]
         init_source = "ground truth of frame 0 (twin-made session)"
