@@ -98,10 +98,10 @@ def sessions(tmp_path_factory):
 def fitted(sessions):
     """Fit on the train session, validate on the other; write rig_fitted.yaml."""
     base, src = load_rig_dict(None)
-    # ground-truth observations, said explicitly: with the tracker's readings the recovery is
-    # limited by the tracker's pose bias (see the report in comparison.json / the issue)
-    train = [load_session(sessions["train"], observe="truth")]
-    val = [load_session(sessions["validate"], observe="truth")]
+    # observations: the tracker's readings on the noisy frames (ground truth only if no
+    # tracker is installed, and then load_session says so)
+    train = [load_session(sessions["train"])]
+    val = [load_session(sessions["validate"])]
     res = fit(train, base, validate=val, max_nfev=25, workers=2)
     path = sessions["root"] / "rig_fitted.yaml"
     write_fitted_rig(path, base, res, base_source=src)
