@@ -26,6 +26,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "calibrate",
     "rig",
     "teleop",
+    "compare",
+    "fit",
 )
 
 
