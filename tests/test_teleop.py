@@ -190,20 +190,30 @@ def test_stop_latches_until_resume(server):
 
 
 def test_scene_file_round_trip(tmp_path):
+    """--scenario goes through the project's scenario loader (um / degrees in the file, SI
+    out); its errors name the file."""
     from ufsmm_sim.commands.teleop import load_scene_file
     from ufsmm_sim.errors import ConfigError
 
     f = tmp_path / "s.yaml"
     f.write_text(
-        "robot: 2\nthreshold_uN: 20\nstart_pose: [0.0, 0.0, 0.0]\n"
-        "parts:\n  - {name: p, shape: square, size_m: [1.5e-4], pose: [0, 1.0e-3, 0]}\n"
-        "obstacles:\n  - {name: w, size_m: [1.0e-3, 2.0e-4], pose: [0, 2.0e-3, 0]}\n"
+        "schema_version: 1\nname: t\nrobot: 2\nthreshold_uN: 20\n"
+        "start_pose: {x_um: 100, y_um: -200, theta_deg: 90}\n"
+        "parts:\n  - {name: p, shape: square, size_um: [150], thickness_um: 70,"
+        " pose: {x_um: 0, y_um: 1000, theta_deg: 0}}\n"
+        "obstacles:\n  - {name: w, size_um: [1000, 200],"
+        " pose: {x_um: 0, y_um: 2000, theta_deg: 0}}\n"
+        "tasks:\n  - {push: p, to: {x_um: 0, y_um: 1500}}\n"
     )
     scene, extra = load_scene_file(f)
-    assert scene.parts[0].size_m == (1.5e-4,) and scene.obstacles[0].pose == (0, 2e-3, 0)
-    assert extra == {"robot": 2, "threshold_uN": 20, "start_pose": [0.0, 0.0, 0.0]}
-    f.write_text("parts:\n  - {name: p, shape: blob}\n")
-    with pytest.raises(ConfigError):
+    assert scene.parts[0].size_m == pytest.approx((1.5e-4,))
+    assert scene.obstacles[0].pose == pytest.approx((0, 2e-3, 0))
+    assert extra["robot"] == 2 and extra["threshold_uN"] == pytest.approx(20)
+    assert extra["start_pose"] == pytest.approx((1e-4, -2e-4, math.pi / 2))
+    shipped, extra = load_scene_file("square_assembly.yaml")  # a shipped scenario by name
+    assert len(shipped.parts) == 4 and extra["robot"] == 3
+    f.write_text("schema_version: 1\nname: t\nrobot: 2\nthreshold_uN: 20\nbogus: 1\n")
+    with pytest.raises(ConfigError, match="s.yaml"):
         load_scene_file(f)
 
 

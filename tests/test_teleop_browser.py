@@ -8,8 +8,9 @@ Scene: robot 3 (Ky = 0.047 N/m, y range 10 uN) at the dish centre facing dish +y
 0.2 mm thick centred 0.8 mm ahead. Driving "up" with an 8 uN request pushes the probe into the
 wall; the spring then carries the request less friction (~7 uN, twin check in
 ``tests/test_physics.py``-style numbers), well above the 3 uN threshold, so the readout turns
-red. The force shown is the colour tracker's when ``ufsmm_sim.tracking.color`` exists, else the
-twin's spring force labelled "truth (no tracker)"; the tests check which one the page shows.
+red. The force shown is the colour tracker's (``ufsmm_sim.tracking.color``, the default source);
+without the tracker module it would be the twin's spring force labelled "truth (no tracker)";
+the tests check which one the page shows.
 """
 
 from __future__ import annotations
@@ -135,6 +136,7 @@ def test_keys_move_robot_push_turns_readout_red_stop_zeroes(server, page):
     )
     tel = page.evaluate("window.teleop.tel")
     assert tel["source"] == SOURCE
+    print(f"\nteleop loop while pushing ({SOURCE}): {tel['fps']} fps, {tel['loop_ms']} ms/iter")
     page.wait_for_function(
         f"getComputedStyle(document.getElementById('fy')).color === '{RED}'", timeout=2000
     )
@@ -158,6 +160,11 @@ def test_keys_move_robot_push_turns_readout_red_stop_zeroes(server, page):
 def test_closing_the_page_zeroes_coils_within_200_ms(server, page):
     page.keyboard.down("ArrowLeft")
     assert _wait(lambda: np.any(server.backend_currents() != 0), timeout=2)
+    # driving steadily (the tracker can drop a frame as the robot starts to turn, which
+    # zeroes the coils for that frame: that is the tracking-lost trip, not the close)
+    x0 = server.backend_state().robot_pose[0]
+    assert _wait(lambda: server.backend_state().robot_pose[0] - x0 < -100e-6, timeout=3)
+    assert _wait(lambda: np.any(server.backend_currents() != 0), timeout=1)
     n0 = len(server.zero_events)
     t0 = time.monotonic()
     page.close()
@@ -168,8 +175,12 @@ def test_closing_the_page_zeroes_coils_within_200_ms(server, page):
     # Chromium hides the page before closing it, and the page's visibilitychange handler
     # sends a zero request first ("zero request"); otherwise the socket close does it ("page
     # closed"). The socket-close path alone is tested in test_teleop.py, the watchdog below.
-    assert why in ("zero request", "page closed", "no client", "heartbeat lost")
+    # "tracking lost" only if a dropped frame happened to land in these few ms: the coils
+    # were zero then and the closed page cannot turn them back on (checked below)
+    assert why in ("zero request", "page closed", "no client", "heartbeat lost", "tracking lost")
     assert t_zero - t0 < 0.2, f"coils zeroed {1e3 * (t_zero - t0):.0f} ms after closing"
+    time.sleep(0.3)
+    assert np.all(server.backend_currents() == 0)
 
 
 def test_frozen_page_trips_the_heartbeat_watchdog(server, page):

@@ -20,7 +20,13 @@ def register(sub) -> None:
         "session recording. The coils are zeroed within 200 ms when the page closes, its "
         "heartbeat stops, the video goes stale or tracking is lost. " + DEFAULT_SCENE_NOTE + ".",
     )
-    p.add_argument("--scenario", default=None, metavar="FILE", help="scene YAML (see below)")
+    p.add_argument(
+        "--scenario",
+        default=None,
+        metavar="FILE",
+        help="scenario YAML (the scenario runner's format, or a shipped scenario's name): "
+        "robot, start pose, threshold, parts and obstacles; its tasks are ignored",
+    )
     p.add_argument("--robot", type=int, default=None, help="robot id 1-7 (default 3)")
     p.add_argument("--backend", choices=["sim", "rig"], default="sim")
     p.add_argument(
@@ -53,43 +59,22 @@ def register(sub) -> None:
 
 
 def load_scene_file(path):
-    """Read a scene YAML: ``robot``, ``start_pose`` [x_m, y_m, theta_rad], ``threshold_uN``,
-    ``parts`` and ``obstacles`` lists whose keys are :class:`~ufsmm_sim.scene.PartSpec` /
-    :class:`~ufsmm_sim.scene.ObstacleSpec` fields (SI). Returns ``(SceneSpec, dict)``."""
-    from pathlib import Path
+    """Read a scenario file with the project's loader
+    (:func:`ufsmm_sim.scenario_spec.load_scenario`; a shipped scenario's bare name works too)
+    and return ``(SceneSpec, extra)`` where ``extra`` holds what the console takes from it:
+    ``robot``, ``start_pose`` (SI, ``(x_m, y_m, theta_rad)``), ``threshold_uN`` and ``rig``
+    (a rig file path or None). The console ignores the scenario's tasks and controller: the
+    operator is the controller. (The console's earlier private SI scene format is gone.)"""
+    from ufsmm_sim.scenario_spec import load_scenario
 
-    import yaml
-
-    from ufsmm_sim.errors import ConfigError
-    from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec
-
-    p = Path(path)
-    try:
-        doc = yaml.safe_load(p.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{p}: cannot read scenario: {exc}") from exc
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{p}: a scenario must be a mapping")
-    scene_doc = doc.get("scene", doc)
-
-    def spec(cls, d):
-        if not isinstance(d, dict):
-            raise ConfigError(f"{p}: each part/obstacle must be a mapping, got {d!r}")
-        d = dict(d)
-        for k in ("size_m", "pose"):
-            if k in d:
-                d[k] = tuple(float(v) for v in d[k])
-        if "vertices_m" in d:
-            d["vertices_m"] = tuple(tuple(float(c) for c in v) for v in d["vertices_m"])
-        try:
-            return cls(**d)
-        except TypeError as exc:
-            raise ConfigError(f"{p}: bad {cls.__name__} entry {d}: {exc}") from exc
-
-    parts = tuple(spec(PartSpec, d) for d in scene_doc.get("parts", []) or [])
-    obstacles = tuple(spec(ObstacleSpec, d) for d in scene_doc.get("obstacles", []) or [])
-    extra = {k: doc[k] for k in ("robot", "start_pose", "threshold_uN") if k in doc}
-    return SceneSpec(parts=parts, obstacles=obstacles), extra
+    sc = load_scenario(path)
+    extra = {
+        "robot": sc.robot,
+        "start_pose": tuple(sc.start_pose),
+        "threshold_uN": sc.threshold_N * 1e6,
+        "rig": sc.rig,
+    }
+    return sc.scene, extra
 
 
 def default_scene():
@@ -197,7 +182,11 @@ def run(args) -> int:
         factory, backend = rig_factory(rig_port, args.driver, args.camera, args.rig)
     else:
         factory = sim_factory(
-            scene, args.rig, args.seed, args.force_source, extra.get("start_pose")
+            scene,
+            args.rig or extra.get("rig"),
+            args.seed,
+            args.force_source,
+            extra.get("start_pose"),
         )
     server = TeleopServer(
         factory,

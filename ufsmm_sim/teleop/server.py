@@ -15,6 +15,13 @@ server     ``websockets``' sync server: one thread per connection plus one sende
            client that always sends the newest frame (a slow page drops frames instead of
            delaying the loop).
 
+Overlay
+-------
+The tracker overlay is drawn by the page on its canvas from each frame's telemetry (tracked
+pose, heading, force vector, green/red by the threshold), not burnt into the JPEG with
+:func:`ufsmm_sim.tracking.overlay.draw_overlay`: the stream stays the raw camera image, the
+page already holds every number, and the loop saves the ~1-2 ms of drawing per frame.
+
 Wire protocol
 -------------
 Every HTTP request and the socket need ``?token=...`` (401 without, 403 wrong). Server ->
@@ -428,8 +435,9 @@ class TeleopServer:
         return frame
 
     def _view_roi(self, sim) -> tuple[int, int, int, int]:
-        """Sensor window of the stream: follows the robot with a dead zone of a quarter of
-        the window, so the background stays still while the robot moves inside it."""
+        """Sensor window of the stream: follows the robot with a dead zone (at most a quarter
+        of the window, less where the robot's footprint would reach the window's edge), so
+        the background stays still while the robot moves inside it."""
         cam = sim.rig.camera
         rd = self._reading
         if rd.ok and math.isfinite(rd.x_px):
@@ -441,7 +449,12 @@ class TeleopServer:
         h = self.view_px / 2
         if self._view_c is None:
             self._view_c = [col, row]
-        dead = self.view_px / 4
+        # The tracker fails honestly on a robot touching the frame border, so the dead zone
+        # keeps the whole rotated footprint (its half diagonal) inside the window with room
+        # for one frame of motion (~15 px at 0.6 mm/s... 3 mm/s) and the tracker's margin.
+        g = sim.robot.geometry
+        radius_px = math.hypot(g.width, g.height) / 2 / cam.pixel_size_m
+        dead = max(0.0, min(self.view_px / 4, h - radius_px - 24.0))
         for i, v in enumerate((col, row)):
             d = v - self._view_c[i]
             if abs(d) > dead:
