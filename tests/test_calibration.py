@@ -15,6 +15,7 @@ import yaml
 
 from ufsmm_sim import calibration as cal
 from ufsmm_sim import cli
+from ufsmm_sim.catalog import load_robot
 from ufsmm_sim.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -412,6 +413,30 @@ def test_cli_no_knee_needs_model_limit(tmp_path, monkeypatch, capsys):
     assert "never reach the hard stop" in capsys.readouterr().err
 
 
-def test_cli_twin_not_wired(monkeypatch, capsys):
-    assert _main(monkeypatch, ["calibrate", "--twin", "--robot", "2"]) == 2
-    assert "twin calibration needs the SimBackend" in capsys.readouterr().err
+@pytest.mark.parametrize("robot", [2, 3])
+def test_twin_calibration_round_trip(robot, tmp_path, monkeypatch, capsys):
+    """``calibrate --twin --robot N``: a servoed rigid probe pushes the held robot's
+    end-effector in x then y in the MuJoCo twin; fitting the probe CSV recovers the catalog
+    K (the MJCF spring) within 1 % and the range from the knee (the joint limit, range / K)
+    within 1 %; the 8 approach points are excluded as pre-contact."""
+    out = tmp_path / "twin"
+    rc = _main(
+        monkeypatch, ["calibrate", "--twin", "--robot", str(robot), "--out", str(out), "--json"]
+    )
+    assert rc == 0
+    s = json.loads(capsys.readouterr().out)
+    r = load_robot(robot)
+    for i, a in enumerate("xy"):
+        assert s[f"k{a}_N_per_m"] == pytest.approx(r.k_N_per_m[i], rel=0.01)
+        assert s[f"range_source_{a}"] == "knee"
+        assert s[f"range_{a}_uN"] == pytest.approx(r.range_N[i] * 1e6, rel=0.01)
+        assert s["excluded"][a]["pre_contact"] == 8
+    for name in ("twin_probe.csv", "catalog_entry.yaml", "calibration.json", "calibration.png"):
+        assert (out / name).exists()
+    data = cal.read_probe_csv(out / "twin_probe.csv")
+    assert set(data.axis) == {"x", "y"}
+
+
+def test_cli_twin_needs_a_robot(monkeypatch, capsys):
+    assert _main(monkeypatch, ["calibrate", "--twin"]) == 2
+    assert "--twin needs --robot" in capsys.readouterr().err

@@ -18,7 +18,7 @@ DEFAULT_CATALOG = Path(__file__).resolve().parents[2] / "models" / "robots.yaml"
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "calibrate",
-        help="fit spring stiffness from probe push data (or, later, from a twin run)",
+        help="fit spring stiffness from probe push data (or run the probe calibration in the twin)",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -37,8 +37,12 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, help="write catalog_entry.yaml, calibration.json/.png")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument(
-        "--twin", action="store_true", help="calibrate the twin's robot --robot N (not yet wired)"
+        "--twin",
+        action="store_true",
+        help="run the probe calibration in the twin for --robot N (writes twin_probe.csv to "
+        "--out, or a temporary file) and fit it like probe data",
     )
+    p.add_argument("--seed", type=int, default=0, help="--twin: probe noise seed")
     p.set_defaults(func=run)
 
 
@@ -58,12 +62,53 @@ def _load_base(catalog: Path, robot: int) -> tuple[dict, float]:
 
 
 def run(args) -> int:
-    import json
 
     from ufsmm_sim import calibration as cal
 
+    tmp = None
     if args.twin:
-        raise ConfigError("twin calibration needs the SimBackend (not wired yet)")
+        if args.robot is None:
+            raise ConfigError("calibrate --twin needs --robot N")
+        if args.data:
+            raise ConfigError("calibrate --twin makes its own probe data; give no DATA file")
+        args.data = str(_twin_csv(args.robot, args.out, args.seed))
+        if args.out is None:
+            tmp = Path(args.data)
+    try:
+        return _run(args, cal)
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+
+
+def _twin_csv(robot: int, out: Path | None, seed: int) -> Path:
+    """Run :func:`ufsmm_sim.calibration.twin_probe_data` on a fresh twin of ``robot``."""
+    import tempfile
+
+    from ufsmm_sim import calibration as cal
+    from ufsmm_sim.sim import SimBackend
+
+    sim = SimBackend(robot=robot, seed=seed)
+    try:
+        sim.reset()
+        d = cal.twin_probe_data(sim, cal.TwinPushSettings(seed=seed))
+    finally:
+        sim.close()
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / "twin_probe.csv"
+    else:
+        fd, name = tempfile.mkstemp(prefix=f"twin_probe_r{robot}_", suffix=".csv")
+        import os
+
+        os.close(fd)
+        path = Path(name)
+    return cal.write_probe_csv(path, d["axis"], d["displacement_m"], d["force_N"], d["time_s"])
+
+
+def _run(args, cal) -> int:
+    import json
+
     if not args.data:
         raise ConfigError("calibrate: give a probe data CSV (or --twin --robot N)")
     if not (args.pixel_um > 0):
