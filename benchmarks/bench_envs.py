@@ -38,7 +38,11 @@ NOTES = """
   `xfrc_applied` update every few physics steps where the heading is settled), a 1 ms
   physics step where stable, and cache unit-force allocations per (pose bin, heading bin)
   scaled by sqrt(|F|) (force is quadratic in the currents below saturation).
-- Vision needs `ufsmm_sim.tracking.color` (branch `tracker`, not on main when this ran).
+- Vision (512 px ROI render + `ColorTracker` per step) meets its >= 40 target on this machine;
+  the ROI render and the tracker each cost a few ms, the physics the rest. Tracked vs true force
+  on a 16 uN wall push (robot 2): -3.3 % (tests/test_envs.py::test_vision_force_source).
+- Not done yet: caching `allocate_currents` per (position bin, heading bin); the truth rows
+  above still include one LM allocation per step.
 - The machine was shared with other jobs; rerun on an idle core for headline numbers.
 """
 

@@ -18,9 +18,9 @@ from gymnasium.utils.env_checker import check_env
 import ufsmm_sim  # noqa: F401  (registers the envs)
 from ufsmm_sim.control.push_policy import ScriptedPushPolicy
 from ufsmm_sim.envs import ENV_IDS
+from ufsmm_sim.envs.core import MicroPushEnv
 from ufsmm_sim.envs.layout import decode
-
-HAS_TRACKER = importlib.util.find_spec("ufsmm_sim.tracking.color") is not None
+from ufsmm_sim.scene import ObstacleSpec, PartSpec
 
 
 def test_registered_on_import_without_mujoco():
@@ -171,18 +171,56 @@ def test_scripted_policy_solves_push():
     assert rate > 0.8
 
 
+class _WallPushEnv(MicroPushEnv):
+    """Robot 2 at the dish centre facing +y, a fixed wall 0.2 mm thick 1 mm ahead (its near
+    face 0.9 mm from the robot centre), the part far away; vision force source."""
+
+    def __init__(self, **kw):
+        super().__init__(
+            robot=2,
+            part_specs=(PartSpec("part", "square", (150e-6,), (3e-3, -3e-3, 0.0)),),
+            obstacles=(ObstacleSpec("wall", (1.5e-3, 0.2e-3), (0.0, 1.0e-3, 0.0)),),
+            force_source="vision",
+            **kw,
+        )
+
+    def _sample_start(self):
+        return (0.0, 0.0, 0.0), {"part": (3e-3, -3e-3, 0.0)}, np.array([[3e-3, -3e-3]])
+
+
 def test_vision_force_source():
-    if not HAS_TRACKER:
-        with pytest.raises(RuntimeError, match="tracking.color"):
-            gym.make("ufsmm_sim/Push-v0", force_source="vision")
-        pytest.skip("ufsmm_sim.tracking.color (ColorTracker) not in this checkout yet")
-    env = gym.make("ufsmm_sim/Push-v0", force_source="vision")
+    """Pushing a wall with 16 uN (action 0.8 x 20 uN along the heading): the tracked force
+    follows the spring's true force. Robot 2 (Ky = 0.526 N/m) deflects ~30 um = 4.9 px; the
+    bound, 1 uN or 8 % of the force, is a third of a pixel of deflection (0.3 px x 6.17 um x
+    Ky = 1.0 uN) and near the paper's colour tracker (about 6 %, under +/- 1 uN, Table II);
+    measured here: 15.44 vs 15.97 uN (-3.3 %), fx within 0.3 uN of 0."""
+    env = _WallPushEnv()
     obs, info = env.reset(seed=0)
-    for _ in range(3):
-        obs, r, term, trunc, info = env.step(np.array([0.2, 0.0], dtype=np.float32))
-    assert np.all(np.isfinite(obs["observation"]))
-    assert "force_reading" in info
+    assert env._tracker.calibrated
+    tracked, true = [], []
+    for i in range(40):
+        obs, r, term, trunc, info = env.step(np.array([0.0, 0.8], dtype=np.float32))
+        assert np.all(np.isfinite(obs["observation"]))
+        assert "force_reading" in info
+        if i >= 30:  # settled against the wall
+            assert info["force_ok"], info["force_reading"]["reason"]
+            tracked.append(info["tracked_force_uN"])
+            true.append(info["true_force_uN"])
     env.close()
+    tracked, true = np.mean(tracked, axis=0), np.mean(true, axis=0)
+    assert true[1] > 10.0  # really pushing
+    assert abs(tracked[1] - true[1]) < max(1.0, 0.08 * true[1]), (tracked, true)
+    assert abs(tracked[0] - true[0]) < 1.0
+    o = decode(obs["observation"])
+    assert o.force_uN[1] == pytest.approx(tracked[1], abs=2.0)
+
+
+def test_vision_env_passes_check_env():
+    env = gym.make("ufsmm_sim/Push-v0", force_source="vision")
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
 
 
 def test_render_rgb_array():

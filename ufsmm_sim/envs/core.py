@@ -394,5 +394,15 @@ class MicroPushEnv(gym.Env):
             "t_s": st.t_s,
         }
         if self._reading is not None:
-            info["force_reading"] = self._reading
+            r = self._reading
+            # arrays, not the ForceReading: NaN fields and the camera's running frame index
+            # would make equal steps compare unequal (check_env's determinism test)
+            info["force_reading"] = {
+                "ok": bool(r.ok),
+                "reason": r.reason,
+                "force_uN": np.array([r.fx_uN, r.fy_uN]),
+                "deflection_um": np.array([r.dx_um, r.dy_um]),
+                "pose_px": np.array([r.x_px, r.y_px, r.theta_rad]),
+                "quality": float(r.quality),
+            }
         return info
