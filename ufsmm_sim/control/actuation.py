@@ -73,7 +73,7 @@ class Actuator:
     max_turn_rad: float = math.radians(35)
     min_pull_N: float = 0.4e-6
     turn_field_T: float = 0.02
-    weak_pull_N: float = 1.2e-6
+    weak_pull_N: float = 0.7e-6
     _heading_cmd: float | None = None
 
     def reset(self) -> None:

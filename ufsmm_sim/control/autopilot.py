@@ -94,6 +94,8 @@ class AutopilotSettings:
     lateral_tol_m: float = 90e-6
     """A part this far off the probe's centre line is re-approached."""
     retreat_m: float = 350e-6
+    lead_in_m: float = 400e-6
+    """Length of the straight run-in along the push line before the approach point."""
     avoid_radius_m: float = 820e-6
     """Robot-centre to part-centre distance kept while travelling (half the robot's
     diagonal plus a part)."""
@@ -205,7 +207,12 @@ class Autopilot:
             else:
                 u = to_goal / dist_goal
                 approach = p - u * (r + s.clearance_m + self.front)
-                self._waypoints = self._route(xy, approach, exclude=task.part, parts=obs.parts)
+                # come in along the push line from a point further back, so the last stretch
+                # is driven facing the push direction and its steering removes the lateral
+                # error (turning on the spot at the end would swing the probe sideways)
+                lead_in = approach - u * s.lead_in_m
+                self._waypoints = self._route(xy, lead_in, exclude=task.part, parts=obs.parts)
+                self._waypoints.append(approach)
                 self._goto = _Goto(approach, heading_of(u))
                 self._set("approach", obs.t_s)
         if self.phase == "approach":
