@@ -15,6 +15,14 @@ from ufsmm_sim.scene import SceneSpec
 DARK_LEVEL = 100
 """Grey level below which a pixel is an opaque object (backlight ~170-200, parts ~40)."""
 
+PROBE_MARGIN_PX = 0.5
+"""Margin of the tight probe mask (placed at the tracked deflection), pixels. It cuts a strip
+of this width plus the edge pixel off a part touching the probe, biasing its centroid away
+from the probe: measured on a 150 um square, robots 2, 5, 7, tracked pose and deflection,
+1.2-4.2 um at 0.5 px and 3.4-6.5 um at 1.0 px (``tests/test_tracking_parts.py``). The colour
+tracker's pose and deflection are good to ~0.1 px at the probe, so 0.5 px keeps the probe's
+own pixels out of the part (they would add a whole T-bar to it)."""
+
 
 class PartDetector:
     """Dark blobs that are neither the robot nor a known fixed obstacle, matched to the
@@ -23,8 +31,18 @@ class PartDetector:
     The operator (and so the detector) knows where the parts start and where the fixed
     obstacles are; each frame it thresholds the backlit image, masks the tracked robot's
     footprint and the obstacles, and keeps the connected components whose area is within a
-    factor of two of a part's, assigning each part the nearest component within
-    ``max_jump_m`` of its last position. Parts not found keep their last pose.
+    factor of two of a part's, assigning parts to components within ``max_jump_m`` of their
+    last position, nearest pair first (each component to one part). Parts not found keep
+    their last pose.
+
+    The robot mask is the rigid frame (rear plate to rails' end, full width, 20 um margin)
+    plus the probe. Given the tracked ``deflection_m``, the probe mask is the probe's own
+    outline (stem, end-effector and disc of :func:`ufsmm_sim.model.probe_boxes`) moved by that
+    deflection and dilated by :data:`PROBE_MARGIN_PX`, so a part touching the probe front
+    while it is pushed keeps all but ~1 px of its side. Without it (deflection unknown) the
+    probe is masked by a box at its undeflected place with a 20 um margin: a part touching a
+    pushed probe then loses a strip of (20 um + |deflection|), so it is biased (measured
+    12 um at zero deflection) or, pushed beyond ~30% of the y stop, lost below half its area.
 
     Parameters
     ----------
@@ -44,12 +62,14 @@ class PartDetector:
         self.obstacles = scene.obstacles
         self.seen = dict.fromkeys(self.parts, False)
         self._obst_mask = None
+        self._probe_local = self._probe_outline()
 
-    def _robot_polys(self, pose) -> list[np.ndarray]:
+    def _robot_polys(self, pose, deflection_m=None) -> list[np.ndarray]:
+        """Full-sensor pixel polygons to mask: the frame box and the probe (tight outline at
+        ``deflection_m`` when given, else the loose undeflected box)."""
         g = self.robot.geometry
         m = 20e-6
         half_w = g.width / 2 + m
-        eff_w = float(g.end_effectors[self.robot.end_effector]["width_um"]) / 2 + m
         frame = np.array(
             [
                 [-half_w, g.rear_plate_y[0] - m],
@@ -58,18 +78,44 @@ class PartDetector:
                 [-half_w, g.rails_y[1] + m],
             ]
         )
-        probe = np.array(
-            [
-                [-eff_w, g.rails_y[0]],
-                [eff_w, g.rails_y[0]],
-                [eff_w, g.probe_front_y + m],
-                [-eff_w, g.probe_front_y + m],
+        if deflection_m is not None and np.all(np.isfinite(deflection_m)):
+            probe = [q + np.asarray(deflection_m, float) for q in self._probe_local]
+        else:
+            eff_w = float(g.end_effectors[self.robot.end_effector]["width_um"]) / 2 + m
+            probe = [
+                np.array(
+                    [
+                        [-eff_w, g.rails_y[0]],
+                        [eff_w, g.rails_y[0]],
+                        [eff_w, g.probe_front_y + m],
+                        [-eff_w, g.probe_front_y + m],
+                    ]
+                )
             ]
-        )
         x, y, th = pose
         c, s = math.cos(th), math.sin(th)
         rot = np.array([[c, -s], [s, c]])
-        return [world_to_px((poly @ rot.T) + [x, y], self.cam) for poly in (frame, probe)]
+        return [world_to_px((poly @ rot.T) + [x, y], self.cam) for poly in (frame, *probe)]
+
+    def _probe_outline(self) -> list[np.ndarray]:
+        """Probe boxes and disc (robot frame, m, undeflected), each grown by the margin."""
+        from ufsmm_sim.model import probe_boxes
+
+        g = self.robot.geometry
+        e = PROBE_MARGIN_PX * self.cam.pixel_size_m
+        polys = []
+        for b in probe_boxes(self.robot):
+            (cx, cy, _), (hx, hy, _) = b.centre, b.half
+            hx, hy = hx + e, hy + e
+            polys.append(
+                np.array(
+                    [[cx - hx, cy - hy], [cx + hx, cy - hy], [cx + hx, cy + hy], [cx - hx, cy + hy]]
+                )
+            )
+        t = np.linspace(0, 2 * math.pi, 48, endpoint=False)
+        r = (g.probe_disc_diameter / 2 + e) / math.cos(math.pi / 48)  # polygon outside circle
+        polys.append(np.array(g.probe_fiducial) + r * np.stack([np.cos(t), np.sin(t)], 1))
+        return polys
 
     def _obstacle_mask(self, shape) -> np.ndarray:
         import cv2
@@ -87,9 +133,23 @@ class PartDetector:
             self._obst_mask = mask
         return self._obst_mask
 
-    def update(self, frame, robot_pose) -> dict[str, np.ndarray]:
-        """Detect parts in ``frame`` (full sensor or ROI); ``robot_pose`` is the tracked
-        pose (NaN: the robot is not masked and no part update is trusted)."""
+    def update(self, frame, robot_pose, deflection_m=None) -> dict[str, np.ndarray]:
+        """Detect parts in ``frame`` (full sensor or ROI).
+
+        Parameters
+        ----------
+        frame : Frame
+        robot_pose : array_like, shape (3,)
+            Tracked ``(x_m, y_m, theta_rad)`` (NaN: no part update is trusted).
+        deflection_m : array_like, shape (2,), optional
+            Tracked spring deflection (robot frame, m; ``ForceReading.dx_um, dy_um`` x 1e-6):
+            places the tight probe mask. None or NaN: the loose mask.
+
+        Returns
+        -------
+        dict
+            name -> ``(x_m, y_m, theta_rad)`` (last known pose where not found).
+        """
         import cv2
 
         if not np.all(np.isfinite(robot_pose)):
@@ -99,8 +159,10 @@ class PartDetector:
         c0, r0 = frame.origin_px
         h, w = grey.shape
         mask = np.zeros_like(dark)
-        for poly in self._robot_polys(robot_pose):
-            cv2.fillPoly(mask, [np.round(poly - [c0, r0]).astype(np.int32)], 255)
+        for poly in self._robot_polys(robot_pose, deflection_m):
+            # sub-pixel vertices (shift=4): integer rounding moves an edge by up to 0.5 px
+            pts = np.round((poly - [c0, r0]) * 16).astype(np.int32)
+            cv2.fillPoly(mask, [pts], 255, shift=4)
         om = self._obstacle_mask((self.cam.height_px, self.cam.width_px))[r0 : r0 + h, c0 : c0 + w]
         dark[(mask > 0) | (om > 0)] = 0
         n, labels, stats, cents = cv2.connectedComponentsWithStats(dark, connectivity=8)
@@ -120,20 +182,24 @@ class PartDetector:
             # float centroid of the component (sub-pixel); minAreaRect only for orientation
             centre = cents[k] + [c0, r0]
             blobs.append((area, centre, math.radians(ang)))
-        taken = set()
+        # global greedy assignment, shortest (part, blob) distance first: a part iterated
+        # first can no longer take a blob that is another part's own (nearer) continuation
+        pairs = []
         for name, last in self.parts.items():
-            best, best_d = None, self.max_jump
             want = self.area_px[name]
-            for i, (area, centre, ang) in enumerate(blobs):
-                if i in taken or not (0.5 * want <= area <= 2.0 * want):
+            for i, (area, centre, _ang) in enumerate(blobs):
+                if not (0.5 * want <= area <= 2.0 * want):
                     continue
-                xy = px_to_world(centre, self.cam)
-                d = float(np.hypot(*(xy - last[:2])))
-                if d < best_d:
-                    best, best_d = i, d
-            if best is not None:
-                taken.add(best)
-                xy = px_to_world(blobs[best][1], self.cam)
-                self.parts[name] = np.array([xy[0], xy[1], -blobs[best][2]])
-                self.seen[name] = True
+                d = float(np.hypot(*(px_to_world(centre, self.cam) - last[:2])))
+                if d < self.max_jump:
+                    pairs.append((d, name, i))
+        taken, done = set(), set()
+        for _d, name, i in sorted(pairs):
+            if i in taken or name in done:
+                continue
+            taken.add(i)
+            done.add(name)
+            xy = px_to_world(blobs[i][1], self.cam)
+            self.parts[name] = np.array([xy[0], xy[1], -blobs[i][2]])
+            self.seen[name] = True
         return dict(self.parts)
