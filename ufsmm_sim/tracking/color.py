@@ -91,6 +91,17 @@ def _in_boxes(hsv: np.ndarray, boxes: list[HSVBox]) -> np.ndarray:
     return mask
 
 
+def segment(rgb: np.ndarray, boxes: list[HSVBox], morph: str = "close") -> np.ndarray:
+    """Binary (0/255) mask of one HSV class on an RGB image, cleaned by a 3 x 3 morphology:
+    ``"close"`` (dilate then erode, the paper's order: joins a thin spring broken by noise),
+    ``"open"`` (erode then dilate: drops specks) or ``"none"``."""
+    mask = _in_boxes(cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV), boxes)
+    op = {"close": cv2.MORPH_CLOSE, "open": cv2.MORPH_OPEN}.get(morph)
+    if op is not None:
+        mask = cv2.morphologyEx(mask, op, np.ones((3, 3), np.uint8))
+    return mask
+
+
 @dataclass
 class _Blob:
     c: float  # column, window coordinates

@@ -25,3 +25,22 @@ FIDUCIAL_HSV: dict[str, list[HSVBox]] = {
     "red": [((4, 170, 70), (16, 255, 255))],  # orange-red, clear of the red springs' hues
     "green": [((52, 120, 60), (84, 255, 230))],
 }
+
+RIG_SAVED_SPRING_HSV: list[HSVBox] = [((96, 59, 56), (179, 122, 182))]
+"""The original rig's saved spring thresholds (FACTS). On the paper's Fig. 6c frame they
+break the pink spring into pieces (hue down to 96 also takes in the blue-black edges of the
+dark body, saturation from 59 drops the palest pink): kept for reference only."""
+
+RIG_FIG6_HSV: dict[str, list[HSVBox]] = {
+    # "rig pink spring": the pink-red PDMS meander of the real robot, H 150-175, S 55-125,
+    # V 100-190 on Fig. 6c; V <= 200 keeps out the figure's magenta annotation rings
+    # (V 200-245), S >= 45 the grey-white backlight (S < 30)
+    "spring": [((140, 45, 80), (179, 130, 200))],
+    # probe fiducial (2): pale blue-cyan, H 95-104, S 55-110, V 180-215
+    "probe": [((90, 40, 150), (108, 125, 255))],
+    # body fiducial (3): green, H 74-82, S 110-150, V 120-165
+    "body": [((68, 90, 100), (90, 180, 200))],
+}
+"""Classes for the real rig's frames as printed in the paper (Fig. 6c: JPEG, downscaled,
+one spring meander ~5 px wide), tuned on that figure's raw panel by reading the HSV of each
+region; ``tests/test_tracking_rig_frame.py`` checks they find the paper's three masks."""
