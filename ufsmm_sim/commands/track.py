@@ -7,7 +7,12 @@ def register(sub) -> None:
     p = sub.add_parser("track", help="measure forces from a video or an image folder")
     p.add_argument("source", help="video file or folder of PNG/TIFF frames (sorted by name)")
     p.add_argument("--robot", type=int, required=True, help="catalog robot 1-7")
-    p.add_argument("--tracker", choices=["color"], default="color")
+    p.add_argument(
+        "--tracker",
+        choices=["color", "feature"],
+        default="color",
+        help="colour fiducials (the product) or SIFT + SSD templates (the paper's baseline)",
+    )
     p.add_argument("--threshold", type=float, default=20.0, help="force-guiding threshold, uN")
     p.add_argument("--fps", type=float, default=40.0, help="frame rate if the source has none")
     p.add_argument("--out", required=True, help="forces CSV")
@@ -31,7 +36,12 @@ def run(args) -> int:
         src = open_source(args.source, fps=args.fps)
     except (FileNotFoundError, OSError) as exc:
         raise ConfigError(str(exc)) from exc
-    tracker = ColorTracker(args.robot, load_rig().camera)
+    if args.tracker == "feature":
+        from ufsmm_sim.tracking.feature import FeatureTracker
+
+        tracker = FeatureTracker(args.robot, load_rig().camera)
+    else:
+        tracker = ColorTracker(args.robot, load_rig().camera)
     writer = None
     n_ok = n = 0
     with open(args.out, "w", newline="") as fh:

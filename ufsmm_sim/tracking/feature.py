@@ -1,0 +1,309 @@
+"""Feature-based micro-force tracker: the paper's baseline (FACTS, "The trackers").
+
+SURF is non-free, so SIFT keypoints stand in for it (PITFALLS, "OpenCV 5"). Per frame:
+
+1. **Homography.** SIFT keypoints and descriptors in a search window (the last pose's
+   template footprint grown by :data:`SEARCH_MARGIN_PX`; the whole frame at start-up and
+   after a loss), matched to the start-up template's keypoints on the robot's *rigid* part
+   (rear plate, Ni body, rails: :data:`~ufsmm_sim.tracking.color.RIGID_REGION_UM`; the
+   spring window and the probe move and are masked out), Lowe ratio test 0.8, then a RANSAC
+   (2 px) fit of the homography restricted to a similarity (``estimateAffinePartial2D``):
+   the camera is orthographic, and the full 8-parameter ``findHomography`` on the ~30-60
+   corner and edge keypoints of a plain silicon frame came out 2-4 % off in scale and
+   perspective, i.e. pixels of error across the robot. Fewer than :data:`MIN_INLIERS`
+   inliers, or a scale off by more than :data:`SCALE_TOL`, is an honest failure.
+2. **Rectification.** ``warpPerspective`` of the frame by the homography into the
+   template's robot-aligned frame (1 px = 1 sensor px; template columns = robot +x, rows =
+   robot -y, robot origin at the template centre).
+3. **SSD template matching** (``TM_SQDIFF``) of two grey patches cut from the first
+   rectified start-up frame: the *probe* patch around the end-effector (the T-bar and the
+   top of the stem, which move rigidly with the probe and lie on the bare backlight) and the
+   *body* patch around the rear plate and Ni body. Each minimum is refined to sub-pixel by a
+   parabola through its neighbours, per axis.
+4. **Deformation.** ``u = probe - body`` in the rectified frame, rows flipped to robot +y;
+   the baseline ``u0`` is the mean of the first ``n_baseline`` (undeformed) frames;
+   deflection ``d = u - u0``; force ``f = -K * d * pixel_size`` per axis (the sign of
+   :class:`~ufsmm_sim.tracking.color.ColorTracker` and ``State.probe_force_N``).
+
+Start-up: the first frame's robot pose (where to cut the template) is the operator's pick in
+the paper; here it is taken from the colour fiducials of that one frame
+(:class:`~ufsmm_sim.tracking.color.ColorTracker`'s pose, no force), which is the only use of
+colour. Afterwards the tracker uses grey levels only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from ufsmm_sim.catalog import CameraConfig, Robot, load_robot
+from ufsmm_sim.tracking.color import RIGID_REGION_UM, ColorTracker
+from ufsmm_sim.tracking.reading import ForceReading, failed
+
+MIN_INLIERS = 8
+"""Fewest RANSAC inliers accepted for the homography."""
+
+SEARCH_MARGIN_PX = 60
+"""Search window margin around the last template footprint, pixels."""
+
+SCALE_TOL = 0.03
+"""Allowed deviation of the homography's scale from 1 (the camera is orthographic)."""
+
+BLUR_SIGMA_PX = 1.2
+"""Pre-blur before SIFT (see :func:`_smooth`); the SSD matching uses the unblurred frame."""
+
+RATIO = 0.8
+"""Lowe ratio test threshold."""
+
+
+def _smooth(grey: np.ndarray) -> np.ndarray:
+    """Gaussian pre-blur (sigma :data:`BLUR_SIGMA_PX`) for keypoint detection: the aliased
+    staircase of a rotated straight edge otherwise gives keypoints that depend on the angle,
+    so template and frame shared only 6-8 of ~60-150."""
+    return cv2.GaussianBlur(grey, (0, 0), BLUR_SIGMA_PX)
+
+
+class FeatureTracker:
+    """SIFT + homography + SSD template matching force tracker (same output as
+    :class:`~ufsmm_sim.tracking.color.ColorTracker`).
+
+    Parameters
+    ----------
+    robot : int or Robot
+    camera_config : CameraConfig
+    n_baseline : int
+        Undeformed start-up frames averaged into the reference geometry.
+    """
+
+    def __init__(
+        self, robot: int | Robot, camera_config: CameraConfig, n_baseline: int = 5
+    ) -> None:
+        self.robot = robot if isinstance(robot, Robot) else load_robot(robot)
+        self.cam = camera_config
+        self.n_baseline = int(n_baseline)
+        self._px = camera_config.pixel_size_m
+        g = self.robot.geometry
+        lim = self.robot.deflection_limit_m / self._px
+        self._lim = lim
+        px = self._px
+        # template: robot footprint + room for the probe's deflection + 12 px of backlight
+        self._tw = int(math.ceil(g.width / px + 2 * lim[0] + 24)) | 1
+        self._th = int(math.ceil(g.height / px + 2 * lim[1] + 24)) | 1
+        self._c = np.array([(self._tw - 1) / 2, (self._th - 1) / 2])
+        eff_w = float(g.end_effectors[self.robot.end_effector]["width_um"])
+        # probe patch: end-effector and stem top, robot y from the rails' end to the front
+        self._probe_box = self._box(
+            -eff_w / 2 - 30e-6, eff_w / 2 + 30e-6, g.rails_y[1] + 20e-6, g.probe_front_y + 30e-6
+        )
+        # body patch: rear plate and Ni body
+        (x0, x1), (y0, _y1) = g.rear_plate_x, g.rear_plate_y
+        self._body_box = self._box(x0 - 20e-6, x1 + 20e-6, y0 - 20e-6, g.rails_y[0])
+        self._sift = cv2.SIFT_create()
+        self._matcher = cv2.BFMatcher(cv2.NORM_L2)
+        self.reset()
+
+    # ---------------------------------------------------------------------------- public
+    def reset(self) -> None:
+        """Forget the template, baseline and track."""
+        self._tpl = None  # rectified grey template (float32)
+        self._kp_xy = None  # template keypoints (N, 2)
+        self._desc = None
+        self._patches = None
+        self._base_u: list[np.ndarray] = []
+        self.u0: np.ndarray | None = None
+        self._H = None  # last template -> full-sensor homography
+        self._seed = ColorTracker(self.robot, self.cam, n_baseline=1)
+
+    @property
+    def calibrated(self) -> bool:
+        return self.u0 is not None
+
+    def update(self, frame) -> ForceReading:
+        """Measure one frame (see the module docstring); never reads ``frame.truth``."""
+        idx, t = frame.index, frame.t_s
+        grey = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+        ox, oy = frame.origin_px
+        if self._tpl is None:
+            seed = self._seed.update(frame)
+            if not np.isfinite(seed.theta_rad):
+                self._seed.reset()
+                return failed(idx, t, f"start-up: robot not found ({seed.reason})")
+            self._make_template(grey, seed, (ox, oy))
+        H, why = self._homography(grey, (ox, oy))
+        if H is None:
+            self._H = None
+            return failed(idx, t, why)
+        self._H = H
+        # template -> frame-local, for the rectification
+        shift = np.array([[1, 0, -ox], [0, 1, -oy], [0, 0, 1]], float)
+        rect = cv2.warpPerspective(
+            grey.astype(np.float32),
+            shift @ H,
+            (self._tw, self._th),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=-1.0,
+        )
+        if np.any(rect < 0):
+            return failed(idx, t, "robot partly outside the image", **self._pose(H))
+        if self._patches is None:
+            self._patches = {
+                "probe": self._cut(rect, self._probe_box),
+                "body": self._cut(rect, self._body_box),
+            }
+        probe = self._match(rect, "probe", self._probe_box, self._lim + 4)
+        body = self._match(rect, "body", self._body_box, np.array([4.0, 4.0]))
+        pose = self._pose(H)
+        if probe is None or body is None:
+            return failed(idx, t, "probe or body template not matched", **pose)
+        d = probe - body
+        u = np.array([d[0], -d[1]])  # rectified rows run along robot -y
+        if self.u0 is None:
+            self._base_u.append(u)
+            k = len(self._base_u)
+            if k >= self.n_baseline:
+                self.u0 = np.mean(self._base_u, axis=0)
+            return failed(idx, t, f"baseline {k}/{self.n_baseline}", **pose)
+        defl = u - self.u0
+        if np.any(np.abs(defl) > self._lim + 2.0):
+            return failed(idx, t, "implausible deflection (beyond the hard stop)", **pose)
+        d_m = defl * self._px
+        k_xy = np.asarray(self.robot.k_N_per_m, float)
+        f = -k_xy * d_m
+        return ForceReading(
+            frame_index=idx,
+            t_s=t,
+            ok=True,
+            fx_uN=float(f[0] * 1e6),
+            fy_uN=float(f[1] * 1e6),
+            dx_um=float(d_m[0] * 1e6),
+            dy_um=float(d_m[1] * 1e6),
+            quality=self._quality,
+            **pose,
+        )
+
+    # --------------------------------------------------------------------------- internals
+    def _box(self, x0, x1, y0, y1) -> tuple[int, int, int, int]:
+        """Robot-frame rectangle (m) -> template pixel box (c0, r0, c1, r1)."""
+        c0 = int(math.floor(self._c[0] + x0 / self._px))
+        c1 = int(math.ceil(self._c[0] + x1 / self._px))
+        r0 = int(math.floor(self._c[1] - y1 / self._px))
+        r1 = int(math.ceil(self._c[1] - y0 / self._px))
+        return max(0, c0), max(0, r0), min(self._tw, c1), min(self._th, r1)
+
+    def _tpl_to_img(self, x_px: float, y_px: float, theta: float) -> np.ndarray:
+        """Affine homography template -> full-sensor pixel for a robot pose (origin px)."""
+        c, s = math.cos(theta), math.sin(theta)
+        cx, cy = self._c
+        # template column axis = robot +x = image (c, -s); row axis = robot -y = image (s, c)
+        return np.array(
+            [
+                [c, s, x_px - c * cx - s * cy],
+                [-s, c, y_px + s * cx - c * cy],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+
+    def _make_template(self, grey, seed: ForceReading, origin) -> None:
+        A = self._tpl_to_img(seed.x_px, seed.y_px, seed.theta_rad)
+        shift = np.array([[1, 0, -origin[0]], [0, 1, -origin[1]], [0, 0, 1]], float)
+        tpl = cv2.warpPerspective(
+            grey, shift @ A, (self._tw, self._th), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        )
+        mask = np.zeros(tpl.shape, np.uint8)
+        poly = self._c + RIGID_REGION_UM * 1e-6 / self._px * np.array([1.0, -1.0])
+        cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 255, shift=4)
+        # keep the outer edges' keypoints (their support reaches into the backlight)
+        mask = cv2.dilate(mask, np.ones((9, 9), np.uint8))
+        kp, desc = self._sift.detectAndCompute(_smooth(tpl), mask)
+        self._tpl = tpl
+        self._kp_xy = np.array([k.pt for k in kp], np.float32).reshape(-1, 2)
+        self._desc = desc
+        self._H = A
+
+    def _homography(self, grey, origin):
+        """Template -> full-sensor homography from SIFT matches, or (None, reason)."""
+        if self._desc is None or len(self._kp_xy) < MIN_INLIERS:
+            return None, "too few template keypoints"
+        h, w = grey.shape
+        ox, oy = origin
+        c0, r0, c1, r1 = 0, 0, w, h
+        if self._H is not None:
+            corners = np.array(
+                [[0, 0], [self._tw, 0], [self._tw, self._th], [0, self._th]], np.float32
+            )
+            pts = cv2.perspectiveTransform(corners[None], self._H)[0] - (ox, oy)
+            m = SEARCH_MARGIN_PX
+            c0, r0 = (int(max(0, v - m)) for v in pts.min(axis=0))
+            c1, r1 = int(min(w, pts[:, 0].max() + m)), int(min(h, pts[:, 1].max() + m))
+            if c1 - c0 < 32 or r1 - r0 < 32:
+                c0, r0, c1, r1 = 0, 0, w, h
+        kp, desc = self._sift.detectAndCompute(_smooth(grey[r0:r1, c0:c1]), None)
+        if desc is None or len(kp) < MIN_INLIERS:
+            return None, f"too few keypoints in the frame ({0 if desc is None else len(kp)})"
+        pairs = self._matcher.knnMatch(self._desc, desc, k=2)
+        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < RATIO * p[1].distance]
+        if len(good) < MIN_INLIERS:
+            return None, f"too few keypoint matches ({len(good)} < {MIN_INLIERS})"
+        src = self._kp_xy[[m.queryIdx for m in good]]
+        dst = np.array([kp[m.trainIdx].pt for m in good], np.float32) + (c0 + ox, r0 + oy)
+        A, inl = cv2.estimateAffinePartial2D(
+            src, dst, method=cv2.RANSAC, ransacReprojThreshold=2.0, maxIters=2000
+        )
+        n_in = int(inl.sum()) if inl is not None else 0
+        H = None if A is None else np.vstack([A, [0.0, 0.0, 1.0]])
+        if H is None or n_in < MIN_INLIERS:
+            return None, f"too few homography inliers ({n_in} < {MIN_INLIERS})"
+        a = H[:2, :2] / H[2, 2]
+        sx, sy = np.linalg.norm(a[:, 0]), np.linalg.norm(a[:, 1])
+        shear = abs(float(a[:, 0] @ a[:, 1])) / (sx * sy)
+        persp = np.abs(H[2, :2] / H[2, 2]).max() * max(self._tw, self._th)
+        if max(abs(sx - 1), abs(sy - 1)) > SCALE_TOL or shear > SCALE_TOL or persp > SCALE_TOL:
+            return None, "implausible homography (not a rigid motion)"
+        self._quality = float(min(1.0, n_in / (4 * MIN_INLIERS)))
+        return H / H[2, 2], ""
+
+    def _pose(self, H) -> dict:
+        o = H @ np.array([self._c[0], self._c[1], 1.0])
+        o = o[:2] / o[2]
+        # template +x (robot x) in the image is (c, -s)
+        theta = math.atan2(-H[1, 0], H[0, 0])
+        cam = self.cam
+        return {
+            "x_px": float(o[0]),
+            "y_px": float(o[1]),
+            "x_m": float((o[0] - (cam.width_px - 1) / 2) * self._px),
+            "y_m": float(((cam.height_px - 1) / 2 - o[1]) * self._px),
+            "theta_rad": float(theta),
+        }
+
+    @staticmethod
+    def _cut(img, box) -> np.ndarray:
+        c0, r0, c1, r1 = box
+        return img[r0:r1, c0:c1].copy()
+
+    def _match(self, rect, which, box, search) -> np.ndarray | None:
+        """Sub-pixel position (col, row of the patch's top-left) of a patch within
+        ``search`` px of its start-up place, or None."""
+        patch = self._patches[which]
+        c0, r0, c1, r1 = box
+        sx, sy = (int(math.ceil(v)) for v in search)
+        a0, b0 = max(0, c0 - sx), max(0, r0 - sy)
+        a1, b1 = min(self._tw, c1 + sx), min(self._th, r1 + sy)
+        region = rect[b0:b1, a0:a1]
+        if region.shape[0] < patch.shape[0] + 2 or region.shape[1] < patch.shape[1] + 2:
+            return None
+        ssd = cv2.matchTemplate(region, patch, cv2.TM_SQDIFF)
+        _, _, (mx, my), _ = cv2.minMaxLoc(ssd)
+        if not (0 < mx < ssd.shape[1] - 1 and 0 < my < ssd.shape[0] - 1):
+            return None  # at the search border: moved beyond the search range
+
+        def vertex(a, b, c):
+            den = a - 2 * b + c
+            return 0.0 if den <= 0 else 0.5 * (a - c) / den
+
+        dx = vertex(ssd[my, mx - 1], ssd[my, mx], ssd[my, mx + 1])
+        dy = vertex(ssd[my - 1, mx], ssd[my, mx], ssd[my + 1, mx])
+        return np.array([a0 + mx + dx, b0 + my + dy])
