@@ -16,6 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ufsmm_sim.sim import SimBackend  # noqa: E402
 from ufsmm_sim.tracking.color import ColorTracker  # noqa: E402
+from ufsmm_sim.tracking.feature import FeatureTracker  # noqa: E402
 
 
 def rate(fn, n, repeats=5):
@@ -46,10 +47,26 @@ def main() -> None:
         tr.update(f)
 
     full_rate = rate(full, 30)
+
+    sim.set_deflection((0.0, 0.0))
+    ft = FeatureTracker(2, sim.rig.camera)
+    for f0 in frames[:5]:
+        ft.update(f0)
+    sim.set_deflection((20e-6, -40e-6))
+    f = sim.camera.grab()
+    assert ft.update(f).ok
+    feat = rate(lambda: ft.update(f), 20)
+
+    def feat_full():
+        ft._H = None  # forget the track: SIFT on the whole frame
+        ft.update(f)
+
+    feat_full_rate = rate(feat_full, 5)
     rows = [
         ("colour tracker, tracking in the ROI (this)", f"{roi:.0f}", ">= 500"),
         ("colour tracker, full-frame search (this)", f"{full_rate:.0f}", ">= 60"),
-        ("feature tracker (this)", "not implemented yet", "-"),
+        ("feature tracker, SIFT in the tracking window (this)", f"{feat:.0f}", "reported"),
+        ("feature tracker, SIFT on the full frame (this)", f"{feat_full_rate:.1f}", "reported"),
         ("paper colour tracker (i7-6950X)", "20", "-"),
         ("paper SURF feature tracker, CPU", "5", "-"),
         ("paper SURF feature tracker, CUDA (GTX 1080)", "12", "-"),
@@ -58,7 +75,10 @@ def main() -> None:
         "# Tracker speed",
         "",
         "One core (`cv2.setNumThreads(1)`), 1280 x 1024 twin frames, default camera effects, "
-        "robot 2; medians of 5 repeats. Machine: the project's 2-core shared CPU.",
+        "robot 2; medians of 5 repeats. Machine: the project's 2-core shared CPU, whose load "
+        "varies: the colour tracker's code path is unchanged since a run that gave 419 / 33 "
+        "frames/s. The feature tracker is SIFT (SURF is non-free) with a similarity RANSAC "
+        "and two SSD templates.",
         "",
         "| tracker | frames/s | target |",
         "|---|---|---|",
