@@ -228,6 +228,15 @@ def footprint_moments(
     return area, cen, j
 
 
+def drag_centre_m(robot: Robot) -> tuple[float, float]:
+    """Robot-frame footprint centroid of frame + probe: where the film drag acts and what the
+    robot turns about (the yaw hinge of the model). Controllers use it to plan turns."""
+    g = robot.geometry
+    disc = (g.probe_fiducial[0], g.probe_fiducial[1], g.probe_disc_diameter / 2)
+    _, centroid, _ = footprint_moments(robot_frame_boxes(robot) + probe_boxes(robot), [disc])
+    return float(centroid[0]), float(centroid[1])
+
+
 def _geom_box(parent: ET.Element, b: BoxGeom, **attrs) -> ET.Element:
     return ET.SubElement(
         parent, "geom", name=b.name, type="box", pos=_mm(b.centre), size=_mm(b.half), **attrs

@@ -135,7 +135,9 @@ def build_backend(
     return RigBackend(port=port, camera=camera)
 
 
-def make_controller(sc: Scenario, robot, settings: AutopilotSettings):
+def make_controller(
+    sc: Scenario, robot, settings: AutopilotSettings, drag_centre_m=(0.0, 0.0), cam=None
+):
     if sc.controller["type"] == "scripted":
         return ScriptedCommands.from_csv(sc.controller["commands"])
     tasks = []
@@ -148,7 +150,24 @@ def make_controller(sc: Scenario, robot, settings: AutopilotSettings):
     for p in sc.scene.parts:
         radii[p.name] = float(np.max(np.hypot(*p.outline_m().T))) * 0.75
     obstacles = [o.pose[:2] for o in sc.scene.obstacles]
-    return Autopilot(tasks, robot.geometry.probe_front_y, radii, settings, obstacles=obstacles)
+    return Autopilot(
+        tasks,
+        robot.geometry.probe_front_y,
+        radii,
+        settings,
+        obstacles=obstacles,
+        drag_centre_m=drag_centre_m,
+        workspace_m=_workspace(cam, robot),
+    )
+
+
+def _workspace(cam, robot):
+    """Camera view less the robot's half-length on each side: the robot stays in sight."""
+    if cam is None:
+        return ((-3e-3, 3e-3), (-2.4e-3, 2.4e-3))
+    hx = cam.width_px * cam.pixel_size_m / 2 - robot.geometry.height * 0.6
+    hy = cam.height_px * cam.pixel_size_m / 2 - robot.geometry.height * 0.6
+    return ((-hx, hx), (-hy, hy))
 
 
 def run_scenario(
@@ -197,7 +216,9 @@ def run_scenario(
         guiding=guiding,
         threshold_N=sc.threshold_N,
     )
-    ctrl = make_controller(sc, robot, settings)
+    from ufsmm_sim.model import drag_centre_m
+
+    ctrl = make_controller(sc, robot, settings, drag_centre_m(robot), cam)
     actuator = Actuator(
         be.rig.coils,
         be.magnet,
@@ -307,11 +328,15 @@ def run_scenario(
             )
             if video is not None:
                 view = _composite(canvas, frame)
-                img = perception.overlay(view, reading, thr, parts, scale=VIDEO_SCALE, mode=sc.threshold_axis)
+                img = perception.overlay(
+                    view, reading, thr, parts, scale=VIDEO_SCALE, mode=sc.threshold_axis
+                )
                 video.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
             if session is not None:
                 stored = frame if (full and i % stride == 0) else None
-                session.write(stored, state=st, reading=reading, commanded_A=currents, t_s=frame.t_s)
+                session.write(
+                    stored, state=st, reading=reading, commanded_A=currents, t_s=frame.t_s
+                )
             if progress is not None:
                 progress(
                     frame.t_s,

@@ -42,17 +42,26 @@ class Perception:
     def update(self, frame):
         reading = self.tracker.update(frame)
         pose = np.array([reading.x_m, reading.y_m, reading.theta_rad])
-        return reading, self.parts.update(frame, pose)
+        defl = np.array([reading.dx_um, reading.dy_um]) * 1e-6
+        return reading, self.parts.update(frame, pose, deflection_m=defl if reading.ok else None)
 
     def overlay(
-        self, frame, reading, threshold_N: float, parts: dict, scale: float = 1.0, mode: str = "magnitude"
+        self,
+        frame,
+        reading,
+        threshold_N: float,
+        parts: dict,
+        scale: float = 1.0,
+        mode: str = "magnitude",
     ) -> np.ndarray:
         """The live overlay (tracker's pose, fiducials, force readout green/red)."""
         import cv2
 
         from ufsmm_sim.tracking.overlay import draw_overlay
 
-        img = draw_overlay(frame.rgb, reading, threshold_N * 1e6, mode=mode, origin_px=frame.origin_px)
+        img = draw_overlay(
+            frame.rgb, reading, threshold_N * 1e6, mode=mode, origin_px=frame.origin_px
+        )
         if scale != 1.0:
             img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         for name, pose in parts.items():
