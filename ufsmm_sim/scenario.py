@@ -73,11 +73,11 @@ LOG_COLUMNS = (
     "true_fy_uN",
 )
 BASELINE_FRAMES = 5
-SESSION_FRAME_STRIDE = 8
-"""Lossless full frames are stored every 8th frame (5 Hz): PNG of a noisy 1280 x 1024 frame
-takes ~100 ms on this CPU, four camera periods. Every frame's commands, readings and truth
-are logged."""
-VIDEO_SCALE = 0.75
+SESSION_FRAME_STRIDE = 10
+"""Lossless full frames are stored every 10th frame (4 Hz): PNG of a noisy 1280 x 1024 frame
+takes ~80 ms on this CPU (on a writer thread), more than three camera periods. Every frame's
+commands, readings and truth are logged."""
+VIDEO_SCALE = 0.5
 
 
 def _roi_around(px, size: int, cam) -> tuple[int, int, int, int]:
@@ -88,17 +88,28 @@ def _roi_around(px, size: int, cam) -> tuple[int, int, int, int]:
     return (c0, r0, size, size)
 
 
-def _composite(canvas: np.ndarray, frame):
-    """The last full frame with this (ROI) frame pasted in, as a full-sensor Frame."""
-    from ufsmm_sim.backend import Frame
+class VideoComposer:
+    """The overlay video at ``scale``: the last full frame, downscaled once, with each ROI
+    frame pasted in (parts outside the ROI are not moving), and the tracker overlay drawn at
+    the video's own resolution so its text stays legible."""
 
-    if frame.rgb.shape == canvas.shape:
-        return frame
-    img = canvas.copy()
-    c0, r0 = frame.origin_px
-    h, w = frame.rgb.shape[:2]
-    img[r0 : r0 + h, c0 : c0 + w] = frame.rgb
-    return Frame(rgb=img, t_s=frame.t_s, index=frame.index)
+    def __init__(self, scale: float) -> None:
+        self.scale = scale
+        self.canvas = None
+
+    def compose(self, frame, full: bool) -> np.ndarray:
+        import cv2
+
+        s = self.scale
+        small = cv2.resize(frame.rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+        if full or self.canvas is None:
+            self.canvas = small
+            return small.copy()
+        img = self.canvas.copy()
+        c0, r0 = round(frame.origin_px[0] * s), round(frame.origin_px[1] * s)
+        h, w = min(small.shape[0], img.shape[0] - r0), min(small.shape[1], img.shape[1] - c0)
+        img[r0 : r0 + h, c0 : c0 + w] = small[:h, :w]
+        return img
 
 
 @dataclass
@@ -263,7 +274,7 @@ def run_scenario(
     phase = "baseline"
     last_ok, last_px = True, (cam.width_px / 2, cam.height_px / 2)
     roi_px = 512
-    canvas = None
+    composer = VideoComposer(VIDEO_SCALE)
     twin_camera = getattr(be, "camera", None) if hasattr(be, "model") else None
     try:
         for i in range(n_max):
@@ -273,7 +284,6 @@ def run_scenario(
             full = i < BASELINE_FRAMES or i % stride == 0 or twin_camera is None or not last_ok
             if full:
                 frame = be.grab_frame()
-                canvas = frame.rgb
             else:
                 frame = twin_camera.grab(_roi_around(last_px, roi_px, cam))
             t0 = time.perf_counter()
@@ -327,7 +337,7 @@ def run_scenario(
                 ]
             )
             if video is not None:
-                view = _composite(canvas, frame)
+                view = composer.compose(frame, full)
                 img = perception.overlay(
                     view, reading, thr, parts, scale=VIDEO_SCALE, mode=sc.threshold_axis
                 )

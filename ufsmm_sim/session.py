@@ -110,6 +110,9 @@ class SessionWriter:
         self._w = csv.writer(self._csv)
         self._w.writerow(COLUMNS)
         self._n = 0
+        self._queue = None
+        self._thread = None
+        self._writer_error: OSError | None = None
         self._write_meta()
 
     def write(
@@ -130,14 +133,7 @@ class SessionWriter:
 
         if frame is not None:
             name = f"frames/{self._n:06d}.png"
-            # PNG compression 1: lossless and ~2x faster to write than the default level 3
-            ok = cv2.imwrite(
-                str(self.path / name),
-                cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR),
-                [cv2.IMWRITE_PNG_COMPRESSION, 1],
-            )
-            if not ok:
-                raise OSError(f"could not write {self.path / name}")
+            self._save(self.path / name, frame.rgb)
             t = frame.t_s
         else:
             name = ""
@@ -179,10 +175,47 @@ class SessionWriter:
         self.meta["n_frames"] = self._n
         (self.path / "meta.json").write_text(json.dumps(self.meta, indent=2))
 
+    def _save(self, path: Path, rgb: np.ndarray) -> None:
+        """Encode a PNG on the writer thread (cv2 releases the GIL, so it runs on another
+        core beside the simulation); at most 8 frames wait, then the caller blocks."""
+        if self._writer_error is not None:
+            raise self._writer_error
+        if self._queue is None:
+            import queue
+            import threading
+
+            self._queue = queue.Queue(maxsize=8)
+            self._thread = threading.Thread(target=self._drain, name="session-png", daemon=True)
+            self._thread.start()
+        self._queue.put((path, rgb))
+
+    def _drain(self) -> None:
+        import cv2
+
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            path, rgb = item
+            # PNG compression 1: lossless and ~2x faster to write than the default level 3
+            ok = cv2.imwrite(
+                str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1]
+            )
+            if not ok and self._writer_error is None:
+                self._writer_error = OSError(f"could not write {path}")
+
     def close(self) -> None:
+        """Finish writing the frames, the CSV and ``meta.json``. Safe to call twice."""
+        if self._queue is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._queue = None
         if not self._csv.closed:
             self._csv.close()
             self._write_meta()
+        if self._writer_error is not None:
+            err, self._writer_error = self._writer_error, None
+            raise err
 
     def __enter__(self) -> SessionWriter:
         return self

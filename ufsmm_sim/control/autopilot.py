@@ -252,7 +252,6 @@ class Autopilot:
                 self._set("align", obs.t_s)
             return f, hd
         if self.phase == "align":
-            g = self._goto
             # rotation only (the actuator's rotation mode): holding position here would need
             # pulls across the axis, whose weak field stalls the turn short of the heading
             if abs(wrap(th - heading_of(to_goal))) < s.heading_tol_rad:
@@ -304,7 +303,9 @@ class Autopilot:
 
     def _sweep_clear(self, pose, parts: dict) -> bool:
         c = self._centre(pose)
-        return all(np.hypot(*(np.asarray(v[:2]) - c)) > self.s.sweep_radius_m for v in parts.values())
+        return all(
+            np.hypot(*(np.asarray(v[:2]) - c)) > self.s.sweep_radius_m for v in parts.values()
+        )
 
     def _press(self, task: PressTask, obs: Observation):
         s = self.s

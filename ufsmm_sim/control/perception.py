@@ -47,31 +47,40 @@ class Perception:
 
     def overlay(
         self,
-        frame,
+        image: np.ndarray,
         reading,
         threshold_N: float,
         parts: dict,
         scale: float = 1.0,
         mode: str = "magnitude",
     ) -> np.ndarray:
-        """The live overlay (tracker's pose, fiducials, force readout green/red)."""
+        """The live overlay (tracker's pose, fiducials, force readout green/red, part names)
+        on a full-sensor ``image`` downscaled by ``scale``."""
+        import dataclasses
+
         import cv2
 
         from ufsmm_sim.tracking.overlay import draw_overlay
 
-        img = draw_overlay(
-            frame.rgb, reading, threshold_N * 1e6, mode=mode, origin_px=frame.origin_px
+        def sc(pt):
+            return (pt[0] * scale, pt[1] * scale)
+
+        shown = dataclasses.replace(
+            reading,
+            x_px=reading.x_px * scale,
+            y_px=reading.y_px * scale,
+            probe_px=sc(reading.probe_px),
+            body_px=sc(reading.body_px),
         )
-        if scale != 1.0:
-            img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        img = draw_overlay(image, shown, threshold_N * 1e6, mode=mode, axis_len_px=80 * scale)
         for name, pose in parts.items():
-            c = world_to_px(pose[:2], self.cam) - frame.origin_px
+            c = world_to_px(pose[:2], self.cam) * scale
             cv2.putText(
                 img,
                 name,
-                (int(c[0] * scale) + 8, int(c[1] * scale) - 8),
+                (int(c[0]) + 8, int(c[1]) - 8),
                 cv2.FONT_HERSHEY_SIMPLEX,
-                0.4,
+                0.45,
                 (30, 30, 200),
                 1,
                 cv2.LINE_AA,
