@@ -278,11 +278,11 @@ class Autopilot:
                 self._set("back_off", obs.t_s)
                 return np.zeros(2), th
             hd = heading_of(u) + float(np.clip(lateral / s.steer_length_m, -0.35, 0.35))
-            speed = (
-                s.push_speed_m_s
-                if not near
-                else min(s.push_speed_m_s, max(0.15e-3, dist_goal / 0.5))
-            )
+            # with guiding the pilot slows down where contact forces arise (at the part and
+            # near the goal); without it, like the paper's unguided operator, it does not
+            speed = s.push_speed_m_s
+            if near and s.guiding:
+                speed = min(speed, max(0.15e-3, dist_goal / 0.5))
             pull = self._limit(speed * s.drag_N_s_m + s.friction_N, obs)
             return pull * push_axis(hd), hd
         if self.phase == "back_off":
@@ -332,9 +332,7 @@ class Autopilot:
             return ALIGN_PULL_N * push_axis(g.heading), g.heading
         if self.phase == "press":
             fy = float(obs.force_N[1])
-            goal_force = task.force_N
-            if s.guiding:
-                goal_force = min(goal_force, s.limit_fraction * s.threshold_N * 1.4)
+            goal_force = self._press_goal(task)
             if fy >= 0.95 * goal_force or obs.t_s - self.phase_t0 > 4.0:
                 self._set("hold", obs.t_s)
             pull = (
@@ -348,7 +346,7 @@ class Autopilot:
         if self.phase == "hold":
             if obs.t_s - self.phase_t0 > task.hold_s:
                 self._set("release", obs.t_s)
-            pull = self._limit(task.force_N + s.friction_N, obs)
+            pull = self._limit(self._press_goal(task) + s.friction_N, obs)
             return pull * push_axis(task.heading_rad), task.heading_rad
         if self.phase == "release":
             if obs.t_s - self.phase_t0 > 0.6:
@@ -367,11 +365,22 @@ class Autopilot:
         """Dish position of the drag centre for a tracked pose."""
         return np.asarray(pose[:2], dtype=float) + _rot(float(pose[2])) @ self.drag_centre
 
+    def _press_goal(self, task: PressTask) -> float:
+        """The control push's force: as asked, or with guiding kept below the threshold."""
+        s = self.s
+        if s.guiding:
+            return min(task.force_N, 0.7 * s.threshold_N)
+        return task.force_N
+
     def _limit(self, pull: float, obs: Observation) -> float:
-        """Guiding: scale the pull down as the tracked force nears the threshold."""
+        """Guiding: cap the pull (the robot is overdamped, so a stalled push presses with
+        about its pull: capping it at ``stop_fraction`` of the threshold bounds the force
+        even when the force rises within one camera frame), and scale it down as the tracked
+        force nears the threshold."""
         s = self.s
         if not s.guiding:
             return min(pull, s.max_pull_N)
+        pull = min(pull, s.stop_fraction * s.threshold_N + s.friction_N)
         f = float(np.hypot(*obs.force_N))
         lo, hi = s.limit_fraction * s.threshold_N, s.stop_fraction * s.threshold_N
         if f >= hi:

@@ -1,0 +1,31 @@
+# Fig. 8(b) of Guix et al.: Robot 2 assembles a rectangular and a square SU-8 part against
+# fixed obstacles under a 10 uN threshold on the robot's y-axis (its push axis). The
+# obstacles form a corner; the rectangle goes into the corner, the square beside it against
+# the same wall.
+schema_version: 1
+name: obstacle_assembly
+description: "Fig. 8b: rectangle and square pushed against fixed obstacles, 10 uN threshold on y"
+robot: 2
+seed: 0
+duration_s: 60
+threshold_uN: 10.0
+threshold_axis: y
+start_pose: {x_um: 0, y_um: -1600, theta_deg: 0}
+parts:
+  - {name: rect, shape: rectangle, size_um: [300, 150], thickness_um: 70, pose: {x_um: -600, y_um: -300, theta_deg: 0}}
+  - {name: square, shape: square, size_um: [150], thickness_um: 70, pose: {x_um: 500, y_um: -300, theta_deg: 0}}
+obstacles:
+  - {name: wall, size_um: [1800, 150], pose: {x_um: 0, y_um: 1100, theta_deg: 0}}
+  - {name: post, size_um: [150, 500], pose: {x_um: -825, y_um: 775, theta_deg: 0}}
+tasks:
+  - {push: rect, to: {x_um: -600, y_um: 945}, tolerance_um: 50}
+  - {push: square, to: {x_um: -350, y_um: 945}, tolerance_um: 50}
+controller:
+  type: autopilot
+  guiding: true
+  travel_speed_um_s: 1500
+  push_speed_um_s: 600
+  max_pull_uN: 20
+tracker: {type: color}
+camera: {effects: default}
+outputs: {video: true, session: true}
