@@ -1,7 +1,8 @@
 # Fig. 8(b) of Guix et al.: Robot 2 assembles a rectangular and a square SU-8 part against
 # fixed obstacles under a 10 uN threshold on the robot's y-axis (its push axis). The
 # obstacles form a corner; the rectangle goes into the corner, the square beside it against
-# the same wall.
+# the same wall, 75 um clear of it (the part detector cannot split two touching
+# parts: both silhouettes merge into one dark blob).
 schema_version: 1
 name: obstacle_assembly
 description: "Fig. 8b: rectangle and square pushed against fixed obstacles, 10 uN threshold on y"
@@ -19,7 +20,7 @@ obstacles:
   - {name: post, size_um: [150, 500], pose: {x_um: -825, y_um: 775, theta_deg: 0}}
 tasks:
   - {push: rect, to: {x_um: -600, y_um: 945}, tolerance_um: 50}
-  - {push: square, to: {x_um: -350, y_um: 945}, tolerance_um: 50}
+  - {push: square, to: {x_um: -300, y_um: 945}, tolerance_um: 50}
 controller:
   type: autopilot
   guiding: true

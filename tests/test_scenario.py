@@ -1,0 +1,133 @@
+"""Scenario files (validation with file/line/key) and the runner end to end.
+
+The acceptance runs are the paper's experiments: square assembly (Fig. 8a) must place four
+parts within 50 um with no frame above 3 uN of *true* force on seeds 0-4, and the transport
+(Fig. 7) must stay under its 20 uN threshold with guiding and exceed it clearly without.
+The autopilot sees only camera frames (tracker + part detector); truth only scores.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import textwrap
+
+import cv2
+import pytest
+
+from tests.conftest import REPO
+from ufsmm_sim.errors import ConfigError
+from ufsmm_sim.scenario import LOG_COLUMNS, SUMMARY_KEYS, run_scenario
+from ufsmm_sim.scenario_spec import load_scenario, resolve_scenario_path, shipped_scenarios
+
+MINI = """\
+schema_version: 1
+name: mini_push
+robot: 3
+seed: 0
+duration_s: 20
+threshold_uN: 3.0
+start_pose: {x_um: 0, y_um: -1200, theta_deg: 0}
+parts:
+  - {name: P, shape: square, size_um: [150], pose: {x_um: 0, y_um: 0, theta_deg: 0}}
+tasks:
+  - {push: P, to: {x_um: 0, y_um: 500}, tolerance_um: 50}
+"""
+
+
+def write(tmp_path, text: str, name: str = "s.yaml"):
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+def test_shipped_scenarios_load():
+    names = set(shipped_scenarios())
+    assert {"square_assembly.yaml", "transport.yaml", "obstacle_assembly.yaml"} <= names
+    for path in shipped_scenarios().values():
+        sc = load_scenario(path)
+        assert sc.tasks and sc.threshold_N > 0
+
+
+def test_bare_name_resolves_to_shipped(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert resolve_scenario_path("square_assembly.yaml") == shipped_scenarios()["square_assembly.yaml"]
+    with pytest.raises(ConfigError, match="not found"):
+        resolve_scenario_path("nope.yaml")
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (("threshold_uN: 3.0", "threshold_uN: 3.0\ncolour: red"), r"s\.yaml:\d+: colour: unknown key 'colour'"),
+        (("robot: 3", "robot: 9"), r"s\.yaml:3: robot: value 9 is not allowed; expected one of \[1, 2, 3"),
+        (("threshold_uN: 3.0", "threshold_uN: -1"), r"s\.yaml:6: threshold_uN: value -1"),
+        (("push: P", "push: Q"), r"tasks\.0\.push: value 'Q' is not allowed; expected a part name \['P'\]"),
+        (("schema_version: 1", "schema_version: 2"), "schema_version: value 2"),
+        (("shape: square", "shape: hexagon"), r"parts\.0\.shape: value 'hexagon' is not allowed"),
+        (("tolerance_um: 50", "tolerance_um: 50, speed: 3"), r"tasks\.0\.speed: unknown key"),
+        (("{x_um: 0, y_um: -1200, theta_deg: 0}", "{x_um: 0}"), r"start_pose: missing key\(s\) \['y_um'\]"),
+    ],
+)
+def test_invalid_scenarios_name_file_line_key(tmp_path, change, match):
+    p = write(tmp_path, MINI.replace(*change))
+    with pytest.raises(ConfigError, match=match):
+        load_scenario(p)
+
+
+def test_cli_exit_codes(tmp_path):
+    bad = write(tmp_path, MINI.replace("robot: 3", "robot: 0"))
+    r = subprocess.run([sys.executable, "-m", "ufsmm_sim.cli", "scenario", str(bad), "--quiet"],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 2 and "robot: value 0 is not allowed" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "ufsmm_sim.cli", "scenario", "--list"], capture_output=True, text=True,
+                       cwd=tmp_path, env={**__import__("os").environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode == 0 and "square_assembly.yaml" in r.stdout
+
+
+def test_single_push_end_to_end_outputs(tmp_path):
+    """One push with the vision loop: the part ends within tolerance, and the four outputs
+    exist with the contract's keys and columns."""
+    sc = load_scenario(write(tmp_path, MINI))
+    res = run_scenario(sc, tmp_path / "out")
+    s = res.summary
+    assert list(s)[: len(SUMMARY_KEYS)] == list(SUMMARY_KEYS)
+    on_disk = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert set(SUMMARY_KEYS) <= set(on_disk)
+    assert s["success"], s
+    assert s["placement_error_um"]["P"] <= 50
+    assert s["violations"] == 0 and s["max_true_force_uN"] < 3.0
+    with open(tmp_path / "out" / "log.csv") as fh:
+        rows = list(csv.reader(fh))
+    assert tuple(rows[0]) == LOG_COLUMNS and len(rows) - 1 == s["frames"]
+    cap = cv2.VideoCapture(str(tmp_path / "out" / "video.mp4"))
+    assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == s["frames"]
+    cap.release()
+    assert (tmp_path / "out" / "force.png").stat().st_size > 10_000
+    assert (tmp_path / "out" / "session" / "meta.json").exists()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_square_assembly_acceptance(tmp_path, seed):
+    """Fig. 8a: four parts from a line into a square, every part within 50 um of its corner
+    and zero frames with the true force above 3 uN, for camera-noise seeds 0-4."""
+    sc = load_scenario(REPO / "scenarios" / "square_assembly.yaml")
+    s = run_scenario(sc, tmp_path / "out", seed=seed).summary
+    assert s["tasks_done"] == 4
+    assert all(err <= 50.0 for err in s["placement_error_um"].values()), s["placement_error_um"]
+    assert s["violations"] == 0 and s["max_true_force_uN"] < 3.0
+    assert s["success"]
+
+
+def test_transport_guiding_keeps_force_under_threshold(tmp_path):
+    """Fig. 7: with guiding the true force stays under the 20 uN threshold; without it the
+    same pushes go clearly above (the paper: ~25 uN guided vs ~50 uN unguided)."""
+    sc = load_scenario(REPO / "scenarios" / "transport.yaml")
+    on = run_scenario(sc, tmp_path / "on", guiding=True).summary
+    off = run_scenario(sc, tmp_path / "off", guiding=False).summary
+    assert on["success"] and on["violations"] == 0
+    assert 10.0 < on["max_true_force_uN"] < 20.0
+    assert off["max_true_force_uN"] > 25.0 and off["violations"] > 0
+    assert not off["success"]
