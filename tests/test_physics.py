@@ -311,3 +311,20 @@ def test_magnetic_model_is_divergence_and_curl_free_at_robot():
     assert np.abs(g[0] - g[0].T).max() < 1e-5 * scale
     assert magnetics.SoftMagnet().m_sat == pytest.approx(300e-6 * 555e-6 * 100e-6 * 4.85e5)
     assert load_robot(3).geometry.ni_thickness == pytest.approx(100e-6)
+
+
+@pytest.mark.parametrize("effector", ["t_bar", "fork", "paddle"])
+def test_end_effector_variants_build_and_push(effector):
+    """The three end-effector designs of Sec. II compile, render no warnings, and their
+    spring obeys Hooke's law like the default (F / K within 1%)."""
+    import dataclasses
+
+    robot = dataclasses.replace(load_robot(3), end_effector=effector)
+    sim = SimBackend(robot=robot)
+    f = [0.0, -0.4 * robot.range_N[1]]
+    sim.apply_probe_force(f, hold_robot=True)
+    settle(sim, 0.3)
+    assert sim.state().deflection_m[1] == pytest.approx(f[1] / robot.k_N_per_m[1], rel=0.01)
+    names = {sim.model.geom(i).name for i in range(sim.model.ngeom)}
+    assert ("probe_prong_l" in names) == (effector == "fork")
+    assert [int(w.number) for w in sim.data.warning] == [0] * len(sim.data.warning)

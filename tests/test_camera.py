@@ -1,0 +1,175 @@
+"""Camera twin: exact pixel scale, the rig's colours, ROI consistency, seeded effects, and
+lossless session replay.
+
+Expectations are independent of the renderer: the world -> pixel map of the module
+docstring (orthographic, 6.17 um/px, origin at the image centre, rows along -y), the twin's
+material colours converted to OpenCV HSV by hand, and the recorded frames themselves.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from ufsmm_sim.camera import CameraEffects, px_to_world, world_to_px
+from ufsmm_sim.catalog import load_rig
+from ufsmm_sim.sim import SimBackend
+from ufsmm_sim.tracking.colours import FIDUCIAL_HSV, SPRING_HSV
+
+
+def in_boxes(hsv_pixels: np.ndarray, boxes) -> np.ndarray:
+    ok = np.zeros(len(hsv_pixels), bool)
+    for lo, hi in boxes:
+        ok |= np.all((hsv_pixels >= lo) & (hsv_pixels <= hi), axis=1)
+    return ok
+
+
+def test_world_to_px_round_trip_and_convention():
+    cam = load_rig().camera
+    assert world_to_px([0.0, 0.0], cam).tolist() == [639.5, 511.5]
+    # +x is image right, +y is image up (smaller row)
+    np.testing.assert_allclose(world_to_px([6.17e-6, 6.17e-6], cam), [640.5, 510.5])
+    pts = np.random.default_rng(0).uniform(-3e-3, 3e-3, (50, 2))
+    np.testing.assert_allclose(
+        px_to_world(world_to_px(pts, cam, (100, 40)), cam, (100, 40)), pts, atol=1e-12
+    )
+
+
+@pytest.mark.parametrize("pose", [(0.0, 0.0, 0.0), (1.3e-3, -0.7e-3, 0.6), (-2.1e-3, 1.2e-3, -2.0)])
+def test_rendered_fiducials_land_where_the_mapping_says(pose):
+    """The centroid of each rendered fiducial disc (clean frame, colour-thresholded, float
+    moments) is within 0.5 px of world_to_px of its known dish position."""
+    sim = SimBackend(robot=2)
+    sim.reset(pose=pose)
+    sim.camera.effects = CameraEffects.clean()
+    frame = sim.grab_frame()
+    hsv = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV)
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    g = sim.robot.geometry
+    for name, local in (("green", g.body_fiducial), ("red", g.probe_fiducial)):
+        mask = np.zeros(hsv.shape[:2], np.uint8)
+        for lo, hi in FIDUCIAL_HSV[name]:
+            mask |= cv2.inRange(hsv, np.array(lo), np.array(hi))
+        m = cv2.moments(mask, binaryImage=True)
+        assert m["m00"] > 50, name
+        centroid = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
+        world = [x + c * local[0] - s * local[1], y + s * local[0] + c * local[1]]
+        expected = world_to_px(world, sim.rig.camera)
+        assert np.hypot(*(centroid - expected)) < 0.5, (name, centroid, expected)
+
+
+@pytest.mark.parametrize("robot_id", range(1, 8))
+def test_colours_fall_in_the_tracker_ranges(robot_id):
+    """Every Table I robot: the rendered spring pixels fall in the tracker's class for its
+    colour, the fiducials in theirs, and the backlit background in none of them (default
+    effects: vignetting, defocus, noise)."""
+    sim = SimBackend(robot=robot_id, seed=robot_id)
+    sim.reset(pose=(0.5e-3, 0.3e-3, 0.4))
+    frame = sim.grab_frame()
+    hsv = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV)
+    truth = frame.truth
+    spring_boxes = SPRING_HSV[sim.robot.spring_colour]
+    # sample the spring's beams at known geometry: centres of the outermost beams
+    g = sim.robot.geometry
+    x, y, th = truth["robot_pose_m"]
+    c, s = math.cos(th), math.sin(th)
+    x_beam = g.width / 2 - g.rail_width - g.spring_beam_width / 2
+    for sx in (-1, 1):
+        lx, ly = sx * x_beam, g.spring_y_centre
+        px = world_to_px([x + c * lx - s * ly, y + s * lx + c * ly], sim.rig.camera)
+        patch = hsv[int(px[1]) - 1 : int(px[1]) + 2, int(px[0]) - 1 : int(px[0]) + 2].reshape(-1, 3)
+        assert in_boxes(patch, spring_boxes).mean() >= 0.8, (sim.robot.spring_colour, patch)
+    for key, colour in (("fiducial_body_px", "green"), ("fiducial_probe_px", "red")):
+        cx, cy = (int(round(v)) for v in truth[key])
+        patch = hsv[cy - 1 : cy + 2, cx - 1 : cx + 2].reshape(-1, 3)
+        assert in_boxes(patch, FIDUCIAL_HSV[colour]).all(), (colour, patch)
+    background = hsv[::40, ::40].reshape(-1, 3)
+    background = background[background[:, 2] > 120]  # the dish, not dark bodies
+    for boxes in [*SPRING_HSV.values(), *FIDUCIAL_HSV.values()]:
+        assert in_boxes(background, boxes).mean() < 0.001
+
+
+def test_roi_matches_the_same_window_of_a_full_frame():
+    """An ROI render equals the window cut from a full frame: mean absolute difference
+    < 1 grey level away from the window edges (defocus blurs across the edge)."""
+    sim = SimBackend(robot=3)
+    sim.reset(pose=(0.2e-3, -0.4e-3, 0.7))
+    sim.camera.effects = CameraEffects(motion_blur=False, full_well_e=0, read_noise_dn=0)
+    full = sim.camera.grab().rgb.astype(float)
+    roi = (560, 480, 256, 192)
+    win = sim.camera.grab(roi)
+    assert win.origin_px == (560, 480) and win.rgb.shape == (192, 256, 3)
+    cut = full[480 : 480 + 192, 560 : 560 + 256]
+    inner = (slice(4, -4), slice(4, -4))
+    assert np.abs(win.rgb.astype(float)[inner] - cut[inner]).mean() < 1.0
+
+
+def test_effects_are_seeded_and_switchable():
+    def frame(seed, **eff):
+        sim = SimBackend(robot=3, seed=seed)
+        sim.camera.set_effects(**eff)
+        return sim.grab_frame().rgb.astype(int)
+
+    a, b, c = frame(1), frame(1), frame(2)
+    np.testing.assert_array_equal(a, b)
+    noise = np.abs(a - c)
+    assert noise.mean() > 0.5  # different seed, different sensor noise
+    quiet = frame(1, full_well_e=0.0, read_noise_dn=0.0, defocus_sigma_px=0.0)
+    assert (
+        np.abs(frame(2, full_well_e=0.0, read_noise_dn=0.0, defocus_sigma_px=0.0) - quiet).max()
+        == 0
+    )
+    # vignetting 0.3: brightness 1 - 0.3 r^2 with r^2 = 0.98 at pixel (5, 5) -> 0.706 of the
+    # centre's (no defocus/noise here; the bare dish there)
+    vig = frame(1, full_well_e=0.0, read_noise_dn=0.0, defocus_sigma_px=0.0, vignetting=0.3)
+    r2 = ((5 - 639.5) ** 2 + (5 - 511.5) ** 2) / (640**2 + 512**2)
+    assert vig[5, 5].mean() / vig[300, 300].mean() == pytest.approx(
+        (1 - 0.3 * r2) / (1 - 0.3 * ((300 - 639.5) ** 2 + (300 - 511.5) ** 2) / (640**2 + 512**2)),
+        abs=0.01,
+    )
+
+
+def test_motion_blur_smears_a_moving_robot():
+    """A robot moving at ~10 mm/s during a 4 ms exposure moves ~6 px: its dark edge along
+    the motion is spread over several pixels, sharp when blur is off."""
+    sim = SimBackend(robot=2)
+    sim.reset(pose=(0.0, -1e-3, 0.0))
+    sim.set_currents([0.0, 0.0, 3.0, 0.0])
+    sim.step(0.1)
+    assert np.hypot(*sim.state().robot_vel[:2]) > 5e-3
+    sim.camera.effects = CameraEffects(
+        vignetting=0, defocus_sigma_px=0, full_well_e=0, read_noise_dn=0
+    )
+    blurred = sim.camera.grab().rgb[..., 1].astype(float)
+    sim.camera.set_effects(motion_blur=False)
+    sharp = sim.camera.grab().rgb[..., 1].astype(float)
+    # count intermediate grey levels (edge pixels) in a column through the robot
+    col = int(round(sim.camera.truth()["robot_px"][0]))
+    mid = lambda img: int(np.sum((img[:, col] > 40) & (img[:, col] < 160)))  # noqa: E731
+    assert mid(blurred) >= mid(sharp) + 6
+
+
+def test_recorded_session_replays_with_identical_pixels(tmp_path):
+    """twin --record writes lossless PNGs: reading the folder back gives the very pixels
+    the tracker saw (and frames.csv has one row per frame)."""
+    from ufsmm_sim.session import SessionReader, SessionWriter
+    from ufsmm_sim.tracking.sources import ImageFolderSource
+
+    sim = SimBackend(robot=3, seed=4)
+    sim.set_currents([0.0, 0.0, 1.0, 0.0])
+    frames = []
+    with SessionWriter(tmp_path / "s", sim=sim) as w:
+        for _ in range(4):
+            f = sim.grab_frame()
+            frames.append(f.rgb)
+            w.write(f, state=sim.state())
+            sim.step(0.025)
+    back = [f.rgb for f in ImageFolderSource(tmp_path / "s" / "frames")]
+    assert len(back) == 4
+    for a, b in zip(frames, back, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert len(SessionReader(tmp_path / "s")) == 4
