@@ -1,0 +1,328 @@
+"""Camera twin speed: frames/s of full 1280 x 1024 frames and of ROI frames (256 and 512 px
+squares), with clean and default effects, the render vs effects breakdown, and the 40 Hz twin
+loop (physics 25 ms + one frame) as a real-time factor.
+
+Offscreen rendering is MuJoCo's Renderer on EGL (Mesa llvmpipe on this CPU); OpenCV runs on
+one thread (``cv2.setNumThreads(1)``). Medians (min-max) of ``--repeats`` repeats. Prints a
+table and writes benchmarks/results/camera.md. For the headline number pin one core (llvmpipe
+then renders with one thread too):
+
+    taskset -c 0 env PYTHONPATH=. python benchmarks/bench_camera.py [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+# as ``import ufsmm_sim`` does; set here because bench_physics imports mujoco first
+os.environ.setdefault("MUJOCO_GL", "egl")
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[0]))
+sys.path.insert(0, str(HERE))
+
+from bench_physics import CHUNK_S, machine, push_scene, start  # noqa: E402
+
+from ufsmm_sim import units as U  # noqa: E402
+from ufsmm_sim.camera import CameraEffects, world_to_px  # noqa: E402
+from ufsmm_sim.sim import SimBackend  # noqa: E402
+
+OUT = HERE / "results" / "camera.md"
+ROBOT = 2
+POSE = (0.5e-3, 0.3e-3, 0.7)
+MOVING_MM_S = 5.0  # robot speed for the motion-blur rows (the 1.5 A pull crosses ~5 mm/s)
+
+
+def rates(fn, n: int, repeats: int) -> list[float]:
+    out = []
+    fn()  # warm-up (creates the renderer of this size)
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        out.append(n / (time.perf_counter() - t))
+    return out
+
+
+def times_ms(fn, n: int, repeats: int) -> list[float]:
+    return [1e3 / r for r in rates(fn, n, repeats)]
+
+
+def fmt(vals: list[float], nd: int = 0) -> str:
+    return f"{statistics.median(vals):.{nd}f} ({min(vals):.{nd}f}-{max(vals):.{nd}f})"
+
+
+def centred_roi(sim: SimBackend, w: int) -> tuple[int, int, int, int]:
+    """A w x w window around the robot, as the envs' vision step renders it."""
+    cam = sim.rig.camera
+    x, y, _ = sim.robot_pose()
+    col, row = world_to_px([x, y], cam)
+    c0 = int(np.clip(round(col - w / 2), 0, cam.width_px - w))
+    r0 = int(np.clip(round(row - w / 2), 0, cam.height_px - w))
+    return c0, r0, w, w
+
+
+def blur_samples(sim: SimBackend) -> int:
+    """Sub-exposure renders the default effects make now (CameraTwin._render_exposure)."""
+    cam, eff = sim.rig.camera, CameraEffects()
+    v = sim.state().robot_vel
+    px = math.hypot(v[0], v[1]) * cam.exposure_s / cam.pixel_size_m
+    px += abs(v[2]) * cam.exposure_s * 0.6e-3 / cam.pixel_size_m
+    return int(min(eff.max_blur_samples, max(1, math.ceil(px))))
+
+
+def render_parts(sim: SimBackend, roi, n: int, repeats: int) -> tuple[list, list]:
+    """ms per call of mj_camlight + Renderer.update_scene and of Renderer.render (incl. the
+    read-back), the window set up as CameraTwin._render_exposure does."""
+    twin = sim.camera
+    m, d, mj = sim.model, sim.data, twin._mj
+    c0, r0, w, h = roi
+    cam, p = twin.cam, twin.cam.pixel_size_m
+    xc = (c0 + w / 2 - cam.width_px / 2) * p
+    yc = (cam.height_px / 2 - r0 - h / 2) * p
+    m.cam_pos[twin._cam_id] = [xc * U.LENGTH, yc * U.LENGTH, twin._cam_pos0[2]]
+    m.cam_fovy[twin._cam_id] = h * p * U.LENGTH
+    rend = twin._renderer(w, h)
+
+    def upd():
+        mj.mj_camlight(m, d)
+        rend.update_scene(d, camera=twin._cam_id, scene_option=twin._option)
+
+    try:
+        t_upd = times_ms(upd, n, repeats)
+        upd()
+        t_ren = times_ms(rend.render, n, repeats)
+    finally:
+        m.cam_pos[twin._cam_id] = twin._cam_pos0
+        m.cam_fovy[twin._cam_id] = twin._fovy0
+    return t_upd, t_ren
+
+
+def effects_parts(sim: SimBackend, roi, n: int, repeats: int) -> dict[str, list]:
+    """ms per call of CameraTwin._effects on a clean render of the window: the default
+    effects, and each default effect alone."""
+    twin = sim.camera
+    c0, r0, w, h = roi
+    twin.effects = CameraEffects.clean()
+    img = twin.grab(roi).rgb
+    d = CameraEffects()
+    out = {}
+    for name, eff in (
+        ("default effects (all)", d),
+        ("vignetting only", CameraEffects(**{**_off(), "vignetting": d.vignetting})),
+        (
+            "defocus only",
+            CameraEffects(**{**_off(), "defocus_sigma_px": d.defocus_sigma_px}),
+        ),
+        (
+            "shot + read noise only",
+            CameraEffects(
+                **{**_off(), "full_well_e": d.full_well_e, "read_noise_dn": d.read_noise_dn}
+            ),
+        ),
+    ):
+        twin.effects = eff
+        out[name] = times_ms(lambda: twin._effects(img, c0, r0), n, repeats)
+    twin.effects = CameraEffects()
+    return out
+
+
+def _off() -> dict:
+    c = CameraEffects.clean()
+    return {
+        "motion_blur": c.motion_blur,
+        "vignetting": c.vignetting,
+        "defocus_sigma_px": c.defocus_sigma_px,
+        "bayer": c.bayer,
+        "full_well_e": c.full_well_e,
+        "read_noise_dn": c.read_noise_dn,
+    }
+
+
+def twin_loop(sim: SimBackend, frame: str | None, repeats: int, seconds: float = 1.0):
+    """Real-time factor of the 40 Hz loop on the push scene: step(0.025) + one frame
+    (None: physics only; 'roi': 512 px ROI around the robot; 'full'), default effects.
+    Also the mean number of sub-exposure renders (motion blur) per frame."""
+    out, samples = [], []
+    n = round(seconds / CHUNK_S)
+    sim.camera.effects = CameraEffects()
+    for _ in range(repeats + 1):  # the first is a warm-up
+        start(sim, "push")
+        wall = 0.0
+        for _ in range(n):
+            t = time.perf_counter()
+            sim.step(CHUNK_S)
+            if frame == "roi":
+                sim.camera.grab(roi=centred_roi(sim, 512))
+            elif frame == "full":
+                sim.camera.grab()
+            wall += time.perf_counter() - t
+            samples.append(blur_samples(sim))
+        out.append(n * CHUNK_S / wall)
+    return out[1:], float(np.mean(samples))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    k = args.repeats
+    cv2.setNumThreads(1)
+    info = machine()
+
+    sim = SimBackend(robot=ROBOT)
+    sim.reset(pose=POSE)
+    twin = sim.camera
+    sizes = {
+        "full 1280 x 1024": (None, 30),
+        "ROI 512 x 512": (centred_roi(sim, 512), 100),
+        "ROI 256 x 256": (centred_roi(sim, 256), 200),
+    }
+    targets = {"full 1280 x 1024": ">= 60", "ROI 512 x 512": ">= 300", "ROI 256 x 256": ">= 300"}
+    rows, brk = [], []
+    for name, (roi, n) in sizes.items():
+        for label, eff in (("clean", CameraEffects.clean()), ("default", CameraEffects())):
+            twin.effects = eff
+            r = rates(lambda roi=roi: twin.grab(roi), n, k)
+            rows.append((f"{name}, {label} effects, robot at rest", fmt(r), targets[name], r))
+        # motion blur: the robot moving at 5 mm/s during the exposure
+        twin.effects = CameraEffects()
+        vy = sim._v_robot[1]
+        sim.data.qvel[vy] = MOVING_MM_S * 1e-3 * U.LENGTH
+        ns = blur_samples(sim)
+        r = rates(lambda roi=roi: twin.grab(roi), max(10, n // 3), k)
+        sim.data.qvel[vy] = 0.0
+        rows.append(
+            (
+                f"{name}, default effects, robot moving {MOVING_MM_S:g} mm/s ({ns} sub-renders)",
+                fmt(r),
+                targets[name],
+                r,
+            )
+        )
+        win = roi or (0, 0, 1280, 1024)
+        t_upd, t_ren = render_parts(sim, win, n, k)
+        eff_t = effects_parts(sim, win, max(10, n // 2), k)
+        brk.append((name, t_upd, t_ren, eff_t))
+    sim.close()
+
+    psim = SimBackend(robot=ROBOT, scene=push_scene())
+    loops = []
+    for label, frame in (
+        ("physics only, step(0.025)", None),
+        ("physics + one 512 px ROI frame (default effects)", "roi"),
+        ("physics + one full frame (default effects)", "full"),
+    ):
+        r, ns = twin_loop(psim, frame, k)
+        loops.append((label, r, ns))
+    psim.close()
+
+    w0 = max(len(r[0]) for r in rows)
+    t1 = [
+        f"| {'frame':<{w0}} | frames/s, median (min-max) | target (issue 3) | meets |",
+        f"|{'-' * (w0 + 2)}|---|---|---|",
+    ]
+    for a, b, c, r in rows:
+        ok = statistics.median(r) >= float(c.split()[-1])
+        t1.append(f"| {a:<{w0}} | {b} | {c} | {'yes' if ok else '**no**'} |")
+    t2 = [
+        "| window | update_scene + camlight (ms) | render + read-back (ms) | "
+        "default effects (ms) | vignetting | defocus | shot + read noise |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, t_upd, t_ren, e in brk:
+        t2.append(
+            f"| {name} | {fmt(t_upd, 3)} | {fmt(t_ren, 2)} | "
+            f"{fmt(e['default effects (all)'], 2)} | "
+            f"{statistics.median(e['vignetting only']):.2f} | "
+            f"{statistics.median(e['defocus only']):.2f} | "
+            f"{statistics.median(e['shot + read noise only']):.2f} |"
+        )
+    t3 = [
+        "| 40 Hz twin loop, push scene (robot + 4 parts), 1 s episodes | x real time, median "
+        "(min-max) | mean sub-renders per frame | keeps up (>= 1x) |",
+        "|---|---|---|---|",
+    ]
+    for label, r, ns in loops:
+        ok = "yes" if statistics.median(r) >= 1 else "**no**"
+        t3.append(f"| {label} | {fmt(r, 2)} | {ns:.2f} | {ok} |")
+    text = "\n".join(
+        [
+            "# Camera twin speed",
+            "",
+            f"`taskset -c 0 env PYTHONPATH=. python benchmarks/bench_camera.py --repeats {k}`: "
+            f"medians (min-max) of {k} repeats; MuJoCo `Renderer` on EGL (Mesa llvmpipe), "
+            "`cv2.setNumThreads(1)`, robot 2, `CameraTwin.grab` (render, effects, truth record).",
+            "",
+            f"Machine: {info}. The machine is shared and its load varies between runs.",
+            "",
+            *t1,
+            "",
+            "## Render vs effects (ms per call, robot at rest)",
+            "",
+            "Render: `mj_camlight` + `Renderer.update_scene`, and `Renderer.render` (rasterise "
+            "and read back). Effects: `CameraTwin._effects` on a clean render of the window; "
+            "the last three columns are each default effect alone (medians). `grab` also "
+            "copies the render and builds the truth record, so render + effects is a little "
+            "less than 1 / (frames/s).",
+            "",
+            *t2,
+            "",
+            "## Twin loop at 40 Hz",
+            "",
+            "Each 25 ms: `SimBackend.step(0.025)` (50 steps of 0.5 ms) on the push scene of "
+            "bench_physics.py (the robot pushes four 150 um parts into a wall; it moves for "
+            "~0.15 s, then pushes at rest), then one frame; real-time factor = simulated "
+            "seconds per wall second.",
+            "",
+            *t3,
+            "",
+        ]
+    )
+    print(text)
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(text + NOTES)
+    print(f"wrote {OUT}")
+
+
+NOTES = """
+Each "alone" effect column includes the float32 conversion and the final uint8 conversion
+that any effect pays, so the three do not add up to the default-effects column.
+
+## What meets and misses the targets (issue 3)
+
+- **Full frame >= 60 fps: met only with clean effects** (66-86 fps over three runs on this
+  machine; render 11-14 ms). With the default effects it is 20-26 fps: the effects cost
+  about twice the render, mostly the
+  shot + read noise (sqrt/multiply/add over 3.9 M float32 values plus a slice of the
+  normal bank) and the 0.6 px Gaussian defocus; vignetting is a cached multiply.
+- **ROI >= 300 fps: met at 256 x 256** (clean and default effects). **At 512 x 512 it is
+  borderline with clean effects** (243-333 fps over three runs here) and **missed with
+  the default effects** (114-152 fps): render and effects scale with the pixel count.
+- **Motion blur** renders the robot at up to 6 sub-instants of the exposure: at 5 mm/s that
+  is 4 renders plus a float accumulation, and every size misses its target while the robot
+  moves. In the twin loop the robot moves only for the approach, so the mean is ~1.3 renders
+  per frame.
+- **Twin loop at 40 Hz: keeps up with a 512 px ROI frame** (1.8-2.4x real time), **not with a
+  full frame** (0.4-0.6x): a default-effects full frame (40-50 ms) alone exceeds the 25 ms
+  period.
+- `update_scene` is negligible for this small scene; the render cost is llvmpipe
+  rasterising and reading back the window, single-threaded under `taskset -c 0` (without
+  pinning llvmpipe uses both cores and renders faster, but then the number is not
+  one core's).
+- Ways to the targets (not done): draw noise as uint8/int16 or at lower precision, apply the
+  defocus as a separable 3-tap filter on uint8, and render motion blur once and smear it
+  along the velocity instead of re-rendering.
+- The machine is a shared 2-core VM: the min-max spread is load from other jobs.
+"""
+
+if __name__ == "__main__":
+    main()

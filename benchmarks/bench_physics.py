@@ -1,0 +1,376 @@
+"""Physics real-time factor (simulated seconds per wall second) of SimBackend on one core.
+
+Scenes (robot 2, +y coil at 1.5 A, heading 0 so the probe faces the coil):
+
+* robot alone, driven across the dish;
+* contact-rich pushing: the robot pushes a row of four 150 um SU-8 squares (10 um gaps) into
+  a fixed wall, so robot-floor, probe-part, part-part, part-floor and part-wall contacts are
+  active (counted, and the mean ``data.ncon`` reported, per row);
+* the same push with the per-step breakdown: ``mujoco.mj_step`` vs the Python magnetics update
+  (``SimBackend._apply_magnetics``), timed separately in a loop that mirrors
+  ``SimBackend.step``;
+* each at the rig time step (0.5 ms, ``models/rig_default.yaml``) and at 1 ms (the same rig
+  dict with ``sim.timestep_s`` changed, through ``catalog.rig_from_dict``).
+
+Prints a table and writes benchmarks/results/physics.md. Medians (min-max) of ``--repeats``
+episodes of ``--seconds`` simulated seconds each, stepped in 25 ms (camera-period) chunks.
+For the headline number pin one core:
+
+    taskset -c 0 env PYTHONPATH=. python benchmarks/bench_physics.py [--seconds 1] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import mujoco  # noqa: E402
+
+from ufsmm_sim.catalog import data_path, rig_from_dict  # noqa: E402
+from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec  # noqa: E402
+from ufsmm_sim.sim import SimBackend  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "results" / "physics.md"
+ROBOT = 2
+CURRENTS = [0.0, 0.0, 1.5, 0.0]  # +y coil only: pulls the robot along +y, its push axis
+CHUNK_S = 0.025  # one camera period
+PART = 150e-6
+GAP = 10e-6
+ROW_Y0 = 0.9e-3  # first part's centre; the robot starts behind it
+WALL_Y = ROW_Y0 + 3 * (PART + GAP) + PART / 2 + GAP + 50e-6  # 100 um thick wall, 10 um gap
+
+
+def machine() -> str:
+    model = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import cv2
+
+    aff = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return (
+        f"{model}, {os.cpu_count()} cores ({aff} in this process's affinity), "
+        f"Python {platform.python_version()}, MuJoCo {mujoco.__version__}, "
+        f"OpenCV {cv2.__version__}, NumPy {np.__version__}, load average at start "
+        f"{', '.join(f'{v:.2f}' for v in os.getloadavg())}"
+    )
+
+
+def rig_with_timestep(dt: float):
+    data = yaml.safe_load(data_path("rig_default.yaml").read_text())
+    data = copy.deepcopy(data)
+    data["sim"]["timestep_s"] = dt
+    return rig_from_dict(data, f"rig_default.yaml with sim.timestep_s = {dt}")
+
+
+def push_scene() -> SceneSpec:
+    parts = tuple(
+        PartSpec(f"p{i}", "square", (PART,), (0.0, ROW_Y0 + i * (PART + GAP), 0.0))
+        for i in range(4)
+    )
+    wall = ObstacleSpec("wall", (1e-3, 100e-6), (0.0, WALL_Y, 0.0))
+    return SceneSpec(parts=parts, obstacles=(wall,))
+
+
+def contact_kinds(sim: SimBackend) -> set[str]:
+    """Kinds of the active contacts: robot-floor, probe-part, part-part, part-floor, part-wall."""
+    m, d = sim.model, sim.data
+    kinds = set()
+
+    def kind(g: int) -> str:
+        name = m.geom(g).name
+        if name == "floor":
+            return "floor"
+        if name.startswith(("obstacle_", "dish_wall")):
+            return "wall"
+        body = m.body(m.geom_bodyid[g]).name
+        return "part" if body.startswith("part_") else body
+
+    for i in range(d.ncon):
+        c = d.contact[i]
+        kinds.add("-".join(sorted((kind(c.geom1), kind(c.geom2)))))
+    return kinds
+
+
+def make(scene: str, dt: float) -> SimBackend:
+    rig = None if dt == 5e-4 else rig_with_timestep(dt)
+    sim = SimBackend(robot=ROBOT, rig=rig, scene=push_scene() if scene == "push" else None)
+    assert abs(sim.timestep_s - dt) < 1e-12
+    return sim
+
+
+def start(sim: SimBackend, scene: str) -> None:
+    # alone: start 3 mm behind the centre (it crosses ~5 mm per second at 1.5 A);
+    # push: 0.3 mm behind the row's first part, contact after ~0.15 s
+    sim.reset(pose=(0.0, -3e-3 if scene == "alone" else -0.3e-3, 0.0))
+    sim.set_currents(CURRENTS)
+
+
+def episode(sim: SimBackend, scene: str, seconds: float) -> dict:
+    """One episode through SimBackend.step in 25 ms chunks; contacts sampled between chunks
+    (outside the timed region)."""
+    start(sim, scene)
+    n = round(seconds / CHUNK_S)
+    wall = 0.0
+    ncon, kinds = [], set()
+    for _ in range(n):
+        t = time.perf_counter()
+        sim.step(CHUNK_S)
+        wall += time.perf_counter() - t
+        ncon.append(sim.data.ncon)
+        kinds |= contact_kinds(sim)
+    st = sim.state()
+    return {
+        "rtf": n * CHUNK_S / wall,
+        "ncon": float(np.mean(ncon)),
+        "kinds": kinds,
+        "probe_force_uN": float(st.probe_force_N[1] * 1e6),
+        "robot_y_um": float(st.robot_pose[1] * 1e6),
+        "parts_y_um": [float(p.pose[1] * 1e6) for p in st.parts],
+    }
+
+
+def breakdown(sim: SimBackend, scene: str, seconds: float) -> dict:
+    """The loop of SimBackend.step with each call timed: per-step microseconds in
+    _apply_magnetics and mj_step, solver iterations and ncon every step, and the deepest
+    penetration between movable bodies and the wall (floor contacts excluded)."""
+    start(sim, scene)
+    m, d = sim.model, sim.data
+    n = round(seconds / sim.timestep_s)
+    t_mag = np.empty(n)
+    t_step = np.empty(n)
+    ncon = np.empty(n)
+    niter = np.empty(n)
+    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    deepest = 0.0
+    pc = time.perf_counter
+    t_all = pc()
+    for k in range(n):
+        t0 = pc()
+        sim._apply_magnetics()
+        t1 = pc()
+        mujoco.mj_step(m, d)
+        t2 = pc()
+        t_mag[k], t_step[k] = t1 - t0, t2 - t1
+        ncon[k], niter[k] = d.ncon, d.solver_niter[0]
+        if k % 10 == 0:
+            for i in range(d.ncon):
+                c = d.contact[i]
+                if floor not in (c.geom1, c.geom2):
+                    deepest = min(deepest, c.dist)
+    t_all = pc() - t_all
+    rest = min(
+        (
+            d.contact[i].dist
+            for i in range(d.ncon)
+            if floor not in (d.contact[i].geom1, d.contact[i].geom2)
+        ),
+        default=0.0,
+    )
+    return {
+        "mag_us": float(np.mean(t_mag) * 1e6),
+        "step_us": float(np.mean(t_step) * 1e6),
+        "loop_us": t_all / n * 1e6,
+        "ncon": float(np.mean(ncon)),
+        "niter": float(np.mean(niter)),
+        "deepest_um": float(-deepest * 1e3),  # sim length unit is mm
+        "rest_um": float(-min(rest, 0.0) * 1e3),
+        **stages(sim),
+        "dt": sim.timestep_s,
+    }
+
+
+def stages(sim: SimBackend, n: int = 2000) -> dict:
+    """Per-call microseconds of mj_step's parts at the current (pushing) state, on a copy
+    of the data: mj_collision alone, then the forward stages (mj_fwdPosition includes the
+    collision), mean of n calls each."""
+    m = sim.model
+    d = mujoco.MjData(m)
+    mujoco.mj_copyData(d, m, sim.data)
+    mujoco.mj_forward(m, d)
+    out = {}
+    for name, fn in (
+        ("collision_us", mujoco.mj_collision),
+        ("fwdposition_us", mujoco.mj_fwdPosition),
+        ("fwdvelocity_us", mujoco.mj_fwdVelocity),
+        ("fwdacceleration_us", mujoco.mj_fwdAcceleration),
+        ("fwdconstraint_us", mujoco.mj_fwdConstraint),
+        ("forward_us", mujoco.mj_forward),
+    ):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn(m, d)
+        out[name] = (time.perf_counter() - t) / n * 1e6
+    out["nefc"] = float(d.nefc)
+    return out
+
+
+def fmt_rtf(vals: list[float]) -> str:
+    return f"{statistics.median(vals):.1f} ({min(vals):.1f}-{max(vals):.1f})"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=1.0, help="simulated seconds per repeat")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    secs, reps = args.seconds, args.repeats
+    info = machine()
+
+    rows, brk, checks = [], [], {}
+    for dt in (5e-4, 1e-3):
+        for scene in ("alone", "push"):
+            sim = make(scene, dt)
+            episode(sim, scene, 0.1)  # warm-up
+            eps = [episode(sim, scene, secs) for _ in range(reps)]
+            kinds = set().union(*(e["kinds"] for e in eps))
+            label = (
+                "robot alone"
+                if scene == "alone"
+                else "robot + 4 parts, pushing the row into a wall"
+            )
+            rows.append(
+                (
+                    f"{label}, SimBackend.step",
+                    f"{dt * 1e3:g}",
+                    fmt_rtf([e["rtf"] for e in eps]),
+                    f"{eps[0]['ncon']:.1f}",
+                    ", ".join(sorted(kinds)),
+                )
+            )
+            checks[(scene, dt)] = eps[-1]
+            if scene == "push":
+                for need in ("part-probe", "part-part", "part-wall"):
+                    assert need in kinds, f"push scene at {dt} s: no {need} contact ({kinds})"
+                bs = [breakdown(sim, scene, secs) for _ in range(reps)]
+                b = {k: statistics.median(x[k] for x in bs) for k in bs[0]}
+                b["rtf"] = [dt / (x["loop_us"] * 1e-6) for x in bs]
+                b["rtf_mj"] = [dt / (x["step_us"] * 1e-6) for x in bs]
+                brk.append(b)
+            sim.close()
+
+    w0 = max(len(r[0]) for r in rows)
+    table = [
+        f"| {'scene':<{w0}} | step (ms) | x real time, median (min-max) | mean ncon | "
+        "contact kinds seen |",
+        f"|{'-' * (w0 + 2)}|---|---|---|---|",
+        *[f"| {a:<{w0}} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in rows],
+    ]
+    table2 = [
+        "| step (ms) | mj_step (us/step) | _apply_magnetics (us/step) | whole loop (us/step) | "
+        "magnetics share | x real time, timed loop | x real time, mj_step alone | "
+        "solver iterations/step | mean ncon | deepest penetration, episode / at rest (um) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for b in brk:
+        table2.append(
+            f"| {b['dt'] * 1e3:g} | {b['step_us']:.1f} | {b['mag_us']:.1f} | {b['loop_us']:.1f} | "
+            f"{b['mag_us'] / b['loop_us'] * 100:.0f} % | {fmt_rtf(b['rtf'])} | "
+            f"{fmt_rtf(b['rtf_mj'])} | {b['niter']:.1f} | {b['ncon']:.1f} | "
+            f"{b['deepest_um']:.2f} / {b['rest_um']:.2f} |"
+        )
+    table3 = [
+        "| step (ms) | mj_collision | mj_fwdPosition (incl. collision) | mj_fwdVelocity | "
+        "mj_fwdAcceleration | mj_fwdConstraint (solver) | mj_forward | constraint rows |",
+        "|---|---|---|---|---|---|---|---|",
+        *[
+            f"| {b['dt'] * 1e3:g} | {b['collision_us']:.1f} | {b['fwdposition_us']:.1f} | "
+            f"{b['fwdvelocity_us']:.1f} | {b['fwdacceleration_us']:.1f} | "
+            f"{b['fwdconstraint_us']:.1f} | {b['forward_us']:.1f} | {b['nefc']:.0f} |"
+            for b in brk
+        ],
+    ]
+    p05, p1 = checks[("push", 5e-4)], checks[("push", 1e-3)]
+    same = (
+        f"End of the push episode, 0.5 ms vs 1 ms: probe force {p05['probe_force_uN']:.2f} vs "
+        f"{p1['probe_force_uN']:.2f} uN, robot y {p05['robot_y_um']:.1f} vs "
+        f"{p1['robot_y_um']:.1f} um, parts y "
+        f"{', '.join(f'{v:.1f}' for v in p05['parts_y_um'])} vs "
+        f"{', '.join(f'{v:.1f}' for v in p1['parts_y_um'])} um."
+    )
+    text = "\n".join(
+        [
+            "# Physics real-time factor",
+            "",
+            f"`taskset -c 0 env PYTHONPATH=. python benchmarks/bench_physics.py --seconds {secs:g} "
+            f"--repeats {reps}`: simulated seconds per wall second, one process on one core, "
+            f"medians (min-max) of {reps} episodes of {secs:g} s (robot {ROBOT}, +y coil at "
+            f"{CURRENTS[2]} A, 25 ms chunks).",
+            "",
+            f"Machine: {info}. The machine is shared and its load varies between runs.",
+            "",
+            "Target (issue 2): >= 20x real time for the robot plus four parts in contact-rich "
+            "pushing.",
+            "",
+            *table,
+            "",
+            "## Where a push step's time goes",
+            "",
+            "The loop of `SimBackend.step` with each call timed by `time.perf_counter` (the "
+            "timer calls add ~0.2 us per step). *mj_step alone* is the ceiling if the "
+            "magnetics were free. Penetration: deepest contact between movable bodies and the "
+            "wall, floor contacts excluded.",
+            "",
+            *table2,
+            "",
+            "Inside mj_step, at the end-of-episode pushing state (us per call, mean of 2000 "
+            "calls on a copy of the data; the solver is warm-started, so fewer iterations "
+            "than in the episode):",
+            "",
+            *table3,
+            "",
+            same,
+            "",
+        ]
+    )
+    print(text)
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(text + NOTES)
+    print(f"wrote {OUT}")
+
+
+NOTES = """
+Stage timings do not add up to mj_forward: the remainder (actuation, sensors and the rest of
+the pipeline) is not broken down further here.
+
+## What limits it
+
+- **At the rig step (0.5 ms) the push misses the 20x target** (about 10x here). A physics
+  step costs ~50 us whatever happens in it: ~35-40 us in `mj_step` (~28-31 contacts, ~96
+  constraint rows with elliptic cones; collision and constraint set-up are the largest
+  parts) and ~12 us in the Python `_apply_magnetics` (field extrapolation, wrench,
+  `xfrc_applied` writes: pure-Python arithmetic), ~22 % of the step. At 2000 steps per
+  simulated second that is ~0.1 s of wall time per simulated second. Even with free
+  magnetics `mj_step` alone reaches only ~13x: the step count, not the magnetics, is the
+  limit.
+- **At 1 ms the push reaches ~21-23x**, just at the target. The spring is stable there because its
+  stiffness and damping are implicit (`integrator="discrete"`): the probe's spring mode,
+  ~3e4 rad/s, would need a step < ~70 us with an explicit update. But the contacts change:
+  the model sets `solref = max(2 dt, 1 ms)`, so at 1 ms they are twice as soft; the deepest
+  penetration during the impact is ~9 um (vs ~2.4 um at 0.5 ms; issue 2 asks < 2 um), at rest
+  both are < 0.5 um, and the end-of-push probe force differs by ~5 %. 1 ms is usable for
+  quasi-static pushing, not as a silent default.
+- Ways further (not done): move `_apply_magnetics` into a compiled callback or update the
+  wrench every few steps once the heading has settled (~20 % back), fewer floor contacts per
+  body (the robot's frame, Ni body and spring geoms each touch the floor: box-plane gives up
+  to 4 contacts each), and a 1 ms step with `solref` kept at 1 ms if the contact tests pass.
+- The machine is a shared 2-core VM: the min-max spread is load from other jobs.
+"""
+
+if __name__ == "__main__":
+    main()
