@@ -27,7 +27,6 @@ and read noise, then quantisation to 8 bits.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, replace
 
 import numpy as np

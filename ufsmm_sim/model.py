@@ -237,6 +237,37 @@ def drag_centre_m(robot: Robot) -> tuple[float, float]:
     return float(centroid[0]), float(centroid[1])
 
 
+NI_MS_A_M = 4.85e5  # saturation magnetisation of nickel (FACTS, standard constants)
+
+
+def ni_magnet(robot: Robot, moment_scale: float = 1.0):
+    """The robot's Ni body as a soft magnet (Fig. 2 box, Ms of nickel).
+
+    ``moment_scale`` multiplies its magnetic volume at fixed shape: the identifiable
+    "effective Ni moment" (the real body's thickness, purity and glue line are unknown).
+    """
+    from ufsmm_sim.magnetics import SoftMagnet
+
+    g = robot.geometry
+    return SoftMagnet(
+        size_m=(g.ni_width, g.ni_height, g.ni_thickness), Ms=NI_MS_A_M, volume_scale=moment_scale
+    )
+
+
+def ni_centre_m(robot: Robot) -> tuple[float, float, float]:
+    """Centre of the Ni body in the robot frame (on top of the silicon frame), m."""
+    g = robot.geometry
+    return (*g.ni_centre, g.thickness + g.ni_thickness / 2)
+
+
+def film_drag_N_s_m(robot: Robot, rig: Rig) -> float:
+    """Thin-film drag coefficient mu A / h of robot + probe on the dish floor, N s/m."""
+    g = robot.geometry
+    disc = (g.probe_fiducial[0], g.probe_fiducial[1], g.probe_disc_diameter / 2)
+    area, _, _ = footprint_moments(robot_frame_boxes(robot) + probe_boxes(robot), [disc])
+    return rig.dish.fluid_viscosity_Pa_s * area / rig.substrate.film_gap_m
+
+
 def _geom_box(parent: ET.Element, b: BoxGeom, **attrs) -> ET.Element:
     return ET.SubElement(
         parent, "geom", name=b.name, type="box", pos=_mm(b.centre), size=_mm(b.half), **attrs
@@ -395,7 +426,7 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
     col = {"contype": "2", "conaffinity": "3", "group": "0"}
     for b in frame:
         _geom_box(rb, b, material="silicon", density=_fmt(SILICON_DENSITY * U.DENSITY), **col)
-    ni_c = (*g.ni_centre, g.thickness + g.ni_thickness / 2)
+    ni_c = ni_centre_m(robot)
     ni = BoxGeom("nickel", ni_c, (g.ni_width / 2, g.ni_height / 2, g.ni_thickness / 2))
     _geom_box(rb, ni, material="nickel", density=_fmt(NICKEL_DENSITY * U.DENSITY), **col)
     vis = {"contype": "0", "conaffinity": "0", "group": "1"}

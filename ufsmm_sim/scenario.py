@@ -137,13 +137,29 @@ def build_backend(
             CameraEffects.clean() if sc.camera_effects == "clean" else CameraEffects()
         )
         return sim
+    from ufsmm_sim.errors import ConfigError
     from ufsmm_sim.rig.backend import RigBackend
 
     if port is None:
-        from ufsmm_sim.errors import ConfigError
-
         raise ConfigError("--backend rig needs --port URL (serial device or emulator pty)")
-    return RigBackend(port=port, camera=camera)
+    if camera is None:
+        raise ConfigError(
+            "--backend rig needs --camera SOURCE (device index, video file or PNG folder)"
+        )
+    return RigBackend(port=port, camera=open_rig_camera(camera), rig=sc.rig)
+
+
+def open_rig_camera(source):
+    """A rig camera from a CLI-style source: a PNG folder (replay), a video file or a
+    device index (OpenCV VideoCapture); objects with ``read()`` pass through."""
+    if hasattr(source, "read"):
+        return source
+    from ufsmm_sim.rig.camera import ReplayCamera, VideoCaptureCamera
+
+    src = str(source)
+    if Path(src).is_dir():
+        return ReplayCamera(src, live_clock=True)
+    return VideoCaptureCamera(int(src) if src.isdigit() else src)
 
 
 def make_controller(
@@ -190,6 +206,7 @@ def run_scenario(
     port: str | None = None,
     progress=None,
     max_frames: int | None = None,
+    camera=None,
 ) -> RunResult:
     """Run a scenario and write its outputs into ``out_dir``.
 
@@ -203,6 +220,8 @@ def run_scenario(
         Overrides ``controller.guiding`` (force limiting on the tracked force).
     backend, port : str, optional
         ``"sim"`` or ``"rig"`` (with the rig's serial URL).
+    camera : str or camera object, optional
+        The rig's camera (``backend="rig"``): device index, video file or PNG folder.
     progress : callable, optional
         Called as ``progress(t_s, phase, max_tracked_uN)`` once per frame.
     """
@@ -215,33 +234,35 @@ def run_scenario(
     guiding = sc.controller["guiding"] if guiding is None else bool(guiding)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    be = build_backend(sc, seed, backend, port)
-    robot = be.robot
-    cam = be.rig.camera
-    period = be.timestep_s * max(1, round(1 / cam.fps / be.timestep_s))
+    from ufsmm_sim.catalog import load_rig, load_robot
+    from ufsmm_sim.model import drag_centre_m, film_drag_N_s_m, ni_centre_m, ni_magnet
+
+    # what the controller knows comes from the catalog and the rig file, not the backend:
+    # the same code drives the twin and the rig
+    robot = load_robot(sc.robot)
+    rig = load_rig(sc.rig)
+    cam = rig.camera
+    period = rig.timestep_s * max(1, round(1 / cam.fps / rig.timestep_s))
     settings = AutopilotSettings(
         travel_speed_m_s=sc.controller["travel_speed_m_s"],
         push_speed_m_s=sc.controller["push_speed_m_s"],
         max_pull_N=sc.controller["max_pull_N"],
-        drag_N_s_m=getattr(getattr(be, "info", None), "robot_drag_N_s_m", 2.5e-3),
+        drag_N_s_m=film_drag_N_s_m(robot, rig),
         guiding=guiding,
         threshold_N=sc.threshold_N,
     )
-    from ufsmm_sim.model import drag_centre_m
-
     ctrl = make_controller(sc, robot, settings, drag_centre_m(robot), cam)
-    actuator = Actuator(
-        be.rig.coils,
-        be.magnet,
-        be.info.ni_centre_m if hasattr(be, "info") else (0, -0.3e-3, 1.3e-4),
-    )
+    moment = (rig.extra.get("fitted") or {}).get("ni_moment_scale", 1.0)
+    actuator = Actuator(rig.coils, ni_magnet(robot, moment), ni_centre_m(robot))
+    be = build_backend(sc, seed, backend, port, camera)
+    is_twin = hasattr(be, "model")
     perception = Perception(robot, cam, sc.scene, tracker=sc.tracker)
     stride = SESSION_FRAME_STRIDE
     session = (
         SessionWriter(
             out_dir / "session",
-            sim=be,
-            source="twin" if sc.backend == "sim" else "rig",
+            sim=be if is_twin else None,
+            source="twin" if is_twin else "rig",
             meta={
                 "scenario": sc.name,
                 "scenario_file": str(sc.path),
@@ -275,7 +296,7 @@ def run_scenario(
     last_ok, last_px = True, (cam.width_px / 2, cam.height_px / 2)
     roi_px = 512
     composer = VideoComposer(VIDEO_SCALE)
-    twin_camera = getattr(be, "camera", None) if hasattr(be, "model") else None
+    twin_camera = be.camera if is_twin else None
     try:
         for i in range(n_max):
             # Full frames while the tracker acquires (baseline, after a loss) and for the
@@ -308,9 +329,9 @@ def run_scenario(
                 currents = actuator.currents(pose_est, req, hd)
             be.set_currents(currents)
             true_xy = st.probe_force_N
-            tf = _force_metric(true_xy, sc.threshold_axis)
+            tf = _force_metric(true_xy, sc.threshold_axis) if is_twin else math.nan
             trk = _force_metric(f_est, sc.threshold_axis) if reading.ok else math.nan
-            violations += int(tf > thr)
+            violations += int(tf > thr) if is_twin else 0
             tracked_f.append(trk)
             true_f.append(tf)
             ok_flags.append(reading.ok)
@@ -365,21 +386,25 @@ def run_scenario(
             session.close()
     wall = time.perf_counter() - wall0
     st = be.state()
+    # placement is scored on the twin's truth; on the rig (no truth) on the detector's view
+    final = {p.name: p.pose for p in st.parts} if is_twin else perception.parts.parts
     placement = {}
     for t in sc.tasks:
         if t.kind == "push":
-            p = st.part(t.part).pose
+            p = final[t.part]
             placement[t.part] = float(np.hypot(p[0] - t.goal_m[0], p[1] - t.goal_m[1]) * 1e6)
     tol = {t.part: t.tolerance_m * 1e6 for t in sc.tasks if t.kind == "push"}
     placed = all(placement[k] <= tol[k] for k in placement)
     tracked = np.array(tracked_f)
+    if not is_twin:  # no true force on the rig: count the tracked one, and say so
+        violations = int(np.sum(np.nan_to_num(tracked) > thr))
     summary = {
         "success": bool(placed and violations == 0 and getattr(ctrl, "done", False)),
         "placement_error_um": {k: round(v, 2) for k, v in placement.items()},
         "max_tracked_force_uN": float(np.nanmax(tracked) * 1e6)
         if np.any(np.isfinite(tracked))
         else None,
-        "max_true_force_uN": float(np.max(true_f) * 1e6),
+        "max_true_force_uN": float(np.max(true_f) * 1e6) if is_twin else None,
         "threshold_uN": thr * 1e6,
         "violations": int(violations),
         "time_above_threshold_s": float(violations * period),
@@ -397,6 +422,10 @@ def run_scenario(
         "tracking_lost_frames": int(len(ok_flags) - sum(ok_flags)),
         "threshold_axis": sc.threshold_axis,
         "backend": backend or sc.backend,
+        "scored_on": "twin truth"
+        if is_twin
+        else "tracked force and detected parts (rig: no truth)",
+        "sim_time_s_note": "rig time when backend is rig",
     }
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     (out_dir / "autopilot.log").write_text("\n".join(getattr(ctrl, "log", [])) + "\n")

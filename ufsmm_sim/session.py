@@ -129,7 +129,6 @@ class SessionWriter:
         ``frame=None`` logs the row without storing an image (a strided recording: lossless
         PNG of a noisy 1280 x 1024 frame costs ~100 ms here, more than a 25 ms frame period).
         """
-        import cv2
 
         if frame is not None:
             name = f"frames/{self._n:06d}.png"

@@ -22,12 +22,11 @@ import numpy as np
 from ufsmm_sim import units as U
 from ufsmm_sim.backend import N_COILS, PartState, State, validate_currents
 from ufsmm_sim.catalog import Rig, Robot, load_rig, load_robot
-from ufsmm_sim.magnetics import SoftMagnet, magnetic_wrench_planar
-from ufsmm_sim.model import ModelInfo, build_model, compile_model
+from ufsmm_sim.magnetics import magnetic_wrench_planar
+from ufsmm_sim.model import ModelInfo, build_model, compile_model, ni_magnet
 from ufsmm_sim.scene import SceneSpec
 
 FIELD_CACHE_RADIUS_M = 50e-6
-NI_MS_A_M = 4.85e5
 
 
 class SimBackend:
@@ -78,12 +77,7 @@ class SimBackend:
         scale = fitted.get("ni_moment_scale", 1.0) if ni_moment_scale is None else ni_moment_scale
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"ni_moment_scale must be finite and > 0, got {scale!r}")
-        g = self.robot.geometry
-        # scaling the thickness scales the volume; the demag factors change with it, which is
-        # what a thicker body does.
-        self.magnet = SoftMagnet(
-            size_m=(g.ni_width, g.ni_height, g.ni_thickness * scale), Ms=NI_MS_A_M
-        )
+        self.magnet = ni_magnet(self.robot, scale)
         self.info: ModelInfo = build_model(self.robot, self.rig, self.scene)
         self.model = compile_model(self.info)
         self.data = mujoco.MjData(self.model)

@@ -26,6 +26,11 @@ def register(sub) -> None:
         "--backend", choices=("sim", "rig"), default=None, help="override the scenario's backend"
     )
     p.add_argument("--port", default=None, help="rig serial URL (with --backend rig)")
+    p.add_argument(
+        "--camera",
+        default=None,
+        help="rig camera (with --backend rig): device index, video file or PNG folder to replay",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -102,7 +107,8 @@ def run(args) -> int:
         "max tracked force",
         f"{s['max_tracked_force_uN']:.2f} uN" if s["max_tracked_force_uN"] is not None else "-",
     )
-    t.add_row("max true force", f"{s['max_true_force_uN']:.2f} uN")
+    true_f = s["max_true_force_uN"]
+    t.add_row("max true force", f"{true_f:.2f} uN" if true_f is not None else "- (rig: no truth)")
     t.add_row("threshold", f"{s['threshold_uN']:g} uN ({s['threshold_axis']})")
     t.add_row("frames above threshold", str(s["violations"]))
     t.add_row("tasks done", f"{s['tasks_done']}/{s['tasks_total']}")
