@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from functools import cache
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +34,14 @@ def shipped_dir(folder: str) -> Path:
     installed wheel they are the package data ``ufsmm_sim.models`` / ``ufsmm_sim.scenarios``
     (pyproject maps one onto the other).
     """
-    source = Path(__file__).resolve().parent.parent / folder
+    here = Path(__file__).resolve().parent
+    source = here.parent / folder
     if (source / ".shipped").exists():
         return source
-    return Path(str(resources.files(f"ufsmm_sim.{folder}")))
+    # installed: pyproject maps the folder to the package data ufsmm_sim/<folder>/ (a plain
+    # directory, so no importlib.resources: a namespace package there would give a
+    # MultiplexedPath that does not survive str())
+    return here / folder
 
 
 def data_path(name: str) -> Path:
