@@ -131,3 +131,15 @@ def test_transport_guiding_keeps_force_under_threshold(tmp_path):
     assert 10.0 < on["max_true_force_uN"] < 20.0
     assert off["max_true_force_uN"] > 25.0 and off["violations"] > 0
     assert not off["success"]
+
+
+def test_shadow_mode_reports_discrepancy(tmp_path):
+    """--shadow: a second twin on the same commands. Against the twin backend itself the
+    discrepancy is the tracker's error only: well under the robot's 3x-resolution bound."""
+    sc = load_scenario(write(tmp_path, MINI))
+    s = run_scenario(sc, tmp_path / "out", shadow=True, max_frames=200).summary
+    assert "shadow" in s
+    with open(tmp_path / "out" / "shadow.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == s["frames"] > 50
+    assert s["shadow"]["rmse_uN"] < 3 * 0.36

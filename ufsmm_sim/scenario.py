@@ -207,6 +207,7 @@ def run_scenario(
     progress=None,
     max_frames: int | None = None,
     camera=None,
+    shadow: str | bool | None = None,
 ) -> RunResult:
     """Run a scenario and write its outputs into ``out_dir``.
 
@@ -222,6 +223,10 @@ def run_scenario(
         ``"sim"`` or ``"rig"`` (with the rig's serial URL).
     camera : str or camera object, optional
         The rig's camera (``backend="rig"``): device index, video file or PNG folder.
+    shadow : str or True, optional
+        Run a twin beside the backend on the same commands (live shadow mode): True for the
+        scenario's rig, or a (fitted) rig file. Its discrepancy goes to ``summary.json``
+        under ``shadow`` and per frame to ``shadow.csv``.
     progress : callable, optional
         Called as ``progress(t_s, phase, max_tracked_uN)`` once per frame.
     """
@@ -297,6 +302,19 @@ def run_scenario(
     roi_px = 512
     composer = VideoComposer(VIDEO_SCALE)
     twin_camera = be.camera if is_twin else None
+    shadow_twin = None
+    shadow_log = None
+    if shadow:
+        from ufsmm_sim.twin.shadow import Shadow
+
+        shadow_twin = Shadow(
+            robot, rig=sc.rig if shadow is True else shadow, scene=sc.scene, pose=sc.start_pose
+        )
+        shadow_log = open(out_dir / "shadow.csv", "w", newline="")  # noqa: SIM115
+        shadow_writer = csv.writer(shadow_log)
+        shadow_writer.writerow(
+            ["t_s", "twin_fx_uN", "twin_fy_uN", "discrepancy_uN", "rmse_uN", "alarm"]
+        )
     try:
         for i in range(n_max):
             # Full frames while the tracker acquires (baseline, after a loss) and for the
@@ -328,6 +346,18 @@ def run_scenario(
                 phase = ctrl.describe()
                 currents = actuator.currents(pose_est, req, hd)
             be.set_currents(currents)
+            if shadow_twin is not None:
+                rep = shadow_twin.update(currents, reading, frame.t_s)
+                shadow_writer.writerow(
+                    [
+                        f"{rep.t_s:.4f}",
+                        f"{rep.twin_force_uN[0]:.4f}",
+                        f"{rep.twin_force_uN[1]:.4f}",
+                        "" if rep.discrepancy_uN is None else f"{rep.discrepancy_uN:.4f}",
+                        f"{rep.rmse_uN:.4f}",
+                        int(rep.alarm),
+                    ]
+                )
             true_xy = st.probe_force_N
             tf = _force_metric(true_xy, sc.threshold_axis) if is_twin else math.nan
             trk = _force_metric(f_est, sc.threshold_axis) if reading.ok else math.nan
@@ -384,6 +414,8 @@ def run_scenario(
             video.release()
         if session is not None:
             session.close()
+        if shadow_log is not None:
+            shadow_log.close()
     wall = time.perf_counter() - wall0
     st = be.state()
     # placement is scored on the twin's truth; on the rig (no truth) on the detector's view
@@ -427,6 +459,9 @@ def run_scenario(
         else "tracked force and detected parts (rig: no truth)",
         "sim_time_s_note": "rig time when backend is rig",
     }
+    if shadow_twin is not None:
+        summary["shadow"] = shadow_twin.summary()
+        shadow_twin.close()
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     (out_dir / "autopilot.log").write_text("\n".join(getattr(ctrl, "log", [])) + "\n")
     plot_forces(out_dir / "force.png", np.array(tracked_f), np.array(true_f), thr, sc)

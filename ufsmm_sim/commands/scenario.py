@@ -31,6 +31,15 @@ def register(sub) -> None:
         default=None,
         help="rig camera (with --backend rig): device index, video file or PNG folder to replay",
     )
+    p.add_argument(
+        "--shadow",
+        nargs="?",
+        const=True,
+        default=None,
+        metavar="RIG_FILE",
+        help="run a twin beside the backend on the same commands and report the force "
+        "discrepancy (optionally with a fitted rig file)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -87,6 +96,8 @@ def run(args) -> int:
             backend=args.backend,
             port=args.port,
             progress=progress,
+            camera=args.camera,
+            shadow=args.shadow,
         )
     finally:
         if bar is not None:
