@@ -193,7 +193,10 @@ def test_stop_latches_until_resume(server):
             time.sleep(0.02)
         assert np.all(server.backend_currents() == 0)
         ws.send(json.dumps({"type": "resume"}))
-        for _ in range(10):
+        # after resume, driving works again: keep the heartbeat going (as the page does) until
+        # the loop has applied a command; on a loaded 2-core machine that can take > 200 ms
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not np.any(server.backend_currents() != 0):
             _drive(ws, 0.0, 5.0)
             time.sleep(0.02)
         assert np.any(server.backend_currents() != 0)
