@@ -187,6 +187,21 @@ class ColorTracker:
         sw = g.probe_stem_width / 2 / px + 2.0
         self._stem_poly = np.array([(-sw, 0.0), (sw, 0.0), (sw, 600e-6 / px), (-sw, 600e-6 / px)])
         self._half_extent = np.array([g.width, g.height]) / 2 / self._px
+        self._core_rects = [r + np.sign(r - r.mean(axis=0)) * -2 * e for r in self._rigid_rects]
+        # outer-edge samples for the heading search (robot frame, px): both sides and the
+        # rear, 2 px apart, 2.5 px outside / inside the edge
+        hx = g.width / 2 / px
+        ey0, ey1 = g.rear_plate_y[0] / px, g.rails_y[1] / px
+        ys_ = np.arange(ey0 + 4.0, ey1 - 4.0, 2.0)
+        xs_ = np.arange(-hx + 4.0, hx - 4.0, 2.0)
+        q = np.r_[np.c_[np.full_like(ys_, -hx), ys_], np.c_[np.full_like(ys_, hx), ys_],
+                  np.c_[xs_, np.full_like(xs_, ey0)]]
+        nrm = np.r_[np.tile((-1.0, 0.0), (ys_.size, 1)), np.tile((1.0, 0.0), (ys_.size, 1)),
+                    np.tile((0.0, -1.0), (xs_.size, 1))]
+        self._edge_out = q + 2.5 * nrm
+        self._edge_in = q - 2.5 * nrm
+        self._grid_key = None
+        self._grid = np.zeros(0)
         self._lim_px = self.robot.deflection_limit_m / self._px + DEFLECTION_MARGIN_PX
         self._kernel = np.ones((3, 3), np.uint8)
         self.reset()
@@ -270,33 +285,18 @@ class ColorTracker:
         if body.at_border or probe.at_border:
             return failed(idx, t, "fiducial at the search window / image border", **pose_fields)
 
-        # heading: coarse from the fiducials, refined on the rigid silhouette
+        # heading: coarse from the fiducials (through the last deflection), then a search and
+        # a robust fit on the robot's long outer edges, which nothing the probe touches reaches
         d = p - b
         phi = math.atan2(-d[1], d[0])  # dish-frame angle (rows point to -y)
         u_ref = (self.u0 if self.u0 is not None else self._u_nominal) + self._last_defl
         theta = phi - math.atan2(u_ref[1], u_ref[0])
-        if tracking and self.mass0 is not None:
-            rigid_mass, inside = self.mass0[2], self._inside(b, theta, c0, r0, img_wh)
-        else:
-            theta, rigid_mass, inside = self._refine_heading(sub, hsv, b, p, theta, c0, r0, img_wh)
-        if theta is None:
-            return failed(idx, t, "robot silhouette not found", **pose_fields)
-        if inside:
-            theta_e, edge_ok = self._edge_heading(hsv, b, theta)
-            if not edge_ok and tracking:
-                # the deflection jumped since the last frame, so the coarse heading is off:
-                # refine on the silhouette first, as in a full search
-                theta, rigid_mass, inside = self._refine_heading(
-                    sub, hsv, b, p, theta, c0, r0, img_wh
-                )
-                if theta is None:
-                    return failed(idx, t, "robot silhouette not found", **pose_fields)
-                theta_e, edge_ok = self._edge_heading(hsv, b, theta)
+        theta_e, edge_q = self._heading(hsv, b, phi, theta, tracking and self.u0 is not None)
+        if theta_e is not None:
             theta = theta_e
-            if not edge_ok:
-                return failed(
-                    idx, t, "robot outline not found (occluded or in contact)", **pose_fields
-                )
+        inside = self._inside(b, theta, c0, r0, img_wh)
+        if theta_e is None and inside:
+            return failed(idx, t, "robot outline not found (occluded or in contact)", **pose_fields)
         ct, st = math.cos(theta), math.sin(theta)
         # robot-frame vector (px) from the image vector: dish = (dc, -dr)
         u = np.array([d[0] * ct - d[1] * st, -d[0] * st - d[1] * ct])
@@ -313,6 +313,7 @@ class ColorTracker:
         if not inside:
             return failed(idx, t, "robot partly outside the image", **pose_fields)
 
+        rigid_mass = self._rigid_fill(hsv, origin, ct, st, b, p)
         masses = (body.mass, probe.mass, rigid_mass)
         if self.u0 is None:
             self._base_u.append(u)
@@ -338,15 +339,18 @@ class ColorTracker:
             if ratio > hi:
                 return failed(idx, t, f"{name} fiducial merged (area x{ratio:.2f})", **pose_fields)
             q_terms.append(1 - abs(math.log(ratio)) / math.log(hi))
+        # only the robot's own footprint counts: something dark touching it from outside
+        # cannot change this; something lying on it (lighter than the silicon) lowers it
         rel = rigid_mass / self.mass0[2] - 1
-        if abs(rel) > RIGID_MASS_TOL:
+        if rel < -RIGID_MASS_TOL:
             return failed(
                 idx,
                 t,
-                f"robot silhouette changed by {rel:+.1%} (occlusion or contact)",
+                f"robot silhouette occluded ({rel:+.1%} of its dark area)",
                 **pose_fields,
             )
-        q_terms.append(1 - abs(rel) / RIGID_MASS_TOL)
+        q_terms.append(1 - min(abs(rel), RIGID_MASS_TOL) / RIGID_MASS_TOL)
+        q_terms.append(edge_q)
         defl = u - self.u0
         if abs(defl[0]) > self._lim_px[0] or abs(defl[1]) > self._lim_px[1]:
             return failed(
@@ -500,17 +504,86 @@ class ColorTracker:
         cv2.fillPoly(rigid, [poly(r, origin) for r in self._rigid_rects], 1, shift=4)
         return (1 - (probe & (1 - rigid))).astype(np.uint8)
 
-    def _edge_heading(self, hsv, b, theta, passes: int = 2):
+    # ------------------------------------------------------------------------ heading
+    def _heading(self, hsv, b, phi, theta_c, tracking: bool):
+        """Heading from the robot's outer edges: a coarse search of the headings the fiducial
+        pair allows, then the robust edge fit. ``phi`` is the image angle of the body ->
+        probe vector, ``theta_c`` the heading it gives with the last deflection.
+
+        While tracking, the search first covers +/- 0.06 rad about ``theta_c`` (the
+        deflection changes little between frames); otherwise, or if that fails, every
+        heading that a deflection within the hard stops allows. Returns ``(theta, quality)``
+        or ``(None, 0)``."""
+        v = hsv[..., 2].astype(np.float32)
+        grids = []
+        if tracking:
+            grids.append(theta_c + np.arange(-0.06, 0.0601, 0.01))
+        grids.append(phi - self._angle_grid())
+        for grid in grids:
+            th0 = self._search_heading(v, b, grid)
+            if th0 is None:
+                continue
+            th, q = self._edge_heading(v, b, th0)
+            if th is not None:
+                return th, q
+        return None, 0.0
+
+    def _angle_grid(self) -> np.ndarray:
+        """Robot-frame angles (rad) of the body -> probe vector over deflections within the
+        hard stops (+ margin), on a 0.01 rad grid."""
+        u0 = self.u0 if self.u0 is not None else self._u_nominal
+        key = (float(u0[0]), float(u0[1]))
+        if self._grid_key != key:
+            lx, ly = self._lim_px
+            corners = np.array([(sx * lx, sy * ly) for sx in (-1, 1) for sy in (-1, 1)]) + u0
+            if np.all(np.abs(u0) <= (lx, ly)):  # the box holds the origin: any angle
+                lo, hi = -math.pi, math.pi
+            else:
+                a0 = math.atan2(u0[1], u0[0])
+                rel = [math.remainder(math.atan2(c[1], c[0]) - a0, 2 * math.pi) for c in corners]
+                lo, hi = a0 + min(rel) - 0.03, a0 + max(rel) + 0.03
+            self._grid = np.arange(lo, hi + 1e-9, 0.01)
+            self._grid_key = key
+        return self._grid
+
+    def _search_heading(self, v, b, grid) -> float | None:
+        """The heading in ``grid`` whose predicted outer edges (both sides and the rear, the
+        robot pinned at the body fiducial ``b``) show the most dark-inside contrast. Points
+        where something dark touches the edge add no contrast at any heading, so they do not
+        bias the choice."""
+        ct, st = np.cos(grid)[:, None], np.sin(grid)[:, None]
+        res = []
+        for q in (self._edge_out, self._edge_in):
+            rx, ry = q[:, 0] - self._body_local[0], q[:, 1] - self._body_local[1]
+            mx = (b[0] + rx * ct - ry * st).astype(np.float32)
+            my = (b[1] - (rx * st + ry * ct)).astype(np.float32)
+            res.append(
+                cv2.remap(
+                    v, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0
+                )
+            )
+        vo, vi = res
+        valid = (vo >= 0) & (vi >= 0)
+        c = np.where(valid, np.clip(vo - vi, 0.0, None), 0.0)
+        score = c.mean(axis=1)
+        k = int(np.argmax(score))
+        # at least 40 % of the outline must show a clear edge at the best heading
+        if np.mean(c[k] > 40.0) < 0.4:
+            return None
+        return float(grid[k])
+
+    def _edge_heading(self, v, b, theta, passes: int = 3):
         """Refine the heading on the robot's three long straight outer edges (both sides, 930
         um, and the rear, 730 um): sub-pixel crossings of the mid level on profiles across
         each edge every pixel, then a robust line fit whose slope is the heading error.
 
-        The silhouette moments alone are weakly conditioned (second moments differ by 16%),
-        so one pixel of aliasing on a rail moves them by several mrad; the edge fit reaches
-        ~0.3 mrad. Returns ``(theta, ok)``."""
-        v = hsv[..., 2]
+        Contact-proof: a profile counts only if it starts on clean background (its outer 2
+        px well above the mid level), crosses once into the dark and stays dark, so a part
+        or an obstacle lying against an edge removes its profiles instead of bending the
+        line; the line is started at the median offset, and points more than 0.75 px off are
+        dropped. An edge needs half its profiles, and two edges are needed. Returns
+        ``(theta, quality)`` (quality: the fraction of profiles kept) or ``(None, 0)``."""
         H, W = v.shape
-        bg = float(np.percentile(v[::4, ::4], 80))
         g = self.robot.geometry
         px = self._px
         hx = g.width / 2 / px
@@ -519,7 +592,8 @@ class ColorTracker:
         ys = np.arange(y0 + m, y1 - m, 1.0)
         xs = np.arange(-hx + m, hx - m, 1.0)
         ss = np.arange(-6.0, 6.01, 0.5)
-        vf = v.astype(np.float32)
+        n_out = 4  # outer samples (2 px) that must be background
+        frac = 0.0
         for _ in range(passes):
             ct, st = math.cos(theta), math.sin(theta)
             ex = np.array([ct, -st])
@@ -527,35 +601,55 @@ class ColorTracker:
             o = b - self._rot_img(self._body_local, ct, st)
             # (points along the edge, profile direction, sign so that s > 0 is inside)
             edges = (
-                (o[None] - hx * ex + ys[:, None] * ey, ex, 1.0, ys),
-                (o[None] + hx * ex + ys[:, None] * ey, ex, -1.0, ys),
-                (o[None] + y0 * ey + xs[:, None] * ex, ey, 1.0, xs),
+                (o[None] - hx * ex + ys[:, None] * ey, ex, 1.0, ys, True),
+                (o[None] + hx * ex + ys[:, None] * ey, ex, -1.0, ys, True),
+                (o[None] + y0 * ey + xs[:, None] * ex, ey, 1.0, xs, False),
             )
             slopes, wts = [], []
-            for base, dirn, sgn, along in edges:
+            n_all = n_kept = 0
+            for base, dirn, sgn, along, side in edges:
+                n_all += along.size
                 pts = base[:, None, :] + sgn * ss[None, :, None] * dirn[None, None, :]
                 mx = pts[..., 0].astype(np.float32)
                 my = pts[..., 1].astype(np.float32)
-                if mx.min() < 0 or my.min() < 0 or mx.max() > W - 1 or my.max() > H - 1:
-                    return theta, False
-                prof = cv2.remap(vf, mx, my, cv2.INTER_LINEAR)  # (n, len(ss)), dark inside
-                dark = np.median(prof[:, -3:])
+                inb = (
+                    (mx.min(axis=1) >= 0)
+                    & (my.min(axis=1) >= 0)
+                    & (mx.max(axis=1) <= W - 1)
+                    & (my.max(axis=1) <= H - 1)
+                )
+                if inb.sum() < 0.5 * along.size:
+                    continue
+                prof = cv2.remap(v, mx, my, cv2.INTER_LINEAR)  # (n, len(ss)), dark inside
+                bg = float(np.percentile(prof[inb, :n_out], 75))
+                dark = float(np.median(prof[inb, -3:]))
                 if bg - dark < 40:
-                    return theta, False
+                    continue
                 lev = (bg + dark) / 2
                 below = prof < lev
-                # first sample inside (below the level) going inward
-                k = np.argmax(below, axis=1)
-                good = below.any(axis=1) & (k > 0)
+                k = np.argmax(below, axis=1)  # first sample inside going inward
+                after = np.arange(len(ss))[None, :] >= k[:, None]
+                good = (
+                    inb
+                    & below.any(axis=1)
+                    & (k >= n_out)
+                    & np.all(prof[:, :n_out] > lev + 0.25 * (bg - dark), axis=1)
+                    & np.all(below | ~after, axis=1)  # stays dark once inside
+                )
                 k = np.clip(k, 1, len(ss) - 1)
                 r = np.arange(len(k))
                 a, c = prof[r, k - 1], prof[r, k]
-                frac = np.where(a != c, (a - lev) / np.where(a != c, a - c, 1), 0.5)
-                sc = ss[k - 1] + frac * (ss[1] - ss[0])
+                fr = np.where(a != c, (a - lev) / np.where(a != c, a - c, 1), 0.5)
+                sc = ss[k - 1] + fr * (ss[1] - ss[0])
                 x_, y_ = along[good], sgn * sc[good]  # offset along the profile direction
-                if x_.size < 0.6 * along.size:
-                    return theta, False
-                for _it in range(2):  # robust line fit: drop points > 0.75 px off
+                if x_.size < 0.5 * along.size:
+                    continue
+                keep = np.abs(y_ - np.median(y_)) < 2.0
+                x_, y_ = x_[keep], y_[keep]
+                coef = np.zeros(2)
+                for _it in range(4):  # robust line fit: drop points > 0.75 px off
+                    if x_.size < 0.5 * along.size:
+                        break
                     A = np.c_[x_, np.ones_like(x_)]
                     coef, *_ = np.linalg.lstsq(A, y_, rcond=None)
                     res = y_ - A @ coef
@@ -563,85 +657,57 @@ class ColorTracker:
                     if keep.all():
                         break
                     x_, y_ = x_[keep], y_[keep]
-                if x_.size < 0.6 * along.size:
-                    return theta, False
+                if x_.size < 0.5 * along.size:
+                    continue
+                n_kept += x_.size
                 slopes.append(coef[0] * (1.0 if dirn is ey else -1.0))
                 wts.append(float(((x_ - x_.mean()) ** 2).sum()))
+            if len(slopes) < 2:
+                return None, 0.0
             delta = float(np.average(slopes, weights=wts))
             theta += delta
+            frac = n_kept / n_all
             if abs(delta) < 1e-5:
                 break
-        return theta, True
+        return theta, frac
 
-    def _refine_heading(self, rgb, hsv, b, p, theta, c0, r0, img_wh):
-        """Iterate the rigid-silhouette moments from the coarse heading ``theta``.
-
-        Returns ``(theta, weighted area, inside image)`` or ``(None, 0, False)``."""
+    def _rigid_fill(self, hsv, origin, ct, st, b, p) -> float:
+        """Mean darkness (0 background .. 1 silicon) over the robot's rigid footprint (rear
+        plate, rails, Ni body, shrunk 1.5 px so that edge aliasing does not count) at the
+        measured pose, the fiducials and the probe (which a -y deflection brings over the Ni
+        body) left out. Only the robot's own pixels count: something touching it from outside
+        cannot change this, something lying on it lowers it."""
         H, W = hsv.shape[:2]
-        v = hsv[..., 2]
-        # background and silicon levels (vignetting varies slowly over a robot)
-        bg = float(np.percentile(v[::4, ::4], 80))
-        fid_r = math.sqrt(self._fid_area / math.pi) + 1.5
-        mass = 0.0
-        inside = True
-        for _ in range(4):
-            ct, st = math.cos(theta), math.sin(theta)
-            origin = b - self._rot_img(self._body_local, ct, st)
-            poly = np.array([origin + self._rot_img(q, ct, st) for q in self._rigid_poly])
-            full = poly + (c0, r0)
-            # the frame's own origin is not needed: the window is inside the image array
-            inside = bool(
-                np.all(full[:, 0] >= 0)
-                and np.all(full[:, 1] >= 0)
-                and np.all(full[:, 0] <= img_wh[0] - 1)
-                and np.all(full[:, 1] <= img_wh[1] - 1)
+        sc = 16
+        polys = [
+            np.round((origin + np.array([self._rot_img(q, ct, st) for q in r])) * sc).astype(
+                np.int32
             )
-            xa, ya = np.floor(poly.min(axis=0)).astype(int)
-            xb, yb = np.ceil(poly.max(axis=0)).astype(int) + 1
-            xa, ya, xb, yb = max(0, xa), max(0, ya), min(W, xb), min(H, yb)
-            if xb - xa < 8 or yb - ya < 8:
-                return None, 0.0, False
-            vv = v[ya:yb, xa:xb]
-            ss = hsv[ya:yb, xa:xb, 1]
-            pm = np.zeros(vv.shape, np.uint8)
-            cv2.fillPoly(pm, [np.round((poly - (xa, ya)) * 16).astype(np.int32)], 1, shift=4)
-            inreg = vv[pm.astype(bool)]
-            dark = inreg[inreg < bg / 2]
-            if dark.size < 50:
-                return None, 0.0, False
-            # silicon level (the Ni body is darker and saturates at weight 1 too)
-            dark_lv = float(np.percentile(dark, 75))
-            if bg - dark_lv < 40:
-                return None, 0.0, False
-            wgt = (bg - vv.astype(np.float32)) / (bg - dark_lv)
-            np.clip(wgt, 0.0, 1.0, out=wgt)
-            chroma = ss.astype(np.float32) * vv.astype(np.float32) / 255.0
-            wgt[chroma > CHROMA_MAX] = 0.0
-            cv2.circle(
-                wgt,
-                (int(round((b[0] - xa) * 16)), int(round((b[1] - ya) * 16))),
-                int(round(fid_r * 16)),
-                1.0,
-                -1,
-                shift=4,
-            )
-            pm &= self._probe_mask(vv.shape, p - (xa, ya), origin - (xa, ya), ct, st)
-            wgt *= pm
-            m = cv2.moments(wgt)
-            mass = m["m00"]
-            if mass <= 1:
-                return None, 0.0, False
-            # dish frame (y up): mu11 changes sign with the row flip
-            ang = 0.5 * math.atan2(-2 * m["mu11"], m["mu20"] - m["mu02"])
-            # principal axis is robot x or robot y: pick the candidate nearest theta
-            cands = [ang + k * math.pi / 2 for k in range(-4, 5)]
-            new = min(cands, key=lambda a: abs(math.remainder(a - theta, 2 * math.pi)))
-            new = theta + math.remainder(new - theta, 2 * math.pi)
-            done = abs(new - theta) < 2e-5
-            theta = new
-            if done:
-                break
-        return theta, mass, inside
+            for r in self._core_rects
+        ]
+        allp = np.concatenate(polys) / sc
+        xa, ya = np.maximum(np.floor(allp.min(axis=0)).astype(int), 0)
+        xb, yb = np.minimum(np.ceil(allp.max(axis=0)).astype(int) + 1, (W, H))
+        if xb - xa < 8 or yb - ya < 8:
+            return 0.0
+        off = np.array([xa, ya]) * sc
+        pm = np.zeros((yb - ya, xb - xa), np.uint8)
+        cv2.fillPoly(pm, [q - off for q in polys], 1, shift=4)
+        for c_, rad in ((b, self._fid_r + 2.0), (p, self._disc_r + 2.0)):
+            cc = tuple(int(round(x)) for x in (np.asarray(c_) * sc - off))
+            cv2.circle(pm, cc, int(round(rad * sc)), 0, -1, shift=4)
+        stem = np.round((p + np.array([self._rot_img(q, ct, st) for q in self._stem_poly])) * sc)
+        cv2.fillPoly(pm, [stem.astype(np.int32) - off], 0, shift=4)
+        sel = pm.astype(bool)
+        if sel.sum() < 50:
+            return 0.0
+        vv = hsv[ya:yb, xa:xb, 2][sel].astype(np.float32)
+        ring = hsv[ya:yb, xa:xb, 2][~sel]
+        bg = float(np.percentile(ring, 90)) if ring.size else 255.0
+        dark = float(np.percentile(vv, 30))
+        if bg - dark < 40:
+            return 0.0
+        return float(np.clip((bg - vv) / (bg - dark), 0.0, 1.0).mean())
 
 
 def autotune(frame, robot: int | Robot, margin: tuple[int, int, int] = (6, 40, 40)) -> dict:
