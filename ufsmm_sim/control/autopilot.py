@@ -117,6 +117,7 @@ class AutopilotSettings:
     """With guiding, the pull is scaled down above this fraction of the threshold ..."""
     stop_fraction: float = 0.8
     """... and released above this one."""
+    limit_smoothing: float = 0.3
 
 
 @dataclass
@@ -170,6 +171,7 @@ class Autopilot:
         self._goto: _Goto | None = None
         self._waypoints: list[np.ndarray] = []
         self._press_count = 0
+        self._scale = 1.0
         self.log: list[str] = []
         self.done = not self.tasks
 
@@ -376,18 +378,24 @@ class Autopilot:
         """Guiding: cap the pull (the robot is overdamped, so a stalled push presses with
         about its pull: capping it at ``stop_fraction`` of the threshold bounds the force
         even when the force rises within one camera frame), and scale it down as the tracked
-        force nears the threshold."""
+        force nears the threshold.
+
+        The scale is low-passed (``limit_smoothing`` per frame): a stalled push's force
+        follows the pull within a frame, so an unfiltered ramp of gain pull / (hi - lo) ~ 2
+        made the force chatter between 3 and 15 uN frame to frame; filtered, the loop gain
+        is below one. Above ``stop_fraction`` the pull is released at once.
+        """
         s = self.s
         if not s.guiding:
             return min(pull, s.max_pull_N)
         pull = min(pull, s.stop_fraction * s.threshold_N + s.friction_N)
         f = float(np.hypot(*obs.force_N))
         lo, hi = s.limit_fraction * s.threshold_N, s.stop_fraction * s.threshold_N
+        target = 0.0 if f >= hi else (1.0 if f <= lo else (hi - f) / (hi - lo))
+        self._scale += s.limit_smoothing * (target - self._scale)
         if f >= hi:
-            return 0.0
-        if f > lo:
-            pull *= (hi - f) / (hi - lo)
-        return min(pull, s.max_pull_N)
+            self._scale = 0.0
+        return min(pull * self._scale, s.max_pull_N)
 
     def _hold(self, xy, target, slow: bool = False) -> np.ndarray:
         s = self.s

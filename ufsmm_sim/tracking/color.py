@@ -194,10 +194,16 @@ class ColorTracker:
         ey0, ey1 = g.rear_plate_y[0] / px, g.rails_y[1] / px
         ys_ = np.arange(ey0 + 4.0, ey1 - 4.0, 2.0)
         xs_ = np.arange(-hx + 4.0, hx - 4.0, 2.0)
-        q = np.r_[np.c_[np.full_like(ys_, -hx), ys_], np.c_[np.full_like(ys_, hx), ys_],
-                  np.c_[xs_, np.full_like(xs_, ey0)]]
-        nrm = np.r_[np.tile((-1.0, 0.0), (ys_.size, 1)), np.tile((1.0, 0.0), (ys_.size, 1)),
-                    np.tile((0.0, -1.0), (xs_.size, 1))]
+        q = np.r_[
+            np.c_[np.full_like(ys_, -hx), ys_],
+            np.c_[np.full_like(ys_, hx), ys_],
+            np.c_[xs_, np.full_like(xs_, ey0)],
+        ]
+        nrm = np.r_[
+            np.tile((-1.0, 0.0), (ys_.size, 1)),
+            np.tile((1.0, 0.0), (ys_.size, 1)),
+            np.tile((0.0, -1.0), (xs_.size, 1)),
+        ]
         self._edge_out = q + 2.5 * nrm
         self._edge_in = q - 2.5 * nrm
         self._grid_key = None
