@@ -117,7 +117,10 @@ def _kinematic_contacts(rid, at_rail: bool, at_front: bool, n: int = 10, seed: i
     (anywhere along the 930 um side, either side) and/or flush against the deflected probe
     front; every third frame follows a miss (full-image search). Returns the ok flags."""
     rng = np.random.default_rng(seed)
-    parts = (PartSpec("a", "square", (SQUARE,), pose=FAR), PartSpec("b", "square", (SQUARE,), pose=FAR2))
+    parts = (
+        PartSpec("a", "square", (SQUARE,), pose=FAR),
+        PartSpec("b", "square", (SQUARE,), pose=FAR2),
+    )
     sim = SimBackend(robot=rid, scene=SceneSpec(parts=parts))
     g, lim = sim.robot.geometry, sim.robot.deflection_limit_m
     th = 0.4
@@ -173,7 +176,9 @@ def test_part_pushed_by_probe():
     pose = (-0.3e-3, -0.5e-3, th)
     g = SimBackend(robot=rid).robot.geometry
     start = (*_world(pose, 60e-6, g.probe_front_y + 20e-6 + SQUARE / 2), th)
-    sim = SimBackend(robot=rid, scene=SceneSpec(parts=(PartSpec("p", "square", (SQUARE,), pose=start),)))
+    sim = SimBackend(
+        robot=rid, scene=SceneSpec(parts=(PartSpec("p", "square", (SQUARE,), pose=start),))
+    )
     tr = _baselined(sim, rid, pose)
     fw = _world((0.0, 0.0, th), 0.0, 3e-6)
     sim.apply_robot_force([fw[0], fw[1], 0.0], at_centroid=True)

@@ -13,24 +13,30 @@ Per frame (one RGB -> HSV conversion, on the search window only):
    the axis from the surrounding colour (ring around the blob) to the blob's mean colour,
    clipped to [0, 1] (so a pixel half-covered by the fiducial weighs 0.5), and the centroid is
    the weighted mean.
-3. **Heading.** Coarse: the direction of the body -> probe fiducial vector, corrected by the
-   last deflection. Refined: second moments of the robot's rigid dark silhouette (rear plate
-   and side rails, which do not move with the spring; the probe and the spring window are
-   masked out with the robot-frame polygon :data:`RIGID_REGION_UM` placed at the current pose
-   estimate, iterated). Pixels weigh their darkness (coverage of dark silicon, so edges are
-   sub-pixel) and coloured pixels (spring, chroma > 40) weigh 0; the body fiducial's hole is
-   filled. The plate + rails shape is symmetric about the robot's y axis, so its principal
-   axes are the robot axes. The many-thousand-pixel region gives ~0.1 mrad; a constant bias
-   cancels anyway because the undeformed geometry is recorded in this same frame.
+3. **Heading**, from evidence that contact cannot corrupt: the robot's three long straight
+   outer edges (both sides of the rear plate + rails, 930 um, and the rear, 730 um), which
+   nothing the probe presses or a part lying against the frame reaches into. Coarse: the
+   direction of the body -> probe fiducial vector, corrected by the last deflection; then a
+   search over the headings a deflection within the hard stops allows (first +/- 0.06 rad
+   while tracking) for the one whose predicted outer edges, the robot pinned at the body
+   fiducial, show the most dark-inside contrast (points where something touches add none at
+   any heading); then a robust sub-pixel line fit on each edge whose slope is the heading
+   error (:meth:`ColorTracker._edge_heading`: only profiles that start on clean background
+   and cross once into the dark count, so a touching part or obstacle removes profiles
+   instead of bending the line; two edges with half their profiles are needed). ~0.3 mrad; a
+   constant bias cancels anyway because the undeformed geometry is recorded in this same
+   frame. Quality falls with the share of profiles lost to contact.
 4. **Deformation.** ``u = R(theta)^T (probe - body)`` in the robot frame (pixels, image rows
    flipped to the dish's +y); the baseline ``u0`` is the mean over the first ``n_baseline``
    frames; deflection ``d = u - u0``; force ``f = -K * d * pixel_size`` per axis (sign of
    ``State.probe_force_N``).
 5. **Honest failure** (``ok=False``, NaN force, next frame searches the full image): a
    fiducial missing, much smaller (occluded) or larger (merged) than at baseline, touching
-   the window or image border; the robot's silhouette partly outside the image or its mass
-   changed (something lies on it); a deflection beyond the hard stop plus
-   :data:`DEFLECTION_MARGIN_PX`.
+   the window or image border; the robot's outer edges not found (two of three hidden), the
+   robot partly outside the image, or its rigid footprint lighter than at baseline by more
+   than :data:`RIGID_MASS_TOL` (something lies on it; only the footprint's own pixels count,
+   so something dark touching it from outside does not); a deflection beyond the hard stop
+   plus :data:`DEFLECTION_MARGIN_PX`.
 
 HSV ranges come from :mod:`ufsmm_sim.tracking.colours` unless given; :func:`autotune`
 derives them from a start-up frame.
@@ -66,9 +72,8 @@ RIGID_REGION_UM = np.array(
 """Robot-frame polygon (um) around the rear plate, Ni body and rails with a 15 um margin, cut
 through the empty gap between the Ni body's top (y = -20 um) and the probe disc (y = +10 um)
 and inside the rails (|x| = 280 um; the T-bar, the only probe part that reaches further at the
-largest x deflections, lies beyond the rails' end). Where a large -y deflection brings the
-probe disc or stem into this polygon, their exposed part is masked out at the measured probe
-position (:meth:`ColorTracker._probe_mask`)."""
+largest x deflections, lies beyond the rails' end). The colour tracker uses it for the
+image-border test; :mod:`ufsmm_sim.tracking.feature` for its rigid-region keypoints."""
 
 DEFLECTION_MARGIN_PX = 2.0
 """A deflection beyond the hard stop by more than this is reported as implausible."""
@@ -77,10 +82,9 @@ FIDUCIAL_MASS_RANGE = (0.8, 1.25)
 """Allowed ratio of a fiducial's weighted area to its baseline value (occlusion / merge)."""
 
 RIGID_MASS_TOL = 0.08
-"""Allowed relative change of the rigid silhouette's weighted area from the baseline."""
-
-CHROMA_MAX = 40
-"""Pixels with max - min channel above this are coloured (spring, fiducial), not silicon."""
+"""Allowed relative drop of the rigid footprint's mean darkness from the baseline (occlusion:
+a part lying on the frame); a rise is not checked (a footprint cannot get darker than
+silicon, and something touching from outside is not in it)."""
 
 
 def _in_boxes(hsv: np.ndarray, boxes: list[HSVBox]) -> np.ndarray:
@@ -194,10 +198,16 @@ class ColorTracker:
         ey0, ey1 = g.rear_plate_y[0] / px, g.rails_y[1] / px
         ys_ = np.arange(ey0 + 4.0, ey1 - 4.0, 2.0)
         xs_ = np.arange(-hx + 4.0, hx - 4.0, 2.0)
-        q = np.r_[np.c_[np.full_like(ys_, -hx), ys_], np.c_[np.full_like(ys_, hx), ys_],
-                  np.c_[xs_, np.full_like(xs_, ey0)]]
-        nrm = np.r_[np.tile((-1.0, 0.0), (ys_.size, 1)), np.tile((1.0, 0.0), (ys_.size, 1)),
-                    np.tile((0.0, -1.0), (xs_.size, 1))]
+        q = np.r_[
+            np.c_[np.full_like(ys_, -hx), ys_],
+            np.c_[np.full_like(ys_, hx), ys_],
+            np.c_[xs_, np.full_like(xs_, ey0)],
+        ]
+        nrm = np.r_[
+            np.tile((-1.0, 0.0), (ys_.size, 1)),
+            np.tile((1.0, 0.0), (ys_.size, 1)),
+            np.tile((0.0, -1.0), (xs_.size, 1)),
+        ]
         self._edge_out = q + 2.5 * nrm
         self._edge_in = q - 2.5 * nrm
         self._grid_key = None
@@ -483,27 +493,6 @@ class ColorTracker:
             at_border=bool(at_border),
         )
 
-    def _probe_mask(self, shape, p, origin, ct, st) -> np.ndarray:
-        """uint8 mask, 0 where the probe's disc or stem (at the measured probe fiducial ``p``)
-        lies outside the nominal rigid silhouette (dilated 1.5 px), 1 elsewhere."""
-        probe = np.zeros(shape, np.uint8)
-        sc = 16
-
-        def poly(pts, at):
-            return np.round((at + np.array([self._rot_img(q, ct, st) for q in pts])) * sc).astype(
-                np.int32
-            )
-
-        cv2.circle(
-            probe, tuple(int(v) for v in np.round(p * sc)), int(self._disc_r * sc), 1, -1, shift=4
-        )
-        cv2.fillPoly(probe, [poly(self._stem_poly, p)], 1, shift=4)
-        if not probe.any():
-            return np.ones(shape, np.uint8)
-        rigid = np.zeros(shape, np.uint8)
-        cv2.fillPoly(rigid, [poly(r, origin) for r in self._rigid_rects], 1, shift=4)
-        return (1 - (probe & (1 - rigid))).astype(np.uint8)
-
     # ------------------------------------------------------------------------ heading
     def _heading(self, hsv, b, phi, theta_c, tracking: bool):
         """Heading from the robot's outer edges: a coarse search of the headings the fiducial
@@ -601,13 +590,13 @@ class ColorTracker:
             o = b - self._rot_img(self._body_local, ct, st)
             # (points along the edge, profile direction, sign so that s > 0 is inside)
             edges = (
-                (o[None] - hx * ex + ys[:, None] * ey, ex, 1.0, ys, True),
-                (o[None] + hx * ex + ys[:, None] * ey, ex, -1.0, ys, True),
-                (o[None] + y0 * ey + xs[:, None] * ex, ey, 1.0, xs, False),
+                (o[None] - hx * ex + ys[:, None] * ey, ex, 1.0, ys),
+                (o[None] + hx * ex + ys[:, None] * ey, ex, -1.0, ys),
+                (o[None] + y0 * ey + xs[:, None] * ex, ey, 1.0, xs),
             )
             slopes, wts = [], []
             n_all = n_kept = 0
-            for base, dirn, sgn, along, side in edges:
+            for base, dirn, sgn, along in edges:
                 n_all += along.size
                 pts = base[:, None, :] + sgn * ss[None, :, None] * dirn[None, None, :]
                 mx = pts[..., 0].astype(np.float32)
