@@ -55,6 +55,9 @@ class Actuator:
     min_pull_N : float
         Smallest pull of a non-zero request (below the robot's ~0.7 uN static friction):
         the field that comes with it keeps or turns the heading.
+    n_starts : int
+        Starting points of the allocation's solver: 1 (default) costs ~1.2 ms, 2 ~2.1 ms;
+        the three shipped scenarios succeed with 1 (their placements within 24 um).
     weak_pull_N : float
         Requests weaker than this (holding, aligning) use the rotation mode below instead
         of the force allocation.
@@ -74,6 +77,7 @@ class Actuator:
     min_pull_N: float = 0.4e-6
     turn_field_T: float = 0.02
     weak_pull_N: float = 0.7e-6
+    n_starts: int = 1
     _heading_cmd: float | None = None
 
     def reset(self) -> None:
@@ -112,7 +116,8 @@ class Actuator:
             # (measured: 200 um of drift in two frames); a near-uniform field turns it in place
             return self._turn_field(p, a)
         return allocate_currents(
-            self.coils, self.magnet, p, self._heading_cmd, f, max_fraction=self.max_fraction
+            self.coils, self.magnet, p, self._heading_cmd, f, max_fraction=self.max_fraction,
+            n_starts=self.n_starts,
         )
 
     def _turn_field(self, p: np.ndarray, axis: np.ndarray) -> np.ndarray:
