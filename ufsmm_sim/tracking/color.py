@@ -351,7 +351,7 @@ class ColorTracker:
             q_terms.append(1 - abs(math.log(ratio)) / math.log(hi))
         # only the robot's own footprint counts: something dark touching it from outside
         # cannot change this; something lying on it (lighter than the silicon) lowers it
-        rel = rigid_mass / self.mass0[2] - 1
+        rel = rigid_mass / self.mass0[2] - 1 if self.mass0[2] > 0 else -1.0
         if rel < -RIGID_MASS_TOL:
             return failed(
                 idx,
