@@ -330,7 +330,9 @@ def run_scenario(
             reading, parts = perception.update(frame)
             tracker_time += time.perf_counter() - t0
             last_ok = bool(reading.ok) or i < BASELINE_FRAMES
-            if reading.ok:
+            if np.isfinite(reading.x_px) and np.isfinite(reading.y_px):
+                # baseline readings are not ok (no force yet) but carry the pose: the first
+                # window must be cut around the robot, not around the image centre
                 last_px = (reading.x_px, reading.y_px)
             st = be.state()
             pose_est = np.array([reading.x_m, reading.y_m, reading.theta_rad])
