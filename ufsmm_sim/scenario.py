@@ -73,11 +73,15 @@ LOG_COLUMNS = (
     "true_fy_uN",
 )
 BASELINE_FRAMES = 5
-SESSION_FRAME_STRIDE = 10
-"""Lossless full frames are stored every 10th frame (4 Hz): PNG of a noisy 1280 x 1024 frame
-takes ~80 ms on this CPU (on a writer thread), more than three camera periods. Every frame's
-commands, readings and truth are logged."""
+SESSION_FRAME_STRIDE = 16
+"""Lossless full frames are rendered and stored every 16th frame (2.5 Hz): PNG of a noisy
+1280 x 1024 frame takes ~80 ms on this CPU (on a writer thread) and its render and effects
+~45 ms, against a 25 ms camera period. Every frame's commands, readings and truth are logged;
+``ufsmm-sim twin --record`` stores every frame."""
 VIDEO_SCALE = 0.5
+ROI_PX = 384
+"""Side of the window rendered around the robot between full frames (2.4 mm: the robot's
+1.45 mm diagonal plus the part being pushed; a 512 px window cost ~1.8x as much)."""
 
 
 def _roi_around(px, size: int, cam) -> tuple[int, int, int, int]:
@@ -299,7 +303,7 @@ def run_scenario(
     currents = np.zeros(4)
     phase = "baseline"
     last_ok, last_px = True, (cam.width_px / 2, cam.height_px / 2)
-    roi_px = 512
+    roi_px = ROI_PX
     composer = VideoComposer(VIDEO_SCALE)
     twin_camera = be.camera if is_twin else None
     shadow_twin = None
