@@ -5,6 +5,8 @@ Run: ``python benchmarks/bench_tracker.py`` from the repository root."""
 
 from __future__ import annotations
 
+import os
+import platform
 import statistics
 import sys
 import time
@@ -75,10 +77,12 @@ def main() -> None:
         "# Tracker speed",
         "",
         "One core (`cv2.setNumThreads(1)`), 1280 x 1024 twin frames, default camera effects, "
-        "robot 2; medians of 5 repeats. Machine: the project's 2-core shared CPU, whose load "
-        "varies: the colour tracker's code path is unchanged since a run that gave 419 / 33 "
-        "frames/s. The feature tracker is SIFT (SURF is non-free) with a similarity RANSAC "
-        "and two SSD templates.",
+        f"robot 2; medians of 5 repeats. Machine: {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cores (shared, load varies: compare within one run), Python "
+        f"{platform.python_version()}, OpenCV {cv2.__version__}. The feature tracker is SIFT "
+        "(SURF is non-free) with a similarity RANSAC and two SSD templates. Since the "
+        "contact-proof heading fit (outer edges, robust line fits) the ROI rate fell from "
+        "~570 to ~380 frames/s.",
         "",
         "| tracker | frames/s | target |",
         "|---|---|---|",

@@ -52,7 +52,7 @@ import numpy as np
 
 from ufsmm_sim.catalog import CameraConfig, Robot, load_robot
 from ufsmm_sim.tracking.colours import FIDUCIAL_HSV, SPRING_HSV, HSVBox
-from ufsmm_sim.tracking.reading import ForceReading, failed
+from ufsmm_sim.tracking.reading import ForceReading, failed, measured
 
 PROBE_FIDUCIAL_COLOUR = "red"  # the twin's choice (ufsmm_sim.model.PROBE_FIDUCIAL)
 BODY_FIDUCIAL_COLOUR = "green"
@@ -371,19 +371,8 @@ class ColorTracker:
             )
         self._last_defl = defl
         self._push_track(t, origin_full, theta)
-        d_m = defl * self._px
-        f = -self.robot.k_N_per_m * d_m
-        return ForceReading(
-            frame_index=idx,
-            t_s=t,
-            ok=True,
-            fx_uN=float(f[0] * 1e6),
-            fy_uN=float(f[1] * 1e6),
-            dx_um=float(d_m[0] * 1e6),
-            dy_um=float(d_m[1] * 1e6),
-            quality=float(max(0.0, min(q_terms))),
-            **pose_fields,
-        )
+        quality = max(0.0, min(q_terms))
+        return measured(idx, t, defl, self._px, self.robot.k_N_per_m, quality, **pose_fields)
 
     def _predicted_fiducials(self, t, wc, wr):
         """Predicted (body, probe) centroids in window coordinates, or None."""

@@ -40,7 +40,7 @@ import numpy as np
 
 from ufsmm_sim.catalog import CameraConfig, Robot, load_robot
 from ufsmm_sim.tracking.color import RIGID_REGION_UM, ColorTracker
-from ufsmm_sim.tracking.reading import ForceReading, failed
+from ufsmm_sim.tracking.reading import ForceReading, failed, measured
 
 MIN_INLIERS = 8
 """Fewest RANSAC inliers accepted for the homography."""
@@ -169,20 +169,7 @@ class FeatureTracker:
         defl = u - self.u0
         if np.any(np.abs(defl) > self._lim + 2.0):
             return failed(idx, t, "implausible deflection (beyond the hard stop)", **pose)
-        d_m = defl * self._px
-        k_xy = np.asarray(self.robot.k_N_per_m, float)
-        f = -k_xy * d_m
-        return ForceReading(
-            frame_index=idx,
-            t_s=t,
-            ok=True,
-            fx_uN=float(f[0] * 1e6),
-            fy_uN=float(f[1] * 1e6),
-            dx_um=float(d_m[0] * 1e6),
-            dy_um=float(d_m[1] * 1e6),
-            quality=self._quality,
-            **pose,
-        )
+        return measured(idx, t, defl, self._px, self.robot.k_N_per_m, self._quality, **pose)
 
     # --------------------------------------------------------------------------- internals
     def _box(self, x0, x1, y0, y1) -> tuple[int, int, int, int]:

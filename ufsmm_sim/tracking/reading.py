@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 CSV_COLUMNS: tuple[str, ...] = (
     "frame",
     "t_s",
@@ -87,3 +89,23 @@ def _fmt(v: float) -> float | str:
 def failed(frame_index: int, t_s: float, reason: str, **pose) -> ForceReading:
     """A not-ok reading with NaN forces and the given reason (pose fields optional)."""
     return ForceReading(frame_index=frame_index, t_s=t_s, ok=False, reason=reason, **pose)
+
+
+def measured(
+    frame_index: int, t_s: float, deflection_px, pixel_m: float, k_N_per_m, quality: float, **pose
+) -> ForceReading:
+    """An ok reading from a robot-frame deflection in pixels: force = -K * deflection (the
+    sign of :attr:`ufsmm_sim.backend.State.probe_force_N`), shared by every tracker."""
+    d_m = np.asarray(deflection_px, dtype=float) * pixel_m
+    f = -np.asarray(k_N_per_m, dtype=float) * d_m
+    return ForceReading(
+        frame_index=frame_index,
+        t_s=t_s,
+        ok=True,
+        fx_uN=float(f[0] * 1e6),
+        fy_uN=float(f[1] * 1e6),
+        dx_um=float(d_m[0] * 1e6),
+        dy_um=float(d_m[1] * 1e6),
+        quality=float(quality),
+        **pose,
+    )
