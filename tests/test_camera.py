@@ -163,13 +163,18 @@ def test_recorded_session_replays_with_identical_pixels(tmp_path):
     sim.set_currents([0.0, 0.0, 1.0, 0.0])
     frames = []
     with SessionWriter(tmp_path / "s", sim=sim) as w:
+        w.write(None, state=sim.state())  # a strided row without an image is skipped
+        sim.step(0.025)
         for _ in range(4):
             f = sim.grab_frame()
             frames.append(f.rgb)
             w.write(f, state=sim.state())
             sim.step(0.025)
-    back = [f.rgb for f in ImageFolderSource(tmp_path / "s" / "frames")]
+    source = list(ImageFolderSource(tmp_path / "s" / "frames"))
+    back = [f.rgb for f in source]
     assert len(back) == 4
+    # timestamps come from the session's frames.csv one folder up (not index / fps)
+    np.testing.assert_allclose([f.t_s for f in source], [0.025, 0.05, 0.075, 0.1], atol=1e-9)
     for a, b in zip(frames, back, strict=True):
         np.testing.assert_array_equal(a, b)
-    assert len(SessionReader(tmp_path / "s")) == 4
+    assert len(SessionReader(tmp_path / "s")) == 5  # rows, incl. the one without an image

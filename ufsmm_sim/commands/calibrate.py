@@ -12,7 +12,12 @@ from pathlib import Path
 
 from ufsmm_sim.errors import ConfigError
 
-DEFAULT_CATALOG = Path(__file__).resolve().parents[2] / "models" / "robots.yaml"
+
+def _default_catalog() -> Path:
+    # the shipped catalog, in a checkout or an installed wheel alike
+    from ufsmm_sim.catalog import data_path
+
+    return data_path("robots.yaml")
 
 
 def register(subparsers) -> None:
@@ -30,7 +35,9 @@ def register(subparsers) -> None:
         help="catalog robot this is: its spring_colour/end_effector are copied into the entry, "
         "its hard stop (range / K) is the model deflection limit when the data have no knee",
     )
-    p.add_argument("--catalog", type=Path, default=DEFAULT_CATALOG, help="robot catalog YAML")
+    p.add_argument(
+        "--catalog", type=Path, default=None, help="robot catalog YAML (default: the shipped one)"
+    )
     p.add_argument("--axes", choices=("xy", "x", "y"), default="xy", help="axes required")
     p.add_argument("--stop-x-um", type=float, help="model deflection limit along x (um)")
     p.add_argument("--stop-y-um", type=float, help="model deflection limit along y (um)")
@@ -116,7 +123,7 @@ def _run(args, cal) -> int:
     base: dict | None = None
     limits: dict[str, float] = {}
     if args.robot is not None:
-        base, _ = _load_base(args.catalog, args.robot)
+        base, _ = _load_base(args.catalog or _default_catalog(), args.robot)
         for a in cal.AXES:
             k, r = base.get(f"k{a}_N_per_m"), base.get(f"range_{a}_uN")
             if k and r is not None:

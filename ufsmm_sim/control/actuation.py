@@ -116,7 +116,12 @@ class Actuator:
             # (measured: 200 um of drift in two frames); a near-uniform field turns it in place
             return self._turn_field(p, a)
         return allocate_currents(
-            self.coils, self.magnet, p, self._heading_cmd, f, max_fraction=self.max_fraction,
+            self.coils,
+            self.magnet,
+            p,
+            self._heading_cmd,
+            f,
+            max_fraction=self.max_fraction,
             n_starts=self.n_starts,
         )
 

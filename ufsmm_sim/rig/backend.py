@@ -35,13 +35,17 @@ from ufsmm_sim.rig.safety import Supervisor
 
 log = logging.getLogger(__name__)
 
-DEFAULT_RIG = Path(__file__).resolve().parents[2] / "models" / "rig_default.yaml"
+
+def _default_rig() -> Path:
+    from ufsmm_sim.catalog import data_path
+
+    return data_path("rig_default.yaml")
 
 
 def rig_limits(rig: str | Path | dict | None = None) -> tuple[np.ndarray, float | None]:
     """Per-coil (4,) and total current limits, A, from a rig file (default rig if None)."""
     if rig is None:
-        rig = DEFAULT_RIG
+        rig = _default_rig()
     if not isinstance(rig, dict):
         import yaml
 

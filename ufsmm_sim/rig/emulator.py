@@ -56,6 +56,12 @@ def build() -> tuple[Path, Path]:
     missing = missing_tools()
     if missing:
         raise EmulatorError("cannot build the firmware emulator; missing: " + ", ".join(missing))
+    if not (FIRMWARE_DIR / "Makefile").exists():
+        # the firmware sources are not part of the wheel
+        raise EmulatorError(
+            f"the firmware sources are not at {FIRMWARE_DIR}: run the emulator from a source "
+            "checkout of ufsmm-sim (hardware/ is not installed with the package)"
+        )
     _make(FIRMWARE_DIR)
     _make(HARNESS_DIR)
     return FIRMWARE_ELF, HARNESS_BIN

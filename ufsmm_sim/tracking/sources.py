@@ -15,7 +15,8 @@ IMAGE_EXT = (".png", ".tif", ".tiff")
 
 class ImageFolderSource:
     """PNG/TIFF files sorted by name; ``t_s`` from ``frames.csv`` beside them (columns
-    ``file,t_s`` or ``frame,t_s``) if present, else ``index / fps``."""
+    ``file,t_s`` or ``frame,t_s``), or from a session's ``frames.csv`` one folder up, if
+    present, else ``index / fps``."""
 
     def __init__(self, path, fps: float = 40.0) -> None:
         self.path = Path(path)
@@ -25,10 +26,14 @@ class ImageFolderSource:
         self.fps = float(fps)
         self.times: dict[str, float] = {}
         csv_path = self.path / "frames.csv"
+        if not csv_path.exists() and (self.path.parent / "frames.csv").exists():
+            # a session folder (ufsmm_sim.session): frames.csv beside frames/, with a
+            # "frames/NNNNNN.png" file column (empty on rows of a strided recording)
+            csv_path = self.path.parent / "frames.csv"
         if csv_path.exists():
             with open(csv_path, newline="") as fh:
                 for i, row in enumerate(csv.DictReader(fh)):
-                    key = row.get("file") or str(row.get("frame", i))
+                    key = Path(row["file"]).name if row.get("file") else str(row.get("frame", i))
                     self.times[key] = float(row["t_s"])
 
     def __len__(self) -> int:
