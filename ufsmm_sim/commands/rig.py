@@ -93,10 +93,14 @@ def _emulate(args: argparse.Namespace) -> int:
                 os.unlink(args.link)
             os.symlink(port, args.link)
     else:
-        from ufsmm_sim.rig.emulator import FirmwareEmulator
+        from ufsmm_sim.errors import ConfigError
+        from ufsmm_sim.rig.emulator import EmulatorError, FirmwareEmulator
 
         board = FirmwareEmulator(link=args.link)
-        port = board.start()
+        try:
+            port = board.start()
+        except EmulatorError as exc:  # missing toolchain or sources: a clear message, exit 2
+            raise ConfigError(str(exc)) from exc
     print(f"PORT {port}", flush=True)
     print(f"emulated {args.driver} board running; Ctrl-C to stop", flush=True)
     try:
