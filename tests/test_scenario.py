@@ -53,7 +53,9 @@ def test_shipped_scenarios_load():
 
 def test_bare_name_resolves_to_shipped(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert resolve_scenario_path("square_assembly.yaml") == shipped_scenarios()["square_assembly.yaml"]
+    assert (
+        resolve_scenario_path("square_assembly.yaml") == shipped_scenarios()["square_assembly.yaml"]
+    )
     with pytest.raises(ConfigError, match="not found"):
         resolve_scenario_path("nope.yaml")
 
@@ -61,14 +63,26 @@ def test_bare_name_resolves_to_shipped(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "change, match",
     [
-        (("threshold_uN: 3.0", "threshold_uN: 3.0\ncolour: red"), r"s\.yaml:\d+: colour: unknown key 'colour'"),
-        (("robot: 3", "robot: 9"), r"s\.yaml:3: robot: value 9 is not allowed; expected one of \[1, 2, 3"),
+        (
+            ("threshold_uN: 3.0", "threshold_uN: 3.0\ncolour: red"),
+            r"s\.yaml:\d+: colour: unknown key 'colour'",
+        ),
+        (
+            ("robot: 3", "robot: 9"),
+            r"s\.yaml:3: robot: value 9 is not allowed; expected one of \[1, 2, 3",
+        ),
         (("threshold_uN: 3.0", "threshold_uN: -1"), r"s\.yaml:6: threshold_uN: value -1"),
-        (("push: P", "push: Q"), r"tasks\.0\.push: value 'Q' is not allowed; expected a part name \['P'\]"),
+        (
+            ("push: P", "push: Q"),
+            r"tasks\.0\.push: value 'Q' is not allowed; expected a part name \['P'\]",
+        ),
         (("schema_version: 1", "schema_version: 2"), "schema_version: value 2"),
         (("shape: square", "shape: hexagon"), r"parts\.0\.shape: value 'hexagon' is not allowed"),
         (("tolerance_um: 50", "tolerance_um: 50, speed: 3"), r"tasks\.0\.speed: unknown key"),
-        (("{x_um: 0, y_um: -1200, theta_deg: 0}", "{x_um: 0}"), r"start_pose: missing key\(s\) \['y_um'\]"),
+        (
+            ("{x_um: 0, y_um: -1200, theta_deg: 0}", "{x_um: 0}"),
+            r"start_pose: missing key\(s\) \['y_um'\]",
+        ),
     ],
 )
 def test_invalid_scenarios_name_file_line_key(tmp_path, change, match):
@@ -79,11 +93,20 @@ def test_invalid_scenarios_name_file_line_key(tmp_path, change, match):
 
 def test_cli_exit_codes(tmp_path):
     bad = write(tmp_path, MINI.replace("robot: 3", "robot: 0"))
-    r = subprocess.run([sys.executable, "-m", "ufsmm_sim.cli", "scenario", str(bad), "--quiet"],
-                       capture_output=True, text=True, cwd=REPO)
+    r = subprocess.run(
+        [sys.executable, "-m", "ufsmm_sim.cli", "scenario", str(bad), "--quiet"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+    )
     assert r.returncode == 2 and "robot: value 0 is not allowed" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "ufsmm_sim.cli", "scenario", "--list"], capture_output=True, text=True,
-                       cwd=tmp_path, env={**__import__("os").environ, "PYTHONPATH": str(REPO)})
+    r = subprocess.run(
+        [sys.executable, "-m", "ufsmm_sim.cli", "scenario", "--list"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={**__import__("os").environ, "PYTHONPATH": str(REPO)},
+    )
     assert r.returncode == 0 and "square_assembly.yaml" in r.stdout
 
 

@@ -14,7 +14,9 @@ from ufsmm_sim.scenario import run_scenario
 from ufsmm_sim.scenario_spec import load_scenario
 
 MISSING = missing_tools()
-pytestmark = pytest.mark.skipif(bool(MISSING), reason="firmware emulator needs: " + ", ".join(MISSING))
+pytestmark = pytest.mark.skipif(
+    bool(MISSING), reason="firmware emulator needs: " + ", ".join(MISSING)
+)
 
 
 def test_square_assembly_runs_on_the_emulated_board_with_replayed_frames(tmp_path):
@@ -33,8 +35,14 @@ def test_square_assembly_runs_on_the_emulated_board_with_replayed_frames(tmp_pat
     emu = FirmwareEmulator()
     emu.start()
     try:
-        res = run_scenario(sc, tmp_path / "out", backend="rig", port=emu.port, camera=tmp_path / "rec" / "frames",
-                           max_frames=40)
+        res = run_scenario(
+            sc,
+            tmp_path / "out",
+            backend="rig",
+            port=emu.port,
+            camera=tmp_path / "rec" / "frames",
+            max_frames=40,
+        )
         s = res.summary
         assert s["backend"] == "rig" and s["frames"] == 40
         assert s["max_true_force_uN"] is None  # the rig has no truth

@@ -461,7 +461,6 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         sum(8 * b.half[0] * b.half[1] * b.half[2] for b in probe)
         + math.pi * disc[2] ** 2 * g.thickness
     )
-    m_probe = SILICON_DENSITY * probe_geoms_vol
     # Spring damping: the film drag of the probe on its own (mu A_probe / h), acting on the
     # probe's motion relative to the body (the probe's drag while translating with the body is
     # lumped into the body's slide damping). It sets the spring's relaxation time D / K.

@@ -463,7 +463,6 @@ def run_scenario(
         "scored_on": "twin truth"
         if is_twin
         else "tracked force and detected parts (rig: no truth)",
-        "sim_time_s_note": "rig time when backend is rig",
     }
     if shadow_twin is not None:
         summary["shadow"] = shadow_twin.summary()

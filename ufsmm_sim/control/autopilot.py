@@ -311,7 +311,7 @@ class Autopilot:
 
     def _press(self, task: PressTask, obs: Observation):
         s = self.s
-        xy, th = obs.robot_pose[:2], float(obs.robot_pose[2])
+        th = float(obs.robot_pose[2])
         a_goal = push_axis(task.heading_rad)
         target = np.asarray(task.target_m, dtype=float)
         if self.phase == "plan":
@@ -396,15 +396,6 @@ class Autopilot:
         if f >= hi:
             self._scale = 0.0
         return min(pull * self._scale, s.max_pull_N)
-
-    def _hold(self, xy, target, slow: bool = False) -> np.ndarray:
-        s = self.s
-        e = np.asarray(target) - xy
-        d = float(np.hypot(*e))
-        if d < s.position_tol_m * 0.5:
-            return np.zeros(2)
-        v = min(s.travel_speed_m_s * (0.3 if slow else 1.0), d / 0.25)
-        return e / d * (v * s.drag_N_s_m + s.friction_N)
 
     def _travel(self, obs: Observation):
         """Follow the waypoints to the goto target; returns (force, heading, arrived).
