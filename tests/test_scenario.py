@@ -166,3 +166,22 @@ def test_shadow_mode_reports_discrepancy(tmp_path):
         rows = list(csv.DictReader(fh))
     assert len(rows) == s["frames"] > 50
     assert s["shadow"]["rmse_uN"] < 3 * 0.36
+
+
+def test_scripted_commands_replay_teleop_inputs(tmp_path):
+    """Scripted-command mode replays requested forces (t_s,fx_uN,fy_uN, dish frame, as the
+    teleop console records them): 1.5 s of a 6 uN pull along +x moves the robot towards +x,
+    at roughly the film-drag speed (F - friction) / c ~ 2 mm/s."""
+    (tmp_path / "cmds.csv").write_text("t_s,fx_uN,fy_uN\n0.0,6.0,0.0\n1.5,0.0,0.0\n")
+    text = MINI.replace(
+        "tasks:\n  - {push: P, to: {x_um: 0, y_um: 500}, tolerance_um: 50}\n",
+        "tasks:\n  - {push: P, to: {x_um: 0, y_um: 500}, tolerance_um: 50}\n"
+        "controller: {type: scripted, commands: cmds.csv}\n",
+    )
+    sc = load_scenario(write(tmp_path, text))
+    s = run_scenario(sc, tmp_path / "out", max_frames=80).summary
+    with open(tmp_path / "out" / "log.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    x0, x1 = float(rows[5]["true_x_um"]), float(rows[-1]["true_x_um"])
+    assert 1000 < x1 - x0 < 4000, (x0, x1)
+    assert s["frames"] == 80
