@@ -434,20 +434,9 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
     for b in springs:
         _geom_box(rb, b, material="spring", density=_fmt(PDMS_DENSITY * U.DENSITY), **vis)
     fr = g.fiducial_diameter / 2
-    fid_h = 2e-6  # a thin PDMS disc on top of the silicon
-    ET.SubElement(
-        rb,
-        "geom",
-        name="fiducial_body",
-        type="cylinder",
-        pos=_mm([*g.body_fiducial, g.thickness + fid_h / 2]),
-        size=_mm([fr, fid_h / 2]),
-        material="fid_body",
-        density=_fmt(PDMS_DENSITY * U.DENSITY),
-        **vis,
-    )
+    _fiducial(rb, "fiducial_body", g.body_fiducial, fr, "fid_body", g.thickness, vis)
     ET.SubElement(rb, "site", name="ni_centre", pos=_mm(ni_c), size="0.01")
-    fid_vol = math.pi * fr**2 * fid_h
+    fid_vol = math.pi * fr**2 * FIDUCIAL_HEIGHT_M
     body_mv = [
         (SILICON_DENSITY, sum(_vol(b) for b in frame)),
         (NICKEL_DENSITY, _vol(ni)),
@@ -500,17 +489,7 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         density=_fmt(SILICON_DENSITY * U.DENSITY),
         **pcol,
     )
-    ET.SubElement(
-        pb,
-        "geom",
-        name="fiducial_probe",
-        type="cylinder",
-        pos=_mm([*g.probe_fiducial, g.thickness + fid_h / 2]),
-        size=_mm([fr, fid_h / 2]),
-        material="fid_probe",
-        density=_fmt(PDMS_DENSITY * U.DENSITY),
-        **vis,
-    )
+    _fiducial(pb, "fiducial_probe", g.probe_fiducial, fr, "fid_probe", g.thickness, vis)
     pb.set(
         "gravcomp",
         _fmt(_buoyancy([(SILICON_DENSITY, probe_geoms_vol), (PDMS_DENSITY, fid_vol)], rho_f)),
@@ -621,6 +600,26 @@ def _add_part(
             body, "geom", name=f"part_{p.name}_geom", type="mesh", mesh=f"mesh_{p.name}", **attrs
         )
     return c_lin
+
+
+FIDUCIAL_HEIGHT_M = 2e-6  # a thin PDMS disc on top of the silicon
+
+
+def _fiducial(
+    parent: ET.Element, name: str, centre, radius: float, material: str, z0: float, attrs: dict
+) -> None:
+    """A circular PDMS fiducial disc (Fig. 2: diameter d2) at ``centre``, on top of ``z0``."""
+    ET.SubElement(
+        parent,
+        "geom",
+        name=name,
+        type="cylinder",
+        pos=_mm([*centre, z0 + FIDUCIAL_HEIGHT_M / 2]),
+        size=_mm([radius, FIDUCIAL_HEIGHT_M / 2]),
+        material=material,
+        density=_fmt(PDMS_DENSITY * U.DENSITY),
+        **attrs,
+    )
 
 
 def _vol(b: BoxGeom) -> float:
