@@ -2,16 +2,9 @@
 
 Geometry (exact, tested against rendered features)
 --------------------------------------------------
-The overhead camera is orthographic, looks straight down and is centred on the dish centre.
-With ``W x H`` pixels of size ``p`` at the sample (default 1280 x 1024, 6.17 um), pixel
-``(col, row)`` (row 0 at the top, integer = pixel centre) sees dish point::
-
-    x = (col - (W - 1) / 2) * p          col = (W - 1) / 2 + x / p
-    y = ((H - 1) / 2 - row) * p          row = (H - 1) / 2 - y / p
-
-i.e. image x runs along dish +x and image rows along dish -y. :func:`world_to_px` and
-:func:`px_to_world` implement this; a rendered ROI carries its ``origin_px`` so the same
-functions apply to it.
+The overhead camera is orthographic, looks straight down and is centred on the dish centre;
+the pixel <-> dish mapping is :mod:`ufsmm_sim.pixels` (``world_to_px``, ``px_to_world``,
+re-exported here). A rendered ROI carries its ``origin_px`` so the same functions apply.
 
 Look of the rig (FACTS: backlit dish, LED ring under the workspace)
 -------------------------------------------------------------------
@@ -34,25 +27,9 @@ import numpy as np
 from ufsmm_sim import units as U
 from ufsmm_sim.backend import Frame
 from ufsmm_sim.catalog import CameraConfig
+from ufsmm_sim.pixels import px_to_world, world_to_px
 
-
-def world_to_px(xy_m, cam: CameraConfig, origin_px: tuple[int, int] = (0, 0)) -> np.ndarray:
-    """Dish coordinates (m), shape (..., 2) -> pixel (col, row), shape (..., 2), float.
-
-    ``origin_px`` is the full-sensor pixel of an ROI's top-left corner.
-    """
-    xy = np.asarray(xy_m, dtype=float)
-    col = (cam.width_px - 1) / 2 + xy[..., 0] / cam.pixel_size_m - origin_px[0]
-    row = (cam.height_px - 1) / 2 - xy[..., 1] / cam.pixel_size_m - origin_px[1]
-    return np.stack([col, row], axis=-1)
-
-
-def px_to_world(px, cam: CameraConfig, origin_px: tuple[int, int] = (0, 0)) -> np.ndarray:
-    """Inverse of :func:`world_to_px`: pixel (col, row) (..., 2) -> dish (x, y) in m."""
-    px = np.asarray(px, dtype=float)
-    x = (px[..., 0] + origin_px[0] - (cam.width_px - 1) / 2) * cam.pixel_size_m
-    y = ((cam.height_px - 1) / 2 - (px[..., 1] + origin_px[1])) * cam.pixel_size_m
-    return np.stack([x, y], axis=-1)
+__all__ = ["CameraEffects", "CameraTwin", "px_to_world", "world_to_px"]
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ import numpy as np
 
 from ufsmm_sim import units as U
 from ufsmm_sim.catalog import Rig, Robot
+from ufsmm_sim.geometry import Box, robot_shape
 from ufsmm_sim.scene import PartSpec, SceneSpec
 
 SILICON_DENSITY = 2329.0
@@ -76,17 +77,7 @@ BODY_FIDUCIAL = "green"
 
 # Contact softness (sim units: s, dimensionless). solref[0] must be >= 2 timesteps.
 OBJECT_FRICTION = 0.15  # Si / SU-8 side walls in liquid; not measured in the paper
-OBJECT_FRICTION = 0.15  # Si / SU-8 side walls in liquid; not measured in the paper
 CONTACT_SOLIMP = "0.99 0.9999 0.0005 0.5 2"
-
-
-@dataclass(frozen=True)
-class BoxGeom:
-    """An axis-aligned box of a body, robot/part frame, SI: centre (x, y, z), half sizes."""
-
-    name: str
-    centre: tuple[float, float, float]
-    half: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -112,163 +103,7 @@ def _mm(v) -> str:
     return _fmt(np.asarray(v, dtype=float) * U.LENGTH)
 
 
-def robot_frame_boxes(robot: Robot) -> list[BoxGeom]:
-    """Rigid silicon frame of the robot as boxes (robot frame, SI)."""
-    g = robot.geometry
-    t = g.thickness
-    (x0, x1), (y0, y1) = g.rear_plate_x, g.rear_plate_y
-    boxes = [
-        BoxGeom(
-            "frame_rear",
-            ((x0 + x1) / 2, (y0 + y1) / 2, t / 2),
-            ((x1 - x0) / 2, (y1 - y0) / 2, t / 2),
-        )
-    ]
-    ry0, ry1 = g.rails_y
-    rx = g.width / 2 - g.rail_width / 2
-    for side, sx in (("l", -1), ("r", 1)):
-        boxes.append(
-            BoxGeom(
-                f"frame_rail_{side}",
-                (sx * rx, (ry0 + ry1) / 2, t / 2),
-                (g.rail_width / 2, (ry1 - ry0) / 2, t / 2),
-            )
-        )
-    return boxes
-
-
-def probe_boxes(robot: Robot) -> list[BoxGeom]:
-    """Rigid probe (end-effector) as boxes at zero deflection (robot frame, SI); the disc is
-    added separately as a cylinder."""
-    g = robot.geometry
-    t = g.thickness
-    eff = g.end_effectors[robot.end_effector]
-    front, depth = g.probe_front_y, g.probe_depth
-    disc_y = g.probe_fiducial[1]
-    stem_y0, stem_y1 = disc_y, front - depth
-    boxes = [
-        BoxGeom(
-            "probe_stem",
-            (0, (stem_y0 + stem_y1) / 2, t / 2),
-            (g.probe_stem_width / 2, (stem_y1 - stem_y0) / 2, t / 2),
-        )
-    ]
-    w = float(eff["width_um"])
-    if eff["kind"] == "bar":
-        boxes.append(BoxGeom("probe_bar", (0, front - depth / 2, t / 2), (w / 2, depth / 2, t / 2)))
-    else:  # fork: a thin crossbar and two prongs either side of a notch
-        prong, notch = float(eff["prong_um"]), float(eff["notch_um"])
-        bar = depth * 0.4
-        boxes.append(
-            BoxGeom("probe_bar", (0, front - depth + bar / 2, t / 2), (w / 2, bar / 2, t / 2))
-        )
-        ph = (depth - bar) / 2
-        for side, sx in (("l", -1), ("r", 1)):
-            cx = sx * (notch / 2 + prong / 2)
-            boxes.append(
-                BoxGeom(f"probe_prong_{side}", (cx, front - ph, t / 2), (prong / 2, ph, t / 2))
-            )
-    return boxes
-
-
-def spring_boxes(robot: Robot) -> list[BoxGeom]:
-    """The PDMS meanders (visual only) between the rails and the probe stem, robot frame."""
-    g = robot.geometry
-    t = g.thickness
-    bw, gap, bl = g.spring_beam_width, g.spring_beam_gap, g.spring_beam_length
-    x_out = g.width / 2 - g.rail_width
-    x_in = x_out - g.spring_meander_width
-    yc = g.spring_y_centre
-    boxes: list[BoxGeom] = []
-    pitch = bw + gap
-    n_beams = int((g.spring_meander_width - bw) // pitch) + 1
-    for side, sx in (("l", -1), ("r", 1)):
-        xs = [x_in + bw / 2 + i * pitch for i in range(n_beams)]
-        xs[-1] = x_out - bw / 2
-        for i, x in enumerate(xs):
-            boxes.append(BoxGeom(f"spring_{side}{i}", (sx * x, yc, t / 2), (bw / 2, bl / 2, t / 2)))
-            if i + 1 < len(xs):  # connector alternately at the top and bottom of the beams
-                yy = yc + (bl / 2 - bw / 2) * (1 if i % 2 == 0 else -1)
-                xm = (x + xs[i + 1]) / 2
-                boxes.append(
-                    BoxGeom(
-                        f"spring_{side}c{i}",
-                        (sx * xm, yy, t / 2),
-                        ((xs[i + 1] - x) / 2, bw / 2, t / 2),
-                    )
-                )
-        # arm from the innermost beam to the probe stem
-        arm_x0 = g.probe_stem_width / 2
-        boxes.append(
-            BoxGeom(
-                f"spring_{side}arm",
-                (sx * (arm_x0 + x_in) / 2, yc, t / 2),
-                ((x_in - arm_x0) / 2 + bw / 2, bw / 2, t / 2),
-            )
-        )
-    return boxes
-
-
-def footprint_moments(
-    boxes: list[BoxGeom], extra: list[tuple[float, float, float]] = ()
-) -> tuple[float, np.ndarray, float]:
-    """Area (m^2), centroid (2,), polar area moment about the centroid (m^4) of a union of
-    non-overlapping boxes plus discs ``(x, y, r)``."""
-    items = []
-    for b in boxes:
-        a, c = 4 * b.half[0] * b.half[1], np.array(b.centre[:2])
-        j0 = a * ((2 * b.half[0]) ** 2 + (2 * b.half[1]) ** 2) / 12
-        items.append((a, c, j0))
-    for x, y, r in extra:
-        a = math.pi * r * r
-        items.append((a, np.array([x, y]), a * r * r / 2))
-    area = sum(i[0] for i in items)
-    cen = sum(i[0] * i[1] for i in items) / area
-    j = sum(i[2] + i[0] * float(np.sum((i[1] - cen) ** 2)) for i in items)
-    return area, cen, j
-
-
-def drag_centre_m(robot: Robot) -> tuple[float, float]:
-    """Robot-frame footprint centroid of frame + probe: where the film drag acts and what the
-    robot turns about (the yaw hinge of the model). Controllers use it to plan turns."""
-    g = robot.geometry
-    disc = (g.probe_fiducial[0], g.probe_fiducial[1], g.probe_disc_diameter / 2)
-    _, centroid, _ = footprint_moments(robot_frame_boxes(robot) + probe_boxes(robot), [disc])
-    return float(centroid[0]), float(centroid[1])
-
-
-NI_MS_A_M = 4.85e5  # saturation magnetisation of nickel (FACTS, standard constants)
-
-
-def ni_magnet(robot: Robot, moment_scale: float = 1.0):
-    """The robot's Ni body as a soft magnet (Fig. 2 box, Ms of nickel).
-
-    ``moment_scale`` multiplies its magnetic volume at fixed shape: the identifiable
-    "effective Ni moment" (the real body's thickness, purity and glue line are unknown).
-    """
-    from ufsmm_sim.magnetics import SoftMagnet
-
-    g = robot.geometry
-    return SoftMagnet(
-        size_m=(g.ni_width, g.ni_height, g.ni_thickness), Ms=NI_MS_A_M, volume_scale=moment_scale
-    )
-
-
-def ni_centre_m(robot: Robot) -> tuple[float, float, float]:
-    """Centre of the Ni body in the robot frame (on top of the silicon frame), m."""
-    g = robot.geometry
-    return (*g.ni_centre, g.thickness + g.ni_thickness / 2)
-
-
-def film_drag_N_s_m(robot: Robot, rig: Rig) -> float:
-    """Thin-film drag coefficient mu A / h of robot + probe on the dish floor, N s/m."""
-    g = robot.geometry
-    disc = (g.probe_fiducial[0], g.probe_fiducial[1], g.probe_disc_diameter / 2)
-    area, _, _ = footprint_moments(robot_frame_boxes(robot) + probe_boxes(robot), [disc])
-    return rig.dish.fluid_viscosity_Pa_s * area / rig.substrate.film_gap_m
-
-
-def _geom_box(parent: ET.Element, b: BoxGeom, **attrs) -> ET.Element:
+def _geom_box(parent: ET.Element, b: Box, **attrs) -> ET.Element:
     return ET.SubElement(
         parent, "geom", name=b.name, type="box", pos=_mm(b.centre), size=_mm(b.half), **attrs
     )
@@ -401,12 +236,11 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         )
 
     # ---- robot -----------------------------------------------------------------------------
-    frame = robot_frame_boxes(robot)
-    probe = probe_boxes(robot)
-    disc = (g.probe_fiducial[0], g.probe_fiducial[1], g.probe_disc_diameter / 2)
-    area, centroid, jpolar = footprint_moments(frame + probe, [disc])
-    c_lin = mu * area / h
-    c_rot = mu * jpolar / h
+    shape = robot_shape(robot)
+    frame, probe, disc = shape.frame, shape.probe, shape.probe_disc
+    centroid = shape.centroid_m
+    c_lin = shape.film_drag_N_s_m(mu, h)
+    c_rot = mu * shape.polar_moment_m4 / h
     rb = ET.SubElement(world, "body", name="robot", pos="0 0 0")
     for ax, name in ((0, "robot_x"), (1, "robot_y"), (2, "robot_z")):
         axis = [0, 0, 0]
@@ -426,11 +260,10 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
     col = {"contype": "2", "conaffinity": "3", "group": "0"}
     for b in frame:
         _geom_box(rb, b, material="silicon", density=_fmt(SILICON_DENSITY * U.DENSITY), **col)
-    ni_c = ni_centre_m(robot)
-    ni = BoxGeom("nickel", ni_c, (g.ni_width / 2, g.ni_height / 2, g.ni_thickness / 2))
+    ni_c, ni = shape.ni_centre_m, shape.ni
     _geom_box(rb, ni, material="nickel", density=_fmt(NICKEL_DENSITY * U.DENSITY), **col)
     vis = {"contype": "0", "conaffinity": "0", "group": "1"}
-    springs = spring_boxes(robot)
+    springs = shape.spring
     for b in springs:
         _geom_box(rb, b, material="spring", density=_fmt(PDMS_DENSITY * U.DENSITY), **vis)
     fr = g.fiducial_diameter / 2
@@ -453,8 +286,7 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
     # Spring damping: the film drag of the probe on its own (mu A_probe / h), acting on the
     # probe's motion relative to the body (the probe's drag while translating with the body is
     # lumped into the body's slide damping). It sets the spring's relaxation time D / K.
-    probe_area, _, _ = footprint_moments(probe, [disc])
-    damp = [mu * probe_area / h] * 2
+    damp = [mu * shape.probe_area_m2 / h] * 2
     for k, lim, name, axis in zip(
         robot.k_N_per_m,
         robot.deflection_limit_m,
@@ -622,8 +454,8 @@ def _fiducial(
     )
 
 
-def _vol(b: BoxGeom) -> float:
-    return 8 * b.half[0] * b.half[1] * b.half[2]
+def _vol(b: Box) -> float:
+    return b.volume_m3
 
 
 def _buoyancy(mass_volume: list[tuple[float, float]], rho_fluid: float) -> float:

@@ -244,7 +244,7 @@ def run_scenario(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     from ufsmm_sim.catalog import load_rig, load_robot
-    from ufsmm_sim.model import drag_centre_m, film_drag_N_s_m, ni_centre_m, ni_magnet
+    from ufsmm_sim.geometry import film_drag_N_s_m, ni_magnet, robot_shape
 
     # what the controller knows comes from the catalog and the rig file, not the backend:
     # the same code drives the twin and the rig
@@ -260,9 +260,10 @@ def run_scenario(
         guiding=guiding,
         threshold_N=sc.threshold_N,
     )
-    ctrl = make_controller(sc, robot, settings, drag_centre_m(robot), cam)
+    shape = robot_shape(robot)
+    ctrl = make_controller(sc, robot, settings, shape.drag_centre_m, cam)
     moment = (rig.extra.get("fitted") or {}).get("ni_moment_scale", 1.0)
-    actuator = Actuator(rig.coils, ni_magnet(robot, moment), ni_centre_m(robot))
+    actuator = Actuator(rig.coils, ni_magnet(robot, moment), shape.ni_centre_m)
     be = build_backend(sc, seed, backend, port, camera)
     is_twin = hasattr(be, "model")
     perception = Perception(robot, cam, sc.scene, tracker=sc.tracker)

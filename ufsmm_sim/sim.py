@@ -22,8 +22,9 @@ import numpy as np
 from ufsmm_sim import units as U
 from ufsmm_sim.backend import N_COILS, PartState, State, validate_currents
 from ufsmm_sim.catalog import Rig, Robot, load_rig, load_robot
+from ufsmm_sim.geometry import ni_magnet
 from ufsmm_sim.magnetics import magnetic_wrench_planar
-from ufsmm_sim.model import ModelInfo, build_model, compile_model, ni_magnet
+from ufsmm_sim.model import ModelInfo, build_model, compile_model
 from ufsmm_sim.scene import SceneSpec
 
 FIELD_CACHE_RADIUS_M = 50e-6

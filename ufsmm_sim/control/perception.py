@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ufsmm_sim.camera import world_to_px
+from ufsmm_sim.pixels import world_to_px
 from ufsmm_sim.scene import SceneSpec
 from ufsmm_sim.tracking.parts import PartDetector
 

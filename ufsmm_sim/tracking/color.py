@@ -51,29 +51,13 @@ import cv2
 import numpy as np
 
 from ufsmm_sim.catalog import CameraConfig, Robot, load_robot
+from ufsmm_sim.geometry import robot_shape
+from ufsmm_sim.pixels import px_to_world
 from ufsmm_sim.tracking.colours import FIDUCIAL_HSV, SPRING_HSV, HSVBox
 from ufsmm_sim.tracking.reading import ForceReading, failed, measured
 
 PROBE_FIDUCIAL_COLOUR = "red"  # the twin's choice (ufsmm_sim.model.PROBE_FIDUCIAL)
 BODY_FIDUCIAL_COLOUR = "green"
-
-RIGID_REGION_UM = np.array(
-    [
-        (-380.0, -615.0),
-        (380.0, -615.0),
-        (380.0, 345.0),
-        (280.0, 345.0),
-        (280.0, 10.0),
-        (-280.0, 10.0),
-        (-280.0, 345.0),
-        (-380.0, 345.0),
-    ]
-)
-"""Robot-frame polygon (um) around the rear plate, Ni body and rails with a 15 um margin, cut
-through the empty gap between the Ni body's top (y = -20 um) and the probe disc (y = +10 um)
-and inside the rails (|x| = 280 um; the T-bar, the only probe part that reaches further at the
-largest x deflections, lies beyond the rails' end). The colour tracker uses it for the
-image-border test; :mod:`ufsmm_sim.tracking.feature` for its rigid-region keypoints."""
 
 DEFLECTION_MARGIN_PX = 2.0
 """A deflection beyond the hard stop by more than this is reported as implausible."""
@@ -158,7 +142,8 @@ class ColorTracker:
         self._u_nominal = (np.array(g.probe_fiducial) - np.array(g.body_fiducial)) / self._px
         self._fid_area = math.pi * (g.fiducial_diameter / 2 / self._px) ** 2
         self._fid_r = g.fiducial_diameter / 2 / self._px
-        self._rigid_poly = RIGID_REGION_UM / p_um
+        # the rigid region (frame, Ni body, rails; spring window cut out) for the border test
+        self._rigid_poly = robot_shape(self.robot).rigid_region_m * 1e6 / p_um
         e = 1.5  # px of dilation
         px = self._px
 
@@ -411,13 +396,7 @@ class ColorTracker:
         return np.array([v[0] * ct - v[1] * st, -(v[0] * st + v[1] * ct)])
 
     def _to_world(self, px: np.ndarray) -> np.ndarray:
-        cam = self.cam
-        return np.array(
-            [
-                (px[0] - (cam.width_px - 1) / 2) * self._px,
-                ((cam.height_px - 1) / 2 - px[1]) * self._px,
-            ]
-        )
+        return px_to_world(px, self.cam)
 
     def _find_blob(
         self, rgb, hsv, which: str, body: _Blob | None, near=None, gate: float = 14.0

@@ -5,7 +5,7 @@ SURF is non-free, so SIFT keypoints stand in for it (PITFALLS, "OpenCV 5"). Per 
 1. **Homography.** SIFT keypoints and descriptors in a search window (the last pose's
    template footprint grown by :data:`SEARCH_MARGIN_PX`; the whole frame at start-up and
    after a loss), matched to the start-up template's keypoints on the robot's *rigid* part
-   (rear plate, Ni body, rails: :data:`~ufsmm_sim.tracking.color.RIGID_REGION_UM`; the
+   (rear plate, Ni body, rails: :attr:`ufsmm_sim.geometry.RobotShape.rigid_region_m`; the
    spring window and the probe move and are masked out), Lowe ratio test 0.8, then a RANSAC
    (2 px) fit of the homography restricted to a similarity (``estimateAffinePartial2D``):
    the camera is orthographic, and the full 8-parameter ``findHomography`` on the ~30-60
@@ -39,7 +39,9 @@ import cv2
 import numpy as np
 
 from ufsmm_sim.catalog import CameraConfig, Robot, load_robot
-from ufsmm_sim.tracking.color import RIGID_REGION_UM, ColorTracker
+from ufsmm_sim.geometry import robot_shape
+from ufsmm_sim.pixels import px_to_world
+from ufsmm_sim.tracking.color import ColorTracker
 from ufsmm_sim.tracking.reading import ForceReading, failed, measured
 
 MIN_INLIERS = 8
@@ -200,7 +202,8 @@ class FeatureTracker:
             grey, shift @ A, (self._tw, self._th), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
         )
         mask = np.zeros(tpl.shape, np.uint8)
-        poly = self._c + RIGID_REGION_UM * 1e-6 / self._px * np.array([1.0, -1.0])
+        rigid = robot_shape(self.robot).rigid_region_m
+        poly = self._c + rigid / self._px * np.array([1.0, -1.0])
         cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 255, shift=4)
         # keep the outer edges' keypoints (their support reaches into the backlight)
         mask = cv2.dilate(mask, np.ones((9, 9), np.uint8))
@@ -257,12 +260,12 @@ class FeatureTracker:
         o = o[:2] / o[2]
         # template +x (robot x) in the image is (c, -s)
         theta = math.atan2(-H[1, 0], H[0, 0])
-        cam = self.cam
+        x_m, y_m = px_to_world(o, self.cam)
         return {
             "x_px": float(o[0]),
             "y_px": float(o[1]),
-            "x_m": float((o[0] - (cam.width_px - 1) / 2) * self._px),
-            "y_m": float(((cam.height_px - 1) / 2 - o[1]) * self._px),
+            "x_m": float(x_m),
+            "y_m": float(y_m),
             "theta_rad": float(theta),
         }
 

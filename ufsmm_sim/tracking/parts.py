@@ -9,7 +9,8 @@ import math
 
 import numpy as np
 
-from ufsmm_sim.camera import px_to_world, world_to_px
+from ufsmm_sim.geometry import robot_shape
+from ufsmm_sim.pixels import px_to_world, world_to_px
 from ufsmm_sim.scene import SceneSpec
 
 DARK_LEVEL = 100
@@ -37,7 +38,7 @@ class PartDetector:
 
     The robot mask is the rigid frame (rear plate to rails' end, full width, 20 um margin)
     plus the probe. Given the tracked ``deflection_m``, the probe mask is the probe's own
-    outline (stem, end-effector and disc of :func:`ufsmm_sim.model.probe_boxes`) moved by that
+    outline (stem, end-effector and disc of :class:`ufsmm_sim.geometry.RobotShape`) moved by that
     deflection and dilated by :data:`PROBE_MARGIN_PX`, so a part touching the probe front
     while it is pushed keeps all but ~1 px of its side. Without it (deflection unknown) the
     probe is masked by a box at its undeflected place with a 20 um margin: a part touching a
@@ -99,22 +100,13 @@ class PartDetector:
 
     def _probe_outline(self) -> list[np.ndarray]:
         """Probe boxes and disc (robot frame, m, undeflected), each grown by the margin."""
-        from ufsmm_sim.model import probe_boxes
-
-        g = self.robot.geometry
+        shape = robot_shape(self.robot)
         e = PROBE_MARGIN_PX * self.cam.pixel_size_m
-        polys = []
-        for b in probe_boxes(self.robot):
-            (cx, cy, _), (hx, hy, _) = b.centre, b.half
-            hx, hy = hx + e, hy + e
-            polys.append(
-                np.array(
-                    [[cx - hx, cy - hy], [cx + hx, cy - hy], [cx + hx, cy + hy], [cx - hx, cy + hy]]
-                )
-            )
+        polys = [b.corners_xy(e) for b in shape.probe]
         t = np.linspace(0, 2 * math.pi, 48, endpoint=False)
-        r = (g.probe_disc_diameter / 2 + e) / math.cos(math.pi / 48)  # polygon outside circle
-        polys.append(np.array(g.probe_fiducial) + r * np.stack([np.cos(t), np.sin(t)], 1))
+        dx, dy, dr = shape.probe_disc
+        r = (dr + e) / math.cos(math.pi / 48)  # polygon outside circle
+        polys.append(np.array([dx, dy]) + r * np.stack([np.cos(t), np.sin(t)], 1))
         return polys
 
     def _obstacle_mask(self, shape) -> np.ndarray:
