@@ -196,7 +196,7 @@ def test_vision_force_source():
     measured here: 15.44 vs 15.97 uN (-3.3 %), fx within 0.3 uN of 0."""
     env = _WallPushEnv()
     obs, info = env.reset(seed=0)
-    assert env._tracker.calibrated
+    assert env.loop.perception.tracker.calibrated
     tracked, true = [], []
     for i in range(40):
         obs, r, term, trunc, info = env.step(np.array([0.0, 0.8], dtype=np.float32))

@@ -16,7 +16,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from ufsmm_sim.teleop.control import Assist, Request, WatchdogConfig, watchdog_reason
+from ufsmm_sim.teleop.control import Request, WatchdogConfig, watchdog_reason
 
 websockets = pytest.importorskip("websockets", reason="teleop server needs 'websockets' (pip)")
 
@@ -29,24 +29,6 @@ def test_request_parse_clips_magnitude_and_rejects_garbage():
     for bad in [("x", 1), (math.nan, 0), (math.inf, 0), (None, 0)]:
         with pytest.raises(ValueError):
             Request.parse(*bad, max_uN=10)
-
-
-def test_assist_scales_only_the_push_component():
-    a = Assist(start_fraction=0.5)
-    thr = 10.0
-    # linear ramp: 1 below 5 uN, 0.5 at 7.5 uN, 0 at and above 10 uN
-    assert a.scale(2.0, thr) == 1.0
-    assert a.scale(7.5, thr) == pytest.approx(0.5)
-    assert a.scale(12.0, thr) == 0.0
-    assert a.scale(math.nan, thr) == 0.0  # unknown force: no pushing
-    # heading 0: robot +y = dish +y. A push (0, 8) at 7.5 uN is halved, sideways x untouched
-    r = a.apply(Request(3.0, 8.0), 0.0, 7.5, thr)
-    assert (r.fx_uN, r.fy_uN) == pytest.approx((3.0, 4.0))
-    # backing off (dish -y) is never scaled
-    assert a.apply(Request(0.0, -8.0), 0.0, 20.0, thr) == Request(0.0, -8.0)
-    # heading 90 deg: robot +y = dish (-1, 0); pushing means dish -x
-    r = a.apply(Request(-8.0, 0.0), math.pi / 2, 12.0, thr)
-    assert (r.fx_uN, r.fy_uN) == pytest.approx((0.0, 0.0), abs=1e-12)
 
 
 def test_watchdog_reasons():
@@ -84,9 +66,7 @@ def server(tmp_path_factory):
 
     scene = SceneSpec(obstacles=(ObstacleSpec("wall", (1.5e-3, 0.2e-3), (0.0, 0.8e-3, 0.0)),))
     rec = tmp_path_factory.mktemp("teleop") / "session"
-    srv = TeleopServer(
-        sim_factory(scene, force_source="truth"), robot=3, threshold_uN=3.0, port=0, record=rec
-    )
+    srv = TeleopServer(sim_factory(scene), robot=3, threshold_uN=3.0, port=0, record=rec)
     srv.start()
     yield srv
     srv.stop()

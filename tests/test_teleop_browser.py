@@ -140,7 +140,8 @@ def test_keys_move_robot_push_turns_readout_red_stop_zeroes(server, page):
     page.wait_for_function(
         f"getComputedStyle(document.getElementById('fy')).color === '{RED}'", timeout=2000
     )
-    assert _color(page, "#fx") == GREEN  # pushes along robot y: fx stays small
+    # the verdict is on the threshold's axis (here |F|), so both readouts turn red together
+    assert _color(page, "#fx") == RED
     # STOP zeroes the coils, and keeps them zero while the key is pressed again
     page.locator("#stop").click()
     assert _wait(lambda: np.all(server.backend_currents() == 0), timeout=1)

@@ -164,7 +164,7 @@ def test_fit_recovers_hidden_parameters_within_5_percent(fitted):
 def test_compare_with_fitted_rig_is_below_resolution(fitted, sessions, tmp_path):
     _, path = fitted
     rig = load_rig(path)  # the written file is a valid rig
-    assert rig.extra["fitted"]["ni_moment_scale"] == pytest.approx(1.4, rel=0.05)
+    assert rig.fitted.ni_moment_scale == pytest.approx(1.4, rel=0.05)
     for name in ("train", "validate"):
         r = compare_session(  # render + track the twin once (train); validate: physics only
             sessions[name],

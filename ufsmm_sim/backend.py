@@ -9,9 +9,15 @@ Shared value types live here so that neither backend imports the other. All quan
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ufsmm_sim.catalog import Rig
+
+Roi = tuple[int, int, int, int]
+"""A sensor window ``(col0, row0, width, height)`` in full-sensor pixels."""
 
 N_COILS = 4
 """Coil count of the rig: two opposed pairs on the dish's x and y axes (order +x, -x, +y, -y)."""
@@ -118,15 +124,46 @@ class Frame:
     origin_px: tuple[int, int] = (0, 0)
     truth: dict | None = field(default=None, compare=False)
 
+    def crop(self, roi: Roi) -> Frame:
+        """The window ``roi`` = ``(col0, row0, w, h)`` (full-sensor pixels) of this frame, with
+        its ``origin_px``.
+
+        Raises
+        ------
+        ValueError
+            The window does not lie inside this frame.
+        """
+        c0, r0, w, h = (int(v) for v in roi)
+        H, W = self.rgb.shape[:2]
+        lc, lr = c0 - self.origin_px[0], r0 - self.origin_px[1]
+        if w <= 0 or h <= 0 or lc < 0 or lr < 0 or lc + w > W or lr + h > H:
+            raise ValueError(
+                f"ROI {tuple(roi)} does not lie inside the frame (origin {self.origin_px}, "
+                f"{W} x {H} px)"
+            )
+        rgb = self.rgb[lr : lr + h, lc : lc + w]
+        return Frame(rgb=rgb, t_s=self.t_s, index=self.index, origin_px=(c0, r0), truth=self.truth)
+
 
 @runtime_checkable
 class Backend(Protocol):
     """What a controller may do with the rig or its twin.
 
     Implementations: :class:`ufsmm_sim.sim.SimBackend`, :class:`ufsmm_sim.rig.RigBackend`.
+
+    Attributes
+    ----------
+    n_coils : int
+    has_truth : bool
+        Whether :meth:`state` carries ground truth (the twin) or only time and currents (the
+        rig). Truth is for scoring and comparison sinks, never for control.
+    rig : Rig
+        The configuration it runs with (coils, camera, time step; :mod:`ufsmm_sim.catalog`).
     """
 
     n_coils: int
+    has_truth: bool
+    rig: Rig
 
     def reset(self, pose: tuple[float, float, float] | None = None) -> None:
         """Zero the coils and (twin) put the robot at ``pose`` = ``(x_m, y_m, theta_rad)``."""
@@ -141,8 +178,10 @@ class Backend(Protocol):
     def state(self) -> State:
         """Current state; ground truth in the twin, partial (NaN) on the rig."""
 
-    def grab_frame(self) -> Frame:
-        """The camera frame for the current instant."""
+    def grab_frame(self, roi: Roi | None = None) -> Frame:
+        """The camera frame for the current instant: the full sensor, or only the window
+        ``roi`` (the twin renders just those pixels; the rig crops its camera's frame).
+        ``frame.origin_px`` says where the window lies on the sensor."""
 
     def close(self) -> None:
         """Zero the coils and release resources. Safe to call twice."""

@@ -323,9 +323,23 @@ class CameraConfig:
 
 
 @dataclass(frozen=True)
+class Fitted:
+    """Identified values with no other home in the rig file (its ``fitted:`` section, written
+    by ``ufsmm-sim fit``; coil gains, film gap and friction are fitted in place).
+
+    Attributes
+    ----------
+    ni_moment_scale : float
+        Multiplies the Ni body's magnetic volume at fixed shape (its effective moment), > 0.
+    """
+
+    ni_moment_scale: float = 1.0
+
+
+@dataclass(frozen=True)
 class Rig:
     """A rig configuration: coils (a :class:`ufsmm_sim.magnetics.CoilSystem`), dish,
-    substrate contact, camera and simulation step. SI units."""
+    substrate contact, camera, simulation step and fitted values. SI units."""
 
     name: str
     coils: Any
@@ -334,7 +348,7 @@ class Rig:
     camera: CameraConfig
     timestep_s: float
     source: str = "<default>"
-    extra: dict = field(default_factory=dict)
+    fitted: Fitted = field(default_factory=Fitted)
 
 
 _RIG_KEYS = {"schema_version", "name", "coils", "dish", "substrate", "camera", "sim"}
@@ -395,8 +409,15 @@ def rig_from_dict(data: dict, source: str) -> Rig:
         camera=camera,
         timestep_s=dt,
         source=source,
-        extra={"fitted": data.get("fitted", {})},
+        fitted=_fitted(data.get("fitted"), f"{source}: fitted"),
     )
+
+
+def _fitted(d, where: str) -> Fitted:
+    if d is None:
+        return Fitted()
+    check_keys(d, where, set(), {"ni_moment_scale"})
+    return Fitted(**{k: positive(d, k, where) for k in d})
 
 
 def load_rig(path: str | Path | None = None) -> Rig:

@@ -1,9 +1,12 @@
-"""Scenario runner: a validated scenario -> backend + camera + tracker + autopilot -> outputs.
+"""Scenario runner: a validated scenario configures the closed loop, runs it, scores it.
 
-One loop at the camera rate (40 Hz): grab a frame, track the robot and its spring force,
-detect the parts, let the controller choose a force, turn it into currents at the *tracked*
-pose, command the backend, advance one frame. Ground truth (twin only) is read for scoring
-and logging, never by the controller. Outputs in the run folder:
+The loop (:class:`ufsmm_sim.control.loop.ClosedLoop`) runs at the camera rate (40 Hz): grab a
+frame, track the robot and its spring force, detect the parts, let the controller choose a
+force, limit it on the *tracked* force (guiding), turn it into currents at the *tracked* pose,
+command the backend, advance one frame. This module only chooses the parts: backend (twin or
+rig), perception, controller (autopilot or scripted), limiter, actuation preset, view, and the
+sinks that write the outputs. Ground truth (twin only) is read by the scoring and logging
+sinks, never by the controller. Outputs in the run folder:
 
 * ``summary.json``  the result (keys listed in :data:`SUMMARY_KEYS`)
 * ``log.csv``       per frame: phase, commands, tracked and true pose/force, ok flag
@@ -15,7 +18,6 @@ and logging, never by the controller. Outputs in the run folder:
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
@@ -25,16 +27,27 @@ from pathlib import Path
 import numpy as np
 
 from ufsmm_sim import __version__
-from ufsmm_sim.control.actuation import Actuator
-from ufsmm_sim.control.autopilot import (
-    Autopilot,
-    AutopilotSettings,
-    Observation,
-    PressTask,
-    PushTask,
-    ScriptedCommands,
-)
+from ufsmm_sim.control.actuation import ActuationConfig, Actuator
+from ufsmm_sim.control.autopilot import Autopilot, AutopilotSettings, PressTask, PushTask
+from ufsmm_sim.control.limiter import ForceLimiter
+from ufsmm_sim.control.loop import BASELINE_FRAMES, ClosedLoop, camera_period_s
+from ufsmm_sim.control.scripted import ScriptedCommands
+from ufsmm_sim.control.view import TrackingView
+from ufsmm_sim.geometry import film_drag_N_s_m, robot_shape
+from ufsmm_sim.pixels import view_half_extent_m
 from ufsmm_sim.scenario_spec import Scenario
+from ufsmm_sim.sinks import LOG_COLUMNS, ForceStats, LogSink, SessionSink, ShadowSink, VideoSink
+
+__all__ = [
+    "LOG_COLUMNS",
+    "SUMMARY_KEYS",
+    "RunResult",
+    "build_backend",
+    "make_controller",
+    "open_rig_camera",
+    "plot_forces",
+    "run_scenario",
+]
 
 SUMMARY_KEYS = (
     "success",
@@ -50,29 +63,6 @@ SUMMARY_KEYS = (
     "seed",
     "version",
 )
-LOG_COLUMNS = (
-    "frame",
-    "t_s",
-    "phase",
-    "cmd_A_0",
-    "cmd_A_1",
-    "cmd_A_2",
-    "cmd_A_3",
-    "req_fx_uN",
-    "req_fy_uN",
-    "track_ok",
-    "track_x_um",
-    "track_y_um",
-    "track_theta_deg",
-    "track_fx_uN",
-    "track_fy_uN",
-    "true_x_um",
-    "true_y_um",
-    "true_theta_deg",
-    "true_fx_uN",
-    "true_fy_uN",
-)
-BASELINE_FRAMES = 5
 SESSION_FRAME_STRIDE = 16
 """Lossless full frames are rendered and stored every 16th frame (2.5 Hz): PNG of a noisy
 1280 x 1024 frame takes ~80 ms on this CPU (on a writer thread) and its render and effects
@@ -84,46 +74,10 @@ ROI_PX = 384
 1.45 mm diagonal plus the part being pushed; a 512 px window cost ~1.8x as much)."""
 
 
-def _roi_around(px, size: int, cam) -> tuple[int, int, int, int]:
-    """A ``size`` square sensor window centred near ``px``, on a 16 px grid (a steady
-    background for the tracker), clipped to the sensor."""
-    c0 = int(np.clip(round((px[0] - size / 2) / 16) * 16, 0, cam.width_px - size))
-    r0 = int(np.clip(round((px[1] - size / 2) / 16) * 16, 0, cam.height_px - size))
-    return (c0, r0, size, size)
-
-
-class VideoComposer:
-    """The overlay video at ``scale``: the last full frame, downscaled once, with each ROI
-    frame pasted in (parts outside the ROI are not moving), and the tracker overlay drawn at
-    the video's own resolution so its text stays legible."""
-
-    def __init__(self, scale: float) -> None:
-        self.scale = scale
-        self.canvas = None
-
-    def compose(self, frame, full: bool) -> np.ndarray:
-        import cv2
-
-        s = self.scale
-        small = cv2.resize(frame.rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-        if full or self.canvas is None:
-            self.canvas = small
-            return small.copy()
-        img = self.canvas.copy()
-        c0, r0 = round(frame.origin_px[0] * s), round(frame.origin_px[1] * s)
-        h, w = min(small.shape[0], img.shape[0] - r0), min(small.shape[1], img.shape[1] - c0)
-        img[r0 : r0 + h, c0 : c0 + w] = small[:h, :w]
-        return img
-
-
 @dataclass
 class RunResult:
     summary: dict
     out_dir: Path
-
-
-def _force_metric(f_xy, axis: str) -> float:
-    return float(abs(f_xy[1])) if axis == "y" else float(np.hypot(f_xy[0], f_xy[1]))
 
 
 def build_backend(
@@ -135,7 +89,7 @@ def build_backend(
         from ufsmm_sim.camera import CameraEffects
         from ufsmm_sim.sim import SimBackend
 
-        sim = SimBackend(robot=sc.robot, rig=sc.rig, seed=seed, scene=sc.scene)
+        sim = SimBackend(robot=sc.robot_config, rig=sc.rig_config, seed=seed, scene=sc.scene)
         sim.reset(pose=sc.start_pose)
         sim.camera.effects = (
             CameraEffects.clean() if sc.camera_effects == "clean" else CameraEffects()
@@ -150,7 +104,7 @@ def build_backend(
         raise ConfigError(
             "--backend rig needs --camera SOURCE (device index, video file or PNG folder)"
         )
-    return RigBackend(port=port, camera=open_rig_camera(camera), rig=sc.rig)
+    return RigBackend(port=port, camera=open_rig_camera(camera), rig=sc.rig_config)
 
 
 def open_rig_camera(source):
@@ -166,39 +120,48 @@ def open_rig_camera(source):
     return VideoCaptureCamera(int(src) if src.isdigit() else src)
 
 
-def make_controller(
-    sc: Scenario, robot, settings: AutopilotSettings, drag_centre_m=(0.0, 0.0), cam=None
-):
-    if sc.controller["type"] == "scripted":
-        return ScriptedCommands.from_csv(sc.controller["commands"])
+def autopilot_settings(sc: Scenario, guiding: bool) -> AutopilotSettings:
+    """The autopilot's settings from the scenario's controller section, its threshold and
+    what the catalog and rig file say about the robot (film drag)."""
+    c = sc.controller
+    return AutopilotSettings(
+        travel_speed_m_s=c.travel_speed_m_s,
+        push_speed_m_s=c.push_speed_m_s,
+        max_pull_N=c.max_pull_N,
+        drag_N_s_m=film_drag_N_s_m(sc.robot_config, sc.rig_config),
+        guiding=guiding,
+        threshold_N=sc.threshold_N,
+    )
+
+
+def make_controller(sc: Scenario, settings: AutopilotSettings):
+    """The scenario's controller: the autopilot on its tasks, or the scripted replay."""
+    if sc.controller.type == "scripted":
+        return ScriptedCommands.from_csv(sc.controller.commands)
     tasks = []
     for t in sc.tasks:
         if t.kind == "push":
             tasks.append(PushTask(t.part, t.goal_m, t.tolerance_m))
         else:
             tasks.append(PressTask(t.goal_m, t.heading_rad, t.force_N, t.repeat))
-    radii = {}
-    for p in sc.scene.parts:
-        radii[p.name] = float(np.max(np.hypot(*p.outline_m().T))) * 0.75
-    obstacles = [o.pose[:2] for o in sc.scene.obstacles]
+    radii = {p.name: float(np.max(np.hypot(*p.outline_m().T))) * 0.75 for p in sc.scene.parts}
+    robot = sc.robot_config
     return Autopilot(
         tasks,
         robot.geometry.probe_front_y,
         radii,
         settings,
-        obstacles=obstacles,
-        drag_centre_m=drag_centre_m,
-        workspace_m=_workspace(cam, robot),
+        obstacles=[o.pose[:2] for o in sc.scene.obstacles],
+        drag_centre_m=robot_shape(robot).drag_centre_m,
+        workspace_m=_workspace(sc),
     )
 
 
-def _workspace(cam, robot):
+def _workspace(sc: Scenario):
     """Camera view less the robot's half-length on each side: the robot stays in sight."""
-    if cam is None:
-        return ((-3e-3, 3e-3), (-2.4e-3, 2.4e-3))
-    hx = cam.width_px * cam.pixel_size_m / 2 - robot.geometry.height * 0.6
-    hy = cam.height_px * cam.pixel_size_m / 2 - robot.geometry.height * 0.6
-    return ((-hx, hx), (-hy, hy))
+    hx, hy = view_half_extent_m(sc.rig_config.camera)
+    margin = sc.robot_config.geometry.height * 0.6
+    return ((-(hx - margin), hx - margin), (-(hy - margin), hy - margin))
 
 
 def run_scenario(
@@ -234,222 +197,121 @@ def run_scenario(
     progress : callable, optional
         Called as ``progress(t_s, phase, max_tracked_uN)`` once per frame.
     """
-    import cv2
+    seed = sc.seed if seed is None else int(seed)
+    guiding = sc.controller.guiding if guiding is None else bool(guiding)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    be = build_backend(sc, seed, backend, port, camera)
+    try:
+        return _run(
+            sc, be, out_dir, seed, guiding, backend or sc.backend, max_frames, progress, shadow
+        )
+    finally:
+        be.close()
 
+
+def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, shadow) -> RunResult:
+    """Configure the loop for ``sc`` on the backend ``be``, run it, score it."""
     from ufsmm_sim.control.perception import Perception
     from ufsmm_sim.session import SessionWriter
 
-    seed = sc.seed if seed is None else int(seed)
-    guiding = sc.controller["guiding"] if guiding is None else bool(guiding)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    from ufsmm_sim.catalog import load_rig, load_robot
-    from ufsmm_sim.geometry import film_drag_N_s_m, ni_magnet, robot_shape
-
     # what the controller knows comes from the catalog and the rig file, not the backend:
     # the same code drives the twin and the rig
-    robot = load_robot(sc.robot)
-    rig = load_rig(sc.rig)
+    robot, rig = sc.robot_config, sc.rig_config
     cam = rig.camera
-    period = rig.timestep_s * max(1, round(1 / cam.fps / rig.timestep_s))
-    settings = AutopilotSettings(
-        travel_speed_m_s=sc.controller["travel_speed_m_s"],
-        push_speed_m_s=sc.controller["push_speed_m_s"],
-        max_pull_N=sc.controller["max_pull_N"],
-        drag_N_s_m=film_drag_N_s_m(robot, rig),
-        guiding=guiding,
-        threshold_N=sc.threshold_N,
-    )
-    shape = robot_shape(robot)
-    ctrl = make_controller(sc, robot, settings, shape.drag_centre_m, cam)
-    moment = (rig.extra.get("fitted") or {}).get("ni_moment_scale", 1.0)
-    actuator = Actuator(rig.coils, ni_magnet(robot, moment), shape.ni_centre_m)
-    be = build_backend(sc, seed, backend, port, camera)
-    is_twin = hasattr(be, "model")
-    perception = Perception(robot, cam, sc.scene, tracker=sc.tracker)
-    stride = SESSION_FRAME_STRIDE
-    session = (
-        SessionWriter(
-            out_dir / "session",
-            sim=be if is_twin else None,
-            source="twin" if is_twin else "rig",
-            meta={
-                "scenario": sc.name,
-                "scenario_file": str(sc.path),
-                "guiding": guiding,
-                "session_frame_stride": stride,
-            },
-        )
-        if sc.outputs["session"]
+    settings = autopilot_settings(sc, guiding)
+    ctrl = make_controller(sc, settings)
+    limiter = (
+        ForceLimiter.guiding(sc.threshold_N, sc.threshold_axis, settings.friction_N)
+        if guiding
         else None
     )
-    video = None
-    if sc.outputs["video"]:
-        vw, vh = round(cam.width_px * VIDEO_SCALE), round(cam.height_px * VIDEO_SCALE)
-        video = cv2.VideoWriter(
-            str(out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), cam.fps, (vw, vh)
-        )
-        if not video.isOpened():
-            raise OSError(f"cannot open {out_dir / 'video.mp4'} for writing (OpenCV mp4v)")
-    log_fh = open(out_dir / "log.csv", "w", newline="")  # noqa: SIM115
-    log = csv.writer(log_fh)
-    log.writerow(LOG_COLUMNS)
-
+    actuator = Actuator.for_robot(robot, rig, ActuationConfig.autopilot())
+    perception = Perception(robot, cam, sc.scene, tracker=sc.tracker)
+    period = camera_period_s(rig)
     n_max = int(math.ceil(sc.duration_s / period)) if max_frames is None else max_frames
-    thr = sc.threshold_N
-    tracked_f, true_f, ok_flags, times = [], [], [], []
-    violations = 0
-    tracker_time = 0.0
+    stats = ForceStats(sc.threshold_N, sc.threshold_axis, be.has_truth)
+    sinks: list = [stats]
+    shadow_sink = None
+    loop = None
     wall0 = time.perf_counter()
-    currents = np.zeros(4)
-    phase = "baseline"
-    last_ok, last_px = True, (cam.width_px / 2, cam.height_px / 2)
-    roi_px = ROI_PX
-    composer = VideoComposer(VIDEO_SCALE)
-    twin_camera = be.camera if is_twin else None
-    shadow_twin = None
-    shadow_log = None
-    if shadow:
-        from ufsmm_sim.twin.shadow import Shadow
-
-        shadow_twin = Shadow(
-            robot, rig=sc.rig if shadow is True else shadow, scene=sc.scene, pose=sc.start_pose
-        )
-        shadow_log = open(out_dir / "shadow.csv", "w", newline="")  # noqa: SIM115
-        shadow_writer = csv.writer(shadow_log)
-        shadow_writer.writerow(
-            ["t_s", "twin_fx_uN", "twin_fy_uN", "discrepancy_uN", "rmse_uN", "alarm"]
-        )
     try:
-        for i in range(n_max):
-            # Full frames while the tracker acquires (baseline, after a loss) and for the
-            # strided session; else a window around the tracked robot: parts away from the
-            # robot are not moving (nothing touches them), and the window costs ~1/4.
-            full = i < BASELINE_FRAMES or i % stride == 0 or twin_camera is None or not last_ok
-            if full:
-                frame = be.grab_frame()
-            else:
-                frame = twin_camera.grab(_roi_around(last_px, roi_px, cam))
-            t0 = time.perf_counter()
-            t0 = time.perf_counter()
-            reading, parts = perception.update(frame)
-            tracker_time += time.perf_counter() - t0
-            last_ok = bool(reading.ok) or i < BASELINE_FRAMES
-            if np.isfinite(reading.x_px) and np.isfinite(reading.y_px):
-                # baseline readings are not ok (no force yet) but carry the pose: the first
-                # window must be cut around the robot, not around the image centre
-                last_px = (reading.x_px, reading.y_px)
-            st = be.state()
-            pose_est = np.array([reading.x_m, reading.y_m, reading.theta_rad])
-            f_est = np.array([reading.fx_uN, reading.fy_uN]) * 1e-6
-            if i < BASELINE_FRAMES or not reading.ok:
-                # the tracker's first frames record the undeformed spring: hold still
-                req, hd = np.zeros(2), float(pose_est[2]) if reading.ok else 0.0
-                phase = "baseline" if i < BASELINE_FRAMES else "lost"
-                currents = np.zeros(4)
-            else:
-                obs = Observation(frame.t_s, reading.ok, pose_est, f_est, parts)
-                req, hd = ctrl.act(obs)
-                phase = ctrl.describe()
-                currents = actuator.currents(pose_est, req, hd)
-            be.set_currents(currents)
-            if shadow_twin is not None:
-                rep = shadow_twin.update(currents, reading, frame.t_s)
-                shadow_writer.writerow(
-                    [
-                        f"{rep.t_s:.4f}",
-                        f"{rep.twin_force_uN[0]:.4f}",
-                        f"{rep.twin_force_uN[1]:.4f}",
-                        "" if rep.discrepancy_uN is None else f"{rep.discrepancy_uN:.4f}",
-                        f"{rep.rmse_uN:.4f}",
-                        int(rep.alarm),
-                    ]
+        sinks.append(LogSink(out_dir / "log.csv"))
+        if sc.outputs["video"]:
+            sinks.append(
+                VideoSink(
+                    out_dir / "video.mp4",
+                    cam,
+                    perception.overlay,
+                    sc.threshold_N,
+                    sc.threshold_axis,
+                    VIDEO_SCALE,
                 )
-            true_xy = st.probe_force_N
-            tf = _force_metric(true_xy, sc.threshold_axis) if is_twin else math.nan
-            trk = _force_metric(f_est, sc.threshold_axis) if reading.ok else math.nan
-            violations += int(tf > thr) if is_twin else 0
-            tracked_f.append(trk)
-            true_f.append(tf)
-            ok_flags.append(reading.ok)
-            times.append(frame.t_s)
-            log.writerow(
-                [
-                    i,
-                    f"{frame.t_s:.4f}",
-                    phase,
-                    *(f"{c:.5f}" for c in currents),
-                    f"{req[0] * 1e6:.4f}",
-                    f"{req[1] * 1e6:.4f}",
-                    int(reading.ok),
-                    f"{reading.x_m * 1e6:.2f}",
-                    f"{reading.y_m * 1e6:.2f}",
-                    f"{math.degrees(reading.theta_rad):.3f}",
-                    f"{reading.fx_uN:.4f}",
-                    f"{reading.fy_uN:.4f}",
-                    f"{st.robot_pose[0] * 1e6:.2f}",
-                    f"{st.robot_pose[1] * 1e6:.2f}",
-                    f"{math.degrees(st.robot_pose[2]):.3f}",
-                    f"{true_xy[0] * 1e6:.4f}",
-                    f"{true_xy[1] * 1e6:.4f}",
-                ]
             )
-            if video is not None:
-                view = composer.compose(frame, full)
-                img = perception.overlay(
-                    view, reading, thr, parts, scale=VIDEO_SCALE, mode=sc.threshold_axis
-                )
-                video.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-            if session is not None:
-                stored = frame if (full and i % stride == 0) else None
-                session.write(
-                    stored, state=st, reading=reading, commanded_A=currents, t_s=frame.t_s
-                )
+        if sc.outputs["session"]:
+            writer = SessionWriter(
+                out_dir / "session",
+                sim=be if be.has_truth else None,
+                source="twin" if be.has_truth else "rig",
+                meta={
+                    "scenario": sc.name,
+                    "scenario_file": str(sc.path),
+                    "guiding": guiding,
+                    "session_frame_stride": SESSION_FRAME_STRIDE,
+                },
+            )
+            sinks.append(SessionSink(writer, SESSION_FRAME_STRIDE))
+        if shadow:
+            from ufsmm_sim.twin.shadow import Shadow
+
+            twin = Shadow(
+                robot, rig=sc.rig if shadow is True else shadow, scene=sc.scene, pose=sc.start_pose
+            )
+            shadow_sink = ShadowSink(twin, out_dir / "shadow.csv")
+            sinks.append(shadow_sink)
+        view = TrackingView(
+            cam, ROI_PX, full_every=SESSION_FRAME_STRIDE, baseline_frames=BASELINE_FRAMES
+        )
+        loop = ClosedLoop(
+            be, perception, ctrl, actuator, limiter=limiter, period_s=period, view=view, sinks=sinks
+        )
+
+        def report(rec) -> None:
             if progress is not None:
-                progress(
-                    frame.t_s,
-                    phase,
-                    np.nanmax(tracked_f) * 1e6 if np.any(np.isfinite(tracked_f)) else 0.0,
-                )
-            if getattr(ctrl, "done", False) and i >= BASELINE_FRAMES:
-                break
-            be.step(period)
+                progress(rec.t_s, rec.phase, stats.max_tracked_uN() or 0.0)
+
+        loop.run(n_max, progress=report)
     finally:
-        be.set_currents(np.zeros(4))
-        log_fh.close()
-        if video is not None:
-            video.release()
-        if session is not None:
-            session.close()
-        if shadow_log is not None:
-            shadow_log.close()
+        if loop is not None:
+            loop.close()
+        else:
+            be.set_currents(np.zeros(be.n_coils))
+            for s in sinks:
+                s.close()
     wall = time.perf_counter() - wall0
     st = be.state()
     # placement is scored on the twin's truth; on the rig (no truth) on the detector's view
-    final = {p.name: p.pose for p in st.parts} if is_twin else perception.parts.parts
-    placement = {}
+    final = {p.name: p.pose for p in st.parts} if be.has_truth else perception.parts.parts
+    placement, tol = {}, {}
     for t in sc.tasks:
         if t.kind == "push":
             p = final[t.part]
             placement[t.part] = float(np.hypot(p[0] - t.goal_m[0], p[1] - t.goal_m[1]) * 1e6)
-    tol = {t.part: t.tolerance_m * 1e6 for t in sc.tasks if t.kind == "push"}
+            tol[t.part] = t.tolerance_m * 1e6
     placed = all(placement[k] <= tol[k] for k in placement)
-    tracked = np.array(tracked_f)
-    if not is_twin:  # no true force on the rig: count the tracked one, and say so
-        violations = int(np.sum(np.nan_to_num(tracked) > thr))
+    violations = stats.violations
+    frames = len(stats.t_s)
     summary = {
-        "success": bool(placed and violations == 0 and getattr(ctrl, "done", False)),
+        "success": bool(placed and violations == 0 and ctrl.done),
         "placement_error_um": {k: round(v, 2) for k, v in placement.items()},
-        "max_tracked_force_uN": float(np.nanmax(tracked) * 1e6)
-        if np.any(np.isfinite(tracked))
-        else None,
-        "max_true_force_uN": float(np.max(true_f) * 1e6) if is_twin else None,
-        "threshold_uN": thr * 1e6,
-        "violations": int(violations),
+        "max_tracked_force_uN": stats.max_tracked_uN(),
+        "max_true_force_uN": stats.max_true_uN(),
+        "threshold_uN": sc.threshold_N * 1e6,
+        "violations": violations,
         "time_above_threshold_s": float(violations * period),
         "sim_time_s": float(st.t_s),
         "wall_time_s": round(wall, 3),
-        "tracker_hz": round(len(times) / tracker_time, 1) if tracker_time > 0 else None,
+        "tracker_hz": round(frames / loop.perception_s, 1) if loop.perception_s > 0 else None,
         "seed": seed,
         "version": __version__,
         # more than the contract asks:
@@ -457,21 +319,21 @@ def run_scenario(
         "guiding": guiding,
         "tasks_done": getattr(ctrl, "task_i", None),
         "tasks_total": len(sc.tasks),
-        "frames": len(times),
-        "tracking_lost_frames": int(len(ok_flags) - sum(ok_flags)),
+        "frames": frames,
+        "tracking_lost_frames": stats.lost_frames,
         "threshold_axis": sc.threshold_axis,
-        "backend": backend or sc.backend,
+        "backend": backend_name,
         "scored_on": "twin truth"
-        if is_twin
+        if be.has_truth
         else "tracked force and detected parts (rig: no truth)",
     }
-    if shadow_twin is not None:
-        summary["shadow"] = shadow_twin.summary()
-        shadow_twin.close()
+    if shadow_sink is not None:
+        summary["shadow"] = shadow_sink.summary()
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    (out_dir / "autopilot.log").write_text("\n".join(getattr(ctrl, "log", [])) + "\n")
-    plot_forces(out_dir / "force.png", np.array(tracked_f), np.array(true_f), thr, sc)
-    be.close()
+    (out_dir / "autopilot.log").write_text("\n".join(ctrl.log) + "\n")
+    plot_forces(
+        out_dir / "force.png", np.array(stats.tracked_N), np.array(stats.true_N), sc.threshold_N, sc
+    )
     return RunResult(summary, out_dir)
 
 

@@ -42,11 +42,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import yaml
 
-from ufsmm_sim.catalog import robot_ids
+from ufsmm_sim.catalog import Rig, Robot, load_rig, load_robot, robot_ids
 from ufsmm_sim.errors import ConfigError
 from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec
 
@@ -65,14 +64,46 @@ class TaskSpec:
 
 
 @dataclass(frozen=True)
+class ControllerSpec:
+    """The scenario's ``controller:`` section, validated (SI units; defaults here only).
+
+    Attributes
+    ----------
+    type : {"autopilot", "scripted"}
+    guiding : bool
+        Force guiding on the tracked force (the loop's limiter).
+    travel_speed_m_s, push_speed_m_s : float
+        Autopilot speeds while travelling and pushing, m/s.
+    max_pull_N : float
+        Largest pull the autopilot asks for, N.
+    commands : Path or None
+        Scripted only: ``t_s,fx_uN,fy_uN`` file (dish frame).
+    """
+
+    type: str = "autopilot"
+    guiding: bool = True
+    travel_speed_m_s: float = 1.5e-3
+    push_speed_m_s: float = 0.6e-3
+    max_pull_N: float = 20e-6
+    commands: Path | None = None
+
+
+@dataclass(frozen=True)
 class Scenario:
-    """A validated scenario (SI units)."""
+    """A validated scenario (SI units).
+
+    ``robot`` and ``rig`` are what the file says (catalog id; rig file path or None for the
+    default); ``robot_config`` and ``rig_config`` are them loaded once, at validation, for
+    everything that runs the scenario.
+    """
 
     path: Path
     name: str
     description: str
     robot: int
     rig: str | None
+    robot_config: Robot
+    rig_config: Rig
     backend: str
     seed: int
     duration_s: float
@@ -81,7 +112,7 @@ class Scenario:
     start_pose: tuple[float, float, float]
     scene: SceneSpec
     tasks: tuple[TaskSpec, ...]
-    controller: dict[str, Any]
+    controller: ControllerSpec
     tracker: str
     camera_effects: str
     outputs: dict[str, bool]
@@ -356,25 +387,34 @@ def load_scenario(path: str | Path) -> Scenario:
         set(),
         {"type", "guiding", "commands", "travel_speed_um_s", "push_speed_um_s", "max_pull_uN"},
     )
-    controller = {
-        "type": ck.choice(ctrl, "type", cp, ("autopilot", "scripted"), default="autopilot"),
-        "guiding": ck.boolean(ctrl, "guiding", cp, True),
-        "travel_speed_m_s": ck.number(
-            ctrl, "travel_speed_um_s", cp, lo=10, hi=20000, default=1500.0
-        )
-        * UM,
-        "push_speed_m_s": ck.number(ctrl, "push_speed_um_s", cp, lo=10, hi=20000, default=600.0)
-        * UM,
-        "max_pull_N": ck.number(ctrl, "max_pull_uN", cp, lo=0.5, hi=200, default=20.0) * UM,
-        "commands": None,
-    }
-    if controller["type"] == "scripted":
+    d = ControllerSpec()
+    ctype = ck.choice(ctrl, "type", cp, ("autopilot", "scripted"), default=d.type)
+    commands = None
+    if ctype == "scripted":
         if "commands" not in ctrl:
             ck.fail(cp, "a scripted controller needs 'commands: FILE.csv' (t_s,fx_uN,fy_uN)")
-        cpath = path.parent / str(ctrl["commands"])
-        if not cpath.exists():
-            ck.fail((*cp, "commands"), f"file {cpath} does not exist")
-        controller["commands"] = str(cpath)
+        commands = path.parent / str(ctrl["commands"])
+        if not commands.is_file():
+            ck.fail((*cp, "commands"), f"file {commands} does not exist")
+    controller = ControllerSpec(
+        type=ctype,
+        guiding=ck.boolean(ctrl, "guiding", cp, d.guiding),
+        travel_speed_m_s=ck.number(
+            ctrl, "travel_speed_um_s", cp, lo=10, hi=20000, default=d.travel_speed_m_s / UM
+        )
+        * UM,
+        push_speed_m_s=ck.number(
+            ctrl, "push_speed_um_s", cp, lo=10, hi=20000, default=d.push_speed_m_s / UM
+        )
+        * UM,
+        max_pull_N=ck.number(ctrl, "max_pull_uN", cp, lo=0.5, hi=200, default=d.max_pull_N / UM)
+        * UM,
+        commands=commands,
+    )
+    try:
+        rig_config = load_rig(rig_path)
+    except ConfigError as exc:
+        ck.fail(("rig",), str(exc))
     tr = data.get("tracker") or {}
     ck.mapping(tr, ("tracker",), set(), {"type"})
     cam = data.get("camera") or {}
@@ -387,6 +427,8 @@ def load_scenario(path: str | Path) -> Scenario:
         description=str(data.get("description", "")),
         robot=int(robot),
         rig=rig_path,
+        robot_config=load_robot(int(robot)),
+        rig_config=rig_config,
         backend=ck.choice(data, "backend", (), ("sim", "rig"), default="sim"),
         seed=ck.number(data, "seed", (), lo=0, default=0, integer=True),
         duration_s=ck.number(data, "duration_s", (), lo=0.1, hi=3600, default=60.0),

@@ -58,6 +58,7 @@ class SimBackend:
     """
 
     n_coils = N_COILS
+    has_truth = True
 
     def __init__(
         self,
@@ -74,8 +75,7 @@ class SimBackend:
         self.rig: Rig = rig if isinstance(rig, Rig) else load_rig(rig)
         self.scene = scene or SceneSpec()
         self.seed = int(seed)
-        fitted = self.rig.extra.get("fitted", {}) or {}
-        scale = fitted.get("ni_moment_scale", 1.0) if ni_moment_scale is None else ni_moment_scale
+        scale = self.rig.fitted.ni_moment_scale if ni_moment_scale is None else ni_moment_scale
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"ni_moment_scale must be finite and > 0, got {scale!r}")
         self.magnet = ni_magnet(self.robot, scale)
@@ -87,6 +87,9 @@ class SimBackend:
         self._cache_p = None
         self._camera = None
         self._last_wrench = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        # external test forces (apply_probe_force / apply_robot_force), sim units; reset() clears
+        self._extra_force = np.zeros(3)
+        self._extra_torque = np.zeros(3)
         self.reset()
 
     # ---------------------------------------------------------------------------------- set-up
@@ -123,9 +126,9 @@ class SimBackend:
         pose: tuple[float, float, float] | None = None,
         parts: dict[str, tuple[float, float, float]] | None = None,
     ) -> None:
-        """Zero the coils, put the robot at ``pose`` (default: dish centre, heading 0) with an
-        undeflected spring, resting on the floor, and the parts at their scene poses (or the
-        given ``parts`` poses, name -> ``(x_m, y_m, theta_rad)``)."""
+        """Zero the coils and every external force, put the robot at ``pose`` (default: dish
+        centre, heading 0) with an undeflected spring, resting on the floor, and the parts at
+        their scene poses (or the given ``parts`` poses, name -> ``(x_m, y_m, theta_rad)``)."""
         mj, m, d = self._mj, self.model, self.data
         mj.mj_resetData(m, d)
         pose = (0.0, 0.0, 0.0) if pose is None else tuple(float(v) for v in pose)
@@ -157,6 +160,8 @@ class SimBackend:
                 d.qpos[q[1]] = (py - p0[1]) * U.LENGTH
                 d.qpos[q[3]] = pth - th0
         self._currents = np.zeros(N_COILS)
+        self._extra_force = np.zeros(3)
+        self._extra_torque = np.zeros(3)
         self._cache_p = None
         mj.mj_forward(m, d)
 
@@ -222,9 +227,10 @@ class SimBackend:
             parts=parts,
         )
 
-    def grab_frame(self):
-        """Render the overhead camera at the current instant (see :mod:`ufsmm_sim.camera`)."""
-        return self.camera.grab()
+    def grab_frame(self, roi=None):
+        """Render the overhead camera at the current instant, the full sensor or only the
+        window ``roi`` = ``(col0, row0, w, h)`` (see :mod:`ufsmm_sim.camera`)."""
+        return self.camera.grab(roi)
 
     @property
     def camera(self):
@@ -350,9 +356,6 @@ class SimBackend:
         """Velocity of the footprint centroid (the drag centre), world frame, m/s (2,)."""
         va = self._v_robot
         return np.array([self.data.qvel[va[0]], self.data.qvel[va[1]]]) / U.LENGTH
-
-    _extra_force = np.zeros(3)
-    _extra_torque = np.zeros(3)
 
     def magnetic_wrench(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Force (N), torque (N*m) and field (T) on the Ni body at the current pose and

@@ -48,12 +48,6 @@ def register(sub) -> None:
     p.add_argument("--threshold", type=float, default=None, help="force threshold, uN")
     p.add_argument("--max-request", type=float, default=60.0, help="largest request, uN")
     p.add_argument("--record", default=None, metavar="DIR", help="record a session to DIR")
-    p.add_argument(
-        "--force-source",
-        choices=["tracker", "truth"],
-        default="tracker",
-        help="twin only: 'truth' shows the twin's spring force, labelled, instead of the tracker",
-    )
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
 
@@ -86,21 +80,22 @@ def default_scene():
     )
 
 
-def sim_factory(scene, rig=None, seed: int = 0, force_source: str = "tracker", start_pose=None):
+def sim_factory(scene, rig=None, seed: int = 0, start_pose=None):
     """``factory(robot_id) -> Session`` for the twin (used by the CLI and the tests)."""
+    from ufsmm_sim.catalog import load_rig, load_robot
     from ufsmm_sim.sim import SimBackend
-    from ufsmm_sim.teleop.control import Allocator
-    from ufsmm_sim.teleop.force import default_source
-    from ufsmm_sim.teleop.server import Session
+    from ufsmm_sim.teleop.console import Session
+
+    rig_cfg = load_rig(rig) if not hasattr(rig, "coils") else rig
 
     def make(robot_id: int) -> Session:
-        sim = SimBackend(robot=robot_id, rig=rig, seed=seed, scene=scene)
-        src = default_source(sim.robot, sim.rig.camera, prefer=force_source)
+        robot = load_robot(robot_id)
+        sim = SimBackend(robot=robot, rig=rig_cfg, seed=seed, scene=scene)
         return Session(
             backend=sim,
-            source=src,
-            allocator=Allocator.for_sim(sim),
-            robot_id=robot_id,
+            robot=robot,
+            rig=rig_cfg,
+            scene=scene,
             kind="twin",
             reset_pose=tuple(start_pose) if start_pose is not None else None,
         )
@@ -108,16 +103,16 @@ def sim_factory(scene, rig=None, seed: int = 0, force_source: str = "tracker", s
     return make
 
 
-def rig_factory(port: str, driver: str, camera: str, rig=None):
-    """``factory(robot_id) -> Session`` for the real rig (one RigBackend for all robots)."""
+def rig_factory(port: str, driver: str, camera: str, rig=None, scene=None):
+    """``(factory(robot_id) -> Session, backend)`` for the real rig: one RigBackend (one
+    serial link) serves every robot choice; the command closes it at exit."""
     from pathlib import Path
 
     from ufsmm_sim.catalog import load_rig, load_robot
     from ufsmm_sim.rig import camera as rigcam
     from ufsmm_sim.rig.backend import RigBackend
-    from ufsmm_sim.teleop.control import Allocator
-    from ufsmm_sim.teleop.force import default_source
-    from ufsmm_sim.teleop.server import Session
+    from ufsmm_sim.scene import SceneSpec
+    from ufsmm_sim.teleop.console import Session
 
     rig_cfg = load_rig(rig)
     cam = (
@@ -127,30 +122,19 @@ def rig_factory(port: str, driver: str, camera: str, rig=None):
             int(camera) if camera.isdigit() else camera, exposure_s=rig_cfg.camera.exposure_s
         )
     )
-    backend = RigBackend(port, driver=driver, camera=cam, rig=rig)
-    backend.close = _keep_open(backend)  # robot switches reuse the one rig link
+    backend = RigBackend(port, driver=driver, camera=cam, rig=rig_cfg)
 
     def make(robot_id: int) -> Session:
-        robot = load_robot(robot_id)
         return Session(
             backend=backend,
-            source=default_source(robot, rig_cfg.camera, prefer="tracker"),
-            allocator=Allocator.for_robot(robot, rig_cfg),
-            robot_id=robot_id,
+            robot=load_robot(robot_id),
+            rig=rig_cfg,
+            scene=scene if scene is not None else SceneSpec(),
             kind="rig",
+            close_backend=False,
         )
 
     return make, backend
-
-
-def _keep_open(backend):
-    real_close = backend.close
-
-    def close() -> None:  # zero only; the link is closed by the command at exit
-        backend.set_currents([0.0] * backend.n_coils)
-
-    backend._real_close = real_close
-    return close
 
 
 def run(args) -> int:
@@ -179,14 +163,12 @@ def run(args) -> int:
     if args.backend == "rig":
         if not rig_port:
             raise ConfigError("--backend rig needs --rig-port URL (the coil driver's serial port)")
-        factory, backend = rig_factory(rig_port, args.driver, args.camera, args.rig)
+        factory, backend = rig_factory(
+            rig_port, args.driver, args.camera, args.rig or extra.get("rig"), scene
+        )
     else:
         factory = sim_factory(
-            scene,
-            args.rig or extra.get("rig"),
-            args.seed,
-            args.force_source,
-            extra.get("start_pose"),
+            scene, args.rig or extra.get("rig"), args.seed, extra.get("start_pose")
         )
     server = TeleopServer(
         factory,
@@ -209,6 +191,6 @@ def run(args) -> int:
     finally:
         server.stop()
         if backend is not None:
-            backend._real_close()
+            backend.close()
         if args.record:
             print(f"session recorded in {args.record} (commands in {args.record}/commands.csv)")

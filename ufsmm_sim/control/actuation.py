@@ -1,15 +1,35 @@
-"""Requested in-plane magnetic force -> coil currents, from what the camera sees.
+"""The one actuation law: a :class:`~ufsmm_sim.control.controller.ForceRequest` -> coil currents.
 
-The controller works in forces (dish frame, N) and headings; this module turns a request
-into currents with :func:`ufsmm_sim.magnetics.allocate_currents` at the robot's *estimated*
-pose (tracked, not true), so it runs unchanged on the rig.
+Every user of the closed loop (scenario autopilot, console operator, Gymnasium envs) turns
+requests into currents here, at the robot's *estimated* pose (tracked on the rig and in the
+scenario runner), with :func:`ufsmm_sim.magnetics.allocate_currents`. What differs between
+uses is configuration (:class:`ActuationConfig` and its presets), not code.
 
-Why a commanded heading: the Ni body is a soft magnet whose long axis (robot y) follows the
-field within milliseconds. The allocation keeps the field along the heading it is given, so
-passing the heading the robot should have (rather than the one it has) turns it. A soft
-magnet aligns with the field *axis*, either way round, so a turn of more than 90 degrees in
-one command could leave the probe trailing: :class:`Actuator` rate-limits the commanded
-heading (``max_turn_rad`` per frame).
+The law
+-------
+The Ni body is a soft magnet whose long axis (robot +y) follows the field within milliseconds,
+so the field direction *is* a heading command, and the body can only be pulled along that
+axis (either way round: a soft magnet has no polarity). Per call, with tracked heading ``th``:
+
+1. **Target heading.** The request's ``heading_rad``, or, when it has none, *steering*: the
+   direction of the force, except for forces more than ``reverse_cone_rad`` behind the
+   heading, which are met by backing up without turning.
+2. **Rate limit.** The commanded heading turns from ``th`` by at most ``max_turn_rad`` per
+   call: a soft magnet aligns with the field *axis*, so a turn of more than 90 degrees in one
+   command could leave the probe trailing.
+3. **Pull along the commanded axis.** Only the force's component along that axis is requested
+   (signed), at least ``min_projection`` of its magnitude (forward) while turning, at least
+   ``turn_pull_N`` while a steered turn of more than 0.1 rad is under way (the aligning torque
+   grows with the field, so a weak pull cannot turn the robot against floor friction), and at
+   least ``min_pull_N`` (the field that comes with it keeps or turns the heading).
+4. **Rotation mode.** A pull weaker than ``weak_pull_N`` (holding, aligning) is not allocated:
+   its own field is too weak to turn the robot, and topping it up would multiply its gradient
+   force by the larger moment (measured: 200 um of drift in two frames). Instead the opposed
+   pair pattern makes a near-uniform field of ``turn_field_T`` along the commanded axis (the
+   original rig's joystick "rotation mode"): 20 mT leaves < 1 degree of stall (4.5 degrees at
+   9 mT).
+5. **Allocation** at the Ni centre with ``n_starts`` / ``max_iter`` and ``max_fraction`` of the
+   coil limits.
 """
 
 from __future__ import annotations
@@ -19,110 +39,181 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ufsmm_sim.control.controller import ForceRequest, heading_of, push_axis, wrap
 from ufsmm_sim.magnetics import allocate_currents
 
+__all__ = ["ActuationConfig", "Actuator", "heading_of", "push_axis", "wrap"]
 
-def wrap(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-def heading_of(direction) -> float:
-    """Heading theta whose push axis (-sin theta, cos theta) points along ``direction``."""
-    return math.atan2(-float(direction[0]), float(direction[1]))
+STEER_TURN_RAD = 0.1
+"""A steered request more than this off the heading counts as a turn (``turn_pull_N``)."""
 
 
-def push_axis(theta: float) -> np.ndarray:
-    """Unit push direction (robot +y) of heading ``theta`` in the dish frame."""
-    return np.array([-math.sin(theta), math.cos(theta)])
+@dataclass(frozen=True)
+class ActuationConfig:
+    """Settings of the actuation law (see the module docstring). SI units.
+
+    Attributes
+    ----------
+    max_fraction : float
+        Fraction (0, 1] of the coil limits that may be used.
+    max_turn_rad : float
+        Largest change of commanded heading per call.
+    reverse_cone_rad : float
+        Steering only: a force more than this off the heading backs the robot up.
+    min_projection : float
+        Steering only: the pull is at least this fraction of the force while turning.
+    turn_pull_N : float
+        Steering only: smallest pull while turning by more than 0.1 rad.
+    min_pull_N : float
+        Smallest pull of a non-zero request.
+    weak_pull_N : float
+        Pulls weaker than this use the rotation mode (0 disables it).
+    turn_field_T : float
+        Field magnitude at the robot in rotation mode.
+    n_starts, max_iter : int
+        Starts and iteration cap of the allocation solver (1 start ~1.2 ms, 2 ~2.1 ms).
+    """
+
+    max_fraction: float = 0.9
+    max_turn_rad: float = math.radians(35)
+    reverse_cone_rad: float = 2.4
+    min_projection: float = 0.0
+    turn_pull_N: float = 0.0
+    min_pull_N: float = 0.4e-6
+    weak_pull_N: float = 0.7e-6
+    turn_field_T: float = 0.02
+    n_starts: int = 1
+    max_iter: int = 40
+
+    def __post_init__(self) -> None:
+        if not 0 < self.max_fraction <= 1:
+            raise ValueError(f"max_fraction must be in (0, 1], got {self.max_fraction!r}")
+        for name in ("max_turn_rad", "reverse_cone_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 < v <= math.pi):
+                raise ValueError(f"{name} must be in (0, pi], got {v!r}")
+        for name in ("min_projection", "turn_pull_N", "min_pull_N", "weak_pull_N", "turn_field_T"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if self.n_starts < 1 or self.max_iter < 1:
+            raise ValueError("n_starts and max_iter must be >= 1")
+
+    @classmethod
+    def autopilot(cls) -> ActuationConfig:
+        """The scenario autopilot: it always gives a heading; one allocation start (the
+        shipped scenarios place within 24 um either way, at half the cost)."""
+        return cls()
+
+    @classmethod
+    def console(cls) -> ActuationConfig:
+        """The console operator: steers towards the requested direction (arrow keys), backs
+        up for requests behind the robot, rotation mode for weak requests."""
+        return cls(min_projection=0.5, n_starts=2)
+
+    @classmethod
+    def env(cls, max_force_N: float) -> ActuationConfig:
+        """The Gymnasium push envs (an agent's raw action): full coil range, 0.5 rad per
+        step, turns pull at least 4 uN (or the env's force scale), no rotation mode, a
+        10-iteration solve (requests along the heading converge in a few; ~0.6-0.9 ms)."""
+        return cls(
+            max_fraction=1.0,
+            max_turn_rad=0.5,
+            min_projection=0.5,
+            turn_pull_N=min(4e-6, float(max_force_N)),
+            min_pull_N=0.0,
+            weak_pull_N=0.0,
+            max_iter=10,
+        )
 
 
-@dataclass
 class Actuator:
-    """Turns ``(force_N, heading_rad)`` requests into currents for a backend's coils.
+    """Turns force requests into currents for one robot in one rig.
 
     Parameters
     ----------
     coils : CoilSystem
+        ``rig.coils``.
     magnet : SoftMagnet
-        The twin's model of the robot's Ni body (on the rig: the fitted one).
+        The model of the robot's Ni body (on the rig: the fitted one).
     ni_offset_m : (float, float, float)
-        Ni centre in the robot frame, m (the allocation needs the field *at the body*).
-    max_fraction : float
-        Fraction of the coil limits the controller may use.
-    max_turn_rad : float
-        Largest change of commanded heading per call.
-    min_pull_N : float
-        Smallest pull of a non-zero request (below the robot's ~0.7 uN static friction):
-        the field that comes with it keeps or turns the heading.
-    n_starts : int
-        Starting points of the allocation's solver: 1 (default) costs ~1.2 ms, 2 ~2.1 ms;
-        the three shipped scenarios succeed with 1 (their placements within 24 um).
-    weak_pull_N : float
-        Requests weaker than this (holding, aligning) use the rotation mode below instead
-        of the force allocation.
-    turn_field_T : float
-        Field magnitude at the robot in rotation mode.
-        A weak request comes with a weak field (a few mT) whose aligning torque, ~B^2,
-        stalls against rotational friction several degrees short; the original rig's
-        joystick had a "rotation mode" for this: an opposed coil pair driven as a
-        near-uniform field. 20 mT leaves < 1 degree (measured stall 4.5 deg at 9 mT).
+        Ni centre in the robot frame, m; z is its height above the floor.
+    config : ActuationConfig, optional
+        Defaults to :meth:`ActuationConfig.autopilot`.
     """
 
-    coils: object
-    magnet: object
-    ni_offset_m: tuple[float, float, float]
-    max_fraction: float = 0.9
-    max_turn_rad: float = math.radians(35)
-    min_pull_N: float = 0.4e-6
-    turn_field_T: float = 0.02
-    weak_pull_N: float = 0.7e-6
-    n_starts: int = 1
-    _heading_cmd: float | None = None
+    def __init__(self, coils, magnet, ni_offset_m, config: ActuationConfig | None = None) -> None:
+        self.coils = coils
+        self.magnet = magnet
+        self.ni_offset_m = tuple(float(v) for v in ni_offset_m)
+        self.config = config or ActuationConfig.autopilot()
+        self.heading_cmd: float | None = None
+        """The heading commanded by the last non-zero request (rate-limited), rad."""
+
+    @classmethod
+    def for_robot(cls, robot, rig, config: ActuationConfig | None = None) -> Actuator:
+        """The actuator of a catalog robot in a rig, with the rig's fitted Ni moment."""
+        from ufsmm_sim.geometry import ni_magnet, robot_shape
+
+        magnet = ni_magnet(robot, rig.fitted.ni_moment_scale)
+        return cls(rig.coils, magnet, robot_shape(robot).ni_centre_m, config)
 
     def reset(self) -> None:
-        self._heading_cmd = None
+        self.heading_cmd = None
 
-    def currents(self, pose, force_N, heading_rad: float) -> np.ndarray:
-        """Currents (4,) A for a requested force (dish frame, N) and heading at ``pose``
-        (estimated ``(x_m, y_m, theta_rad)``). A zero request gives zero currents."""
-        x, y, th = (float(v) for v in pose)
-        if self._heading_cmd is None:
-            self._heading_cmd = th
-        # rate-limit the turn, starting from where the robot actually is
-        step = wrap(heading_rad - th)
-        step = max(-self.max_turn_rad, min(self.max_turn_rad, step))
-        self._heading_cmd = th + step
-        f = np.asarray(force_N, dtype=float)
-        if not np.all(np.isfinite(f)):
-            raise ValueError(f"requested force must be finite, got {f}")
-        if np.hypot(*f) < 1e-12:
+    def currents(self, pose, request: ForceRequest) -> np.ndarray:
+        """Currents (n_coils,), A, for ``request`` with the robot at the estimated ``pose``
+        ``(x_m, y_m, theta_rad)``. A zero request, or an unknown (non-finite) pose, gives
+        zero currents.
+
+        Raises
+        ------
+        ValueError
+            A non-finite force or heading.
+        """
+        cfg = self.config
+        f = np.asarray(request.force_N, dtype=float)
+        if f.shape != (2,) or not np.all(np.isfinite(f)):
+            raise ValueError(f"requested force must be 2 finite numbers (N), got {f!r}")
+        if request.heading_rad is not None and not math.isfinite(request.heading_rad):
+            raise ValueError(f"requested heading must be finite, got {request.heading_rad!r}")
+        n = float(np.hypot(f[0], f[1]))
+        pose = np.asarray(pose, dtype=float)
+        if n < 1e-12 or not np.all(np.isfinite(pose)):
             return np.zeros(self.coils.n)
-        # the body is pulled along its long axis: request only the component along the
-        # commanded axis (signed: a pull backwards along the axis is as easy as forwards),
-        # but never less than ``min_pull_N``: the field that comes with it is what turns the
-        # robot, and a request across the axis would otherwise give no field at all
-        a = push_axis(self._heading_cmd)
+        x, y, th = (float(v) for v in pose)
+        steering = request.heading_rad is None
+        diff = wrap(heading_of(f) - th)
+        if not steering:
+            target = float(request.heading_rad)
+        elif abs(diff) > cfg.reverse_cone_rad:
+            target = th  # back up without turning
+        else:
+            target = heading_of(f)
+        step = max(-cfg.max_turn_rad, min(cfg.max_turn_rad, wrap(target - th)))
+        self.heading_cmd = h = th + step
+        a = push_axis(h)
         along = float(f @ a)
-        if abs(along) < self.min_pull_N:
-            along = math.copysign(self.min_pull_N, along if along != 0 else 1.0)
-        f = along * a
+        if steering and abs(diff) <= cfg.reverse_cone_rad:
+            along = max(along, cfg.min_projection * n)
+            if abs(diff) > STEER_TURN_RAD:
+                along = max(along, cfg.turn_pull_N)
+        if abs(along) < cfg.min_pull_N:
+            along = math.copysign(cfg.min_pull_N, along if along != 0 else 1.0)
         c, s = math.cos(th), math.sin(th)
         nx, ny, nz = self.ni_offset_m
         p = np.array([x + c * nx - s * ny, y + s * nx + c * ny, nz])
-        if abs(along) < self.weak_pull_N:
-            # rotation mode: a weak pull's own field is too weak to turn the robot, and
-            # topping it up would multiply that pull's gradient force by the larger moment
-            # (measured: 200 um of drift in two frames); a near-uniform field turns it in place
+        if abs(along) < cfg.weak_pull_N:
             return self._turn_field(p, a)
         return allocate_currents(
             self.coils,
             self.magnet,
             p,
-            self._heading_cmd,
-            f,
-            max_fraction=self.max_fraction,
-            n_starts=self.n_starts,
+            h,
+            along * a,
+            max_fraction=cfg.max_fraction,
+            n_starts=cfg.n_starts,
+            max_iter=cfg.max_iter,
         )
 
     def _turn_field(self, p: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -130,17 +221,18 @@ class Actuator:
         uniform-field pair pattern: the +x and -x coils in opposite senses add their fields
         at the centre and cancel their gradients there (likewise y); off centre the residual
         gradient pull is ~0.1 uN at 1.2 mm, below the robot's static friction."""
+        cfg = self.config
         bk, _ = self.coils.unit_fields(p)
         pattern = np.array([axis[0], -axis[0], axis[1], -axis[1]])
         per_amp = float((pattern @ bk)[:2] @ axis)
         if per_amp <= 0:
             return np.zeros(self.coils.n)
-        currents = pattern * (self.turn_field_T / per_amp)
-        lim = self.coils.max_current_A * self.max_fraction
+        currents = pattern * (cfg.turn_field_T / per_amp)
+        lim = self.coils.max_current_A * cfg.max_fraction
         over = np.max(np.abs(currents) / lim)
         if over > 1:
             currents = currents / over
         total = self.coils.total_max_current_A
-        if total is not None and np.sum(np.abs(currents)) > total * self.max_fraction:
-            currents *= total * self.max_fraction / np.sum(np.abs(currents))
+        if total is not None and np.sum(np.abs(currents)) > total * cfg.max_fraction:
+            currents *= total * cfg.max_fraction / np.sum(np.abs(currents))
         return currents

@@ -5,8 +5,10 @@ above a threshold. The autopilot does that job: for each task it plans an approa
 the part on the line to its goal, aligns, pushes while steering the part onto the line, and
 backs off; it closes the loop on the **tracked** force (never the twin's truth) and, with
 guiding on, scales its pull down as the tracked force nears the threshold and releases it
-above ``stop_fraction`` of it. It sees only an :class:`Observation`: the tracked robot pose
-and spring force, and the detected part poses, exactly as the rig provides them.
+above ``stop_fraction`` of it (that is the loop's :class:`~ufsmm_sim.control.limiter.ForceLimiter`,
+shared with the console). It sees only an :class:`~ufsmm_sim.control.controller.Observation`:
+the tracked robot pose and spring force, and the detected part poses, exactly as the rig
+provides them.
 
 Everything is SI; the robot is overdamped (velocity ~ pull / drag), so the controller
 commands *forces* through a velocity-like proportional law with a friction floor.
@@ -15,11 +17,11 @@ commands *forces* through a velocity-like proportional law with a friction floor
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from ufsmm_sim.control.actuation import heading_of, push_axis, wrap
+from ufsmm_sim.control.controller import ForceRequest, Observation, heading_of, push_axis, wrap
 
 ALIGN_PULL_N = 0.6e-6
 """Pull along the wanted heading while aligning: below static friction, so the robot turns
@@ -29,30 +31,6 @@ on the spot (the field's torque beats friction by ~20x at this force)."""
 def _rot(theta: float) -> np.ndarray:
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s], [s, c]])
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What the controller may know at one frame (all from the camera).
-
-    Attributes
-    ----------
-    t_s : float
-    robot_ok : bool
-        Tracker lock; when False, pose/force are the last good values or NaN.
-    robot_pose : ndarray (3,)
-        Tracked ``(x_m, y_m, theta_rad)``.
-    force_N : ndarray (2,)
-        Tracked spring force, robot frame (pushing with the probe front: ``force_N[1] > 0``).
-    parts : dict
-        name -> detected ``(x_m, y_m, theta_rad)`` (last known if not seen this frame).
-    """
-
-    t_s: float
-    robot_ok: bool
-    robot_pose: np.ndarray
-    force_N: np.ndarray
-    parts: dict[str, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -112,12 +90,9 @@ class AutopilotSettings:
     """Robot-centre to part-centre distance kept while travelling (half the robot's
     diagonal plus a part)."""
     guiding: bool = True
+    """Slow down near contacts and keep control pushes below the threshold (the loop's
+    limiter then also caps and scales every pull)."""
     threshold_N: float = 3e-6
-    limit_fraction: float = 0.5
-    """With guiding, the pull is scaled down above this fraction of the threshold ..."""
-    stop_fraction: float = 0.8
-    """... and released above this one."""
-    limit_smoothing: float = 0.3
 
 
 @dataclass
@@ -171,7 +146,6 @@ class Autopilot:
         self._goto: _Goto | None = None
         self._waypoints: list[np.ndarray] = []
         self._press_count = 0
-        self._scale = 1.0
         self.log: list[str] = []
         self.done = not self.tasks
 
@@ -187,17 +161,14 @@ class Autopilot:
         name = t.part if t.kind == "push" else "press"
         return f"task {self.task_i + 1}/{len(self.tasks)} {name}: {self.phase}"
 
-    def act(self, obs: Observation) -> tuple[np.ndarray, float]:
-        """Force request (dish frame, N) and wanted heading (rad) for this frame."""
-        if self.done:
-            return np.zeros(2), float(obs.robot_pose[2])
-        if not obs.robot_ok:
+    def act(self, obs: Observation) -> ForceRequest:
+        """Force request (dish frame, N) with the wanted heading (rad) for this frame."""
+        if self.done or not obs.robot_ok:
             # no lock: stop pulling (the runner's supervisor zeroes the coils if it lasts)
-            return np.zeros(2), float(obs.robot_pose[2])
+            return ForceRequest.zero(float(obs.robot_pose[2]))
         task = self.current_task
-        if task.kind == "push":
-            return self._push(task, obs)
-        return self._press(task, obs)
+        f, hd = self._push(task, obs) if task.kind == "push" else self._press(task, obs)
+        return ForceRequest(np.asarray(f, dtype=float), float(hd))
 
     # ---------------------------------------------------------------------------- phases
     def _set(self, phase: str, t: float) -> None:
@@ -285,7 +256,7 @@ class Autopilot:
             speed = s.push_speed_m_s
             if near and s.guiding:
                 speed = min(speed, max(0.15e-3, dist_goal / 0.5))
-            pull = self._limit(speed * s.drag_N_s_m + s.friction_N, obs)
+            pull = min(speed * s.drag_N_s_m + s.friction_N, s.max_pull_N)
             return pull * push_axis(hd), hd
         if self.phase == "back_off":
             if obs.t_s - self.phase_t0 > 0.6:
@@ -343,12 +314,12 @@ class Autopilot:
                 + max(0.0, goal_force - fy) * 1.5
                 + max(0.0, fy)
             )
-            pull = self._limit(min(pull, 1.3 * goal_force + s.friction_N), obs)
+            pull = min(pull, 1.3 * goal_force + s.friction_N, s.max_pull_N)
             return pull * push_axis(task.heading_rad), task.heading_rad
         if self.phase == "hold":
             if obs.t_s - self.phase_t0 > task.hold_s:
                 self._set("release", obs.t_s)
-            pull = self._limit(self._press_goal(task) + s.friction_N, obs)
+            pull = min(self._press_goal(task) + s.friction_N, s.max_pull_N)
             return pull * push_axis(task.heading_rad), task.heading_rad
         if self.phase == "release":
             if obs.t_s - self.phase_t0 > 0.6:
@@ -373,29 +344,6 @@ class Autopilot:
         if s.guiding:
             return min(task.force_N, 0.7 * s.threshold_N)
         return task.force_N
-
-    def _limit(self, pull: float, obs: Observation) -> float:
-        """Guiding: cap the pull (the robot is overdamped, so a stalled push presses with
-        about its pull: capping it at ``stop_fraction`` of the threshold bounds the force
-        even when the force rises within one camera frame), and scale it down as the tracked
-        force nears the threshold.
-
-        The scale is low-passed (``limit_smoothing`` per frame): a stalled push's force
-        follows the pull within a frame, so an unfiltered ramp of gain pull / (hi - lo) ~ 2
-        made the force chatter between 3 and 15 uN frame to frame; filtered, the loop gain
-        is below one. Above ``stop_fraction`` the pull is released at once.
-        """
-        s = self.s
-        if not s.guiding:
-            return min(pull, s.max_pull_N)
-        pull = min(pull, s.stop_fraction * s.threshold_N + s.friction_N)
-        f = float(np.hypot(*obs.force_N))
-        lo, hi = s.limit_fraction * s.threshold_N, s.stop_fraction * s.threshold_N
-        target = 0.0 if f >= hi else (1.0 if f <= lo else (hi - f) / (hi - lo))
-        self._scale += s.limit_smoothing * (target - self._scale)
-        if f >= hi:
-            self._scale = 0.0
-        return min(pull * self._scale, s.max_pull_N)
 
     def _travel(self, obs: Observation):
         """Follow the waypoints to the goto target; returns (force, heading, arrived).
@@ -510,48 +458,3 @@ class Autopilot:
             out.append(pts[far])
             k = far
         return out
-
-
-@dataclass
-class ScriptedCommands:
-    """Replays requested forces from a ``commands.csv`` (columns ``t_s,fx_uN,fy_uN``; dish
-    frame), e.g. a recorded teleop session, with zero-order hold."""
-
-    t_s: np.ndarray
-    force_N: np.ndarray
-    done: bool = False
-    log: list = field(default_factory=list)
-
-    @classmethod
-    def from_csv(cls, path) -> ScriptedCommands:
-        import csv
-
-        from ufsmm_sim.errors import ConfigError
-
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows or not {"t_s", "fx_uN", "fy_uN"} <= set(rows[0]):
-            raise ConfigError(f"{path}: needs columns t_s,fx_uN,fy_uN")
-        try:
-            t = np.array([float(r["t_s"]) for r in rows])
-            f = np.array([[float(r["fx_uN"]), float(r["fy_uN"])] for r in rows]) * 1e-6
-        except ValueError as exc:
-            raise ConfigError(f"{path}: non-numeric value ({exc})") from exc
-        if np.any(np.diff(t) < 0) or not np.all(np.isfinite(f)):
-            raise ConfigError(f"{path}: t_s must be non-decreasing and forces finite")
-        return cls(t, f)
-
-    def describe(self) -> str:
-        return "scripted" if not self.done else "done"
-
-    def act(self, obs: Observation):
-        i = int(np.searchsorted(self.t_s, obs.t_s, side="right")) - 1
-        if obs.t_s > self.t_s[-1] + 0.5:
-            self.done = True
-        if i < 0 or self.done:
-            return np.zeros(2), float(obs.robot_pose[2])
-        f = self.force_N[i]
-        hd = heading_of(f) if np.hypot(*f) > 0 else float(obs.robot_pose[2])
-        if abs(wrap(hd - float(obs.robot_pose[2]))) > math.radians(100):
-            hd = wrap(hd + math.pi)
-        return f, hd

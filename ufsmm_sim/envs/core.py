@@ -1,26 +1,29 @@
-"""Shared machinery of the push environments: actuation, force source, observation, reward.
+"""Shared machinery of the push environments: a thin adapter over the closed loop's stages.
 
 The concrete tasks (:mod:`ufsmm_sim.envs.push`) differ only in the scene, the start-state
 sampler and a few defaults; their class docstrings are the environment cards.
 
+Each env owns one :class:`~ufsmm_sim.control.loop.ClosedLoop` on a
+:class:`~ufsmm_sim.sim.SimBackend`, with the agent as its controller: ``step(action)`` puts
+the action through the loop's actuation stage, advances one 40 Hz camera period and senses.
+Sensing is the twin's state (``force_source="truth"``: the
+:class:`~ufsmm_sim.control.perception.StatePerception`, a learning setting) or the colour
+tracker on camera frames (``"vision"``, as on the rig; poses in the observation stay the
+state's, only the force is tracked).
+
 Actuation (``action_type="force"``)
 -----------------------------------
 The action ``a`` in ``[-1, 1]^2`` requests the in-plane magnetic force ``F = a * max_force_uN``
-(dish frame; ``|a| > 1`` after the norm is clipped to the unit disc). The robot is a soft
-magnet: it turns its long axis (robot +y) to the field within milliseconds, so the field
-direction *is* the heading command. The env therefore steers: the field is put along a
-commanded heading that turns towards the requested direction by at most
-``max_turn_rad`` per control step (the robot faces where it is pulled and pushes with its
-probe), except for requests more than ``reverse_cone_rad`` away from the heading, which are
-met by backing up without turning (a soft magnet has no polarity: a field along the heading
-axis pulls either way). Currents then come from
-:func:`ufsmm_sim.magnetics.allocate_currents` at the robot's Ni centre and the commanded
-heading (one Levenberg-Marquardt start, 10 iterations: requests along the heading converge in
-a few; ~0.6-0.9 ms). The pull is requested along the commanded heading axis, scaled by the
-cosine of the turn still to go (at least 0.5; turns of more than 0.1 rad pull with at
-least ``turn_force_uN``, 4 uN, because the aligning torque grows with the field):
-along-axis requests are met within 2 %, whereas sideways ones trade force against the
-aligning torque and can flip the heading.
+(dish frame; ``|a| > 1`` after the norm is clipped to the unit disc) with no heading: the
+shared actuation law (:mod:`ufsmm_sim.control.actuation`, preset
+:meth:`~ufsmm_sim.control.actuation.ActuationConfig.env`) steers the field towards the
+requested direction by at most ``max_turn_rad`` per control step (the robot faces where it is
+pulled and pushes with its probe), backs up without turning for requests more than
+``reverse_cone_rad`` away from the heading, and pulls along the commanded heading axis with at
+least half the requested force (at least ``turn_force_uN``, 4 uN, while turning by more than
+0.1 rad, because the aligning torque grows with the field). Currents come from
+:func:`ufsmm_sim.magnetics.allocate_currents` at the robot's Ni centre (one start, 10
+iterations: requests along the heading converge in a few; ~0.6-0.9 ms).
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ufsmm_sim.control.actuation import ActuationConfig, Actuator
+from ufsmm_sim.control.controller import ForceRequest, Observation
+from ufsmm_sim.control.loop import ExternalCommands
 from ufsmm_sim.envs import layout as L
 from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec
 
@@ -40,16 +46,6 @@ CONTROL_DT_S = 0.025  # 40 Hz: the camera rate of the rig
 UN = 1e-6
 MM = 1e-3
 OBS_BOUND = 1e6  # |observation| <= this (mm, mm/s, uN); values are clipped to it
-
-
-def wrap(a: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-def heading_of(direction: np.ndarray) -> float:
-    """Heading theta whose robot +y axis ``(-sin t, cos t)`` points along ``direction``."""
-    return math.atan2(-float(direction[0]), float(direction[1]))
 
 
 @dataclass(frozen=True)
@@ -93,6 +89,11 @@ class MicroPushEnv(gym.Env):
         render_roi_px: int = 512,
         seed: int | None = None,
     ) -> None:
+        from dataclasses import replace
+
+        from ufsmm_sim.control.loop import ClosedLoop
+        from ufsmm_sim.control.perception import Perception, StatePerception
+        from ufsmm_sim.geometry import robot_shape
         from ufsmm_sim.sim import SimBackend
 
         if action_type not in ("force", "currents"):
@@ -127,9 +128,31 @@ class MicroPushEnv(gym.Env):
             seed=0 if seed is None else seed,
             scene=SceneSpec(parts=self.part_specs, obstacles=tuple(obstacles)),
         )
-        self._tracker = None
+        cam = self.sim.rig.camera
+        self._agent = ExternalCommands(label="agent")
+        cfg = replace(
+            ActuationConfig.env(self.max_force_uN * UN),
+            max_turn_rad=self.max_turn_rad,
+            reverse_cone_rad=self.reverse_cone_rad,
+            turn_pull_N=min(self.turn_force_uN, self.max_force_uN) * UN,
+        )
+        self.actuator = Actuator(
+            self.sim.rig.coils, self.sim.magnet, robot_shape(self.sim.robot).ni_centre_m, cfg
+        )
+        self._n_baseline = 0
         if force_source == "vision":
-            self._tracker = self._make_tracker()
+            perception = Perception(self.sim.robot, cam, self.sim.scene, detect_parts=False)
+            self._n_baseline = perception.tracker.n_baseline
+        else:
+            perception = StatePerception(self.sim)
+        self.loop = ClosedLoop(
+            self.sim,
+            perception,
+            self._agent,
+            self.actuator,
+            period_s=CONTROL_DT_S,
+            baseline_frames=self._n_baseline,
+        )
 
         coils = self.sim.rig.coils
         self._max_A = np.asarray(coils.max_current_A, dtype=float)
@@ -153,6 +176,8 @@ class MicroPushEnv(gym.Env):
         self._force_uN = np.zeros(2)
         self._force_ok = True
         self._reading = None
+        self._obs_pose = np.zeros(3)
+        self._pose_ok = True
         self._steps = 0
 
     # ------------------------------------------------------------------------ for subclasses
@@ -175,17 +200,28 @@ class MicroPushEnv(gym.Env):
         self._force_uN = np.zeros(2)
         self._force_ok = True
         self._reading = None
-        if self.sim._camera is not None or self._tracker is not None:
+        self.actuator.reset()
+        self.loop.perception.reset()
+        if self.force_source == "vision":
+            from ufsmm_sim.control.view import TrackingView
+
+            self.loop.view = TrackingView(
+                self.sim.rig.camera,
+                self.render_roi_px,
+                full_every=None,
+                baseline_frames=self._n_baseline,
+                grid_px=1,
+            )
+            self.loop.index = 0
+        if self.sim._camera is not None or self.force_source == "vision":
             # camera noise reproducible per episode seed
             self.sim.camera.rng = np.random.default_rng(int(self.np_random.integers(2**63)))
-        if self._tracker is not None:
-            self._tracker.reset()
-            # the rig's start-up: frames of the undeformed robot record the baseline
-            for _ in range(self._tracker.n_baseline):
-                self._read_force()
-                self.sim.step(CONTROL_DT_S)
-        st = self.sim.state()
-        self._read_force(st)
+        # the rig's start-up: frames of the undeformed robot record the tracker's baseline
+        for _ in range(self._n_baseline):
+            self.loop.sense()
+            self.loop.index += 1
+            self.loop.advance()
+        st = self._sense()
         obs = self._obs(st)
         return obs, self._info(st, obs, np.zeros(self.action_space.shape))
 
@@ -193,12 +229,10 @@ class MicroPushEnv(gym.Env):
         a = np.asarray(action, dtype=float)
         if a.shape != self.action_space.shape or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite with shape {self.action_space.shape}")
-        currents, scaled = self._currents_for(a)
-        self.sim.set_currents(currents)
-        self.sim.step(CONTROL_DT_S)
+        currents, scaled = self._actuate(a)
+        self.loop.advance()
         self._steps += 1
-        st = self.sim.state()
-        self._read_force(st)
+        st = self._sense()
         obs = self._obs(st)
         info = self._info(st, obs, a)
         info["currents_A"] = currents
@@ -238,16 +272,10 @@ class MicroPushEnv(gym.Env):
     def close(self) -> None:
         self.sim.close()
 
-    # --------------------------------------------------------------------------- actuation
-    def _ni_position(self) -> tuple[np.ndarray, float]:
-        x, y, th = self.sim.robot_pose()
-        nx, ny, nz = self.sim.info.ni_centre_m
-        c, s = math.cos(th), math.sin(th)
-        p = np.array([x + c * nx - s * ny, y + s * nx + c * ny, nz + self.sim.robot_height()])
-        return p, th
-
-    def _currents_for(self, a: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Coil currents for an action, and whether they were scaled down to the limits."""
+    # ------------------------------------------------------------------ loop stages
+    def _actuate(self, a: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Command the coils for an action; returns the currents and whether they were
+        scaled down to the limits (currents actions only)."""
         if self.action_type == "currents":
             cur = np.clip(a, -self._max_A, self._max_A)
             scaled = bool(np.any(cur != a))
@@ -255,78 +283,47 @@ class MicroPushEnv(gym.Env):
             if self._total_A is not None and tot > self._total_A:
                 cur = cur * (self._total_A / tot) * (1 - 1e-9)
                 scaled = True
+            self.sim.set_currents(cur)
             return cur, scaled
-        from ufsmm_sim.magnetics import allocate_currents
-
         n = float(np.hypot(a[0], a[1]))
-        if n > 1.0:
-            a = a / n
-            n = 1.0
-        if n < 1e-6:
-            return np.zeros(len(self._max_A)), False
-        p, th = self._ni_position()
-        u = a / n
-        diff = wrap(heading_of(u) - th)
-        if abs(diff) > self.reverse_cone_rad:  # back up: keep the heading
-            target = th
-            along = -np.array([-math.sin(th), math.cos(th)])
-            gain = -math.cos(diff)
-        else:
-            target = th + max(-self.max_turn_rad, min(self.max_turn_rad, diff))
-            along = np.array([-math.sin(target), math.cos(target)])
-            gain = max(0.5, math.cos(diff - (target - th)))
-        self._cmd_heading = target
-        # pull along the commanded heading axis (met within 2 %; a sideways request would be
-        # traded against the aligning torque and can flip the soft magnet's heading)
-        mag = n * abs(gain) * self.max_force_uN
-        if abs(diff) > 0.1 and abs(diff) <= self.reverse_cone_rad:
-            # the aligning torque grows with the field: a weak pull cannot turn the robot
-            # against floor friction, so turns use at least turn_force_uN
-            mag = max(mag, min(self.turn_force_uN, self.max_force_uN))
-        force = along * (math.copysign(mag, gain) * UN)
-        currents = allocate_currents(
-            self.sim.rig.coils, self.sim.magnet, p, target, force, n_starts=1, max_iter=10
+        f = a / n if n > 1.0 else a
+        request = ForceRequest(
+            f * self.max_force_uN * UN if n >= 1e-6 else np.zeros(2), heading_rad=None
         )
+        self._agent.request = request
+        obs = Observation(self.sim.state().t_s, self._pose_ok, self._obs_pose, np.zeros(2))
+        _, currents, _ = self.loop.actuate(request, obs)
+        hd = self.actuator.heading_cmd
+        self._cmd_heading = float(self._obs_pose[2]) if request.is_zero or hd is None else hd
         return currents, False
 
-    # ------------------------------------------------------------------------- force source
-    def _make_tracker(self):
-        try:
-            from ufsmm_sim.tracking.color import ColorTracker
-        except ModuleNotFoundError as e:
-            raise RuntimeError(
-                "force_source='vision' needs the colour tracker ufsmm_sim.tracking.color "
-                "(ColorTracker), which this checkout does not have; use force_source='truth'"
-            ) from e
-        return ColorTracker(self.sim.robot, self.sim.rig.camera)
+    def _sense(self):
+        """Sense through the loop; returns the twin's state (the observation's poses)."""
+        sensed = self.loop.sense()
+        self.loop.index += 1
+        r = sensed.reading
+        self._obs_pose = np.array([r.x_m, r.y_m, r.theta_rad])
+        self._pose_ok = bool(r.ok)
+        if self.force_source == "vision":
+            self._reading = r
+            if r.ok and math.isfinite(r.fx_uN) and math.isfinite(r.fy_uN):
+                self._force_uN = np.array([r.fx_uN, r.fy_uN])
+                self._force_ok = True
+            else:
+                self._force_ok = False  # hold the last valid reading
+        else:
+            self._force_uN = np.array([r.fx_uN, r.fy_uN])
+            self._force_ok = True
+        return sensed.state
 
     def _grab(self):
-        """Camera frame: a square ROI of ``render_roi_px`` around the robot (only which
-        pixels are rendered depends on the true pose; equivalent to cropping a full frame)."""
-        from ufsmm_sim.camera import world_to_px
+        """Camera frame for :meth:`render` (a display, not an observation): a
+        ``render_roi_px`` square around the robot."""
+        from ufsmm_sim.pixels import square_roi, world_to_px
 
         cam = self.sim.rig.camera
-        x, y, _ = self.sim.robot_pose()
-        col, row = world_to_px([x, y], cam)
-        w = self.render_roi_px
-        c0 = int(np.clip(round(col - w / 2), 0, cam.width_px - w))
-        r0 = int(np.clip(round(row - w / 2), 0, cam.height_px - w))
-        return self.sim.camera.grab(roi=(c0, r0, w, w))
-
-    def _read_force(self, st=None) -> None:
-        """Update the tracked force (uN, robot frame) from the force source."""
-        if self._tracker is None:
-            st = st or self.sim.state()
-            self._force_uN = st.probe_force_N / UN
-            self._force_ok = True
-            return
-        reading = self._tracker.update(self._grab())
-        self._reading = reading
-        if reading.ok and math.isfinite(reading.fx_uN) and math.isfinite(reading.fy_uN):
-            self._force_uN = np.array([reading.fx_uN, reading.fy_uN])
-            self._force_ok = True
-        else:
-            self._force_ok = False  # hold the last valid reading
+        centre = world_to_px(self.sim.robot_pose()[:2], cam)
+        return self.sim.grab_frame(square_roi(centre, self.render_roi_px, cam))
 
     # --------------------------------------------------------------------- observation, info
     def _obs(self, st) -> dict[str, np.ndarray]:

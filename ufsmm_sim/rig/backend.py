@@ -9,7 +9,8 @@ Same calls as SimBackend. Differences, by necessity:
 - ``state()`` fills ``t_s`` (host monotonic seconds since the last reset) and
   ``currents_A`` (from the board's STATUS; the legacy board: the last command) and NaN
   everywhere else.
-- ``grab_frame()`` reads the camera given at construction.
+- ``grab_frame(roi)`` reads the camera given at construction (and crops it to ``roi``).
+- ``has_truth`` is False: nothing downstream may expect ground truth.
 
 Host safety: the coils are zeroed by ``close()``, at interpreter exit (atexit), when a
 command raises, on SIGINT/SIGTERM inside ``with backend.signals_zero_coils():``, and when the
@@ -30,38 +31,23 @@ from pathlib import Path
 import numpy as np
 
 from ufsmm_sim.backend import N_COILS, Frame, State, validate_currents
+from ufsmm_sim.catalog import Rig
 from ufsmm_sim.errors import ConfigError, SafetyError
 from ufsmm_sim.rig.safety import Supervisor
 
 log = logging.getLogger(__name__)
 
 
-def _default_rig() -> Path:
-    from ufsmm_sim.catalog import data_path
+def _load(rig) -> Rig:
+    """The rig configuration (limits, camera, coils for the controller): a Rig, a rig file
+    path, a mapping, or None for the default rig."""
+    from ufsmm_sim.catalog import load_rig, rig_from_dict
 
-    return data_path("rig_default.yaml")
-
-
-def rig_limits(rig: str | Path | dict | None = None) -> tuple[np.ndarray, float | None]:
-    """Per-coil (4,) and total current limits, A, from a rig file (default rig if None)."""
-    if rig is None:
-        rig = _default_rig()
-    if not isinstance(rig, dict):
-        import yaml
-
-        path = Path(rig)
-        try:
-            rig = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise ConfigError(f"{path}: cannot read rig file: {exc}") from exc
-    try:
-        max_A = np.array([float(c["max_current_A"]) for c in rig["coils"]])
-        total = rig.get("total_max_current_A")
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ConfigError(f"rig file: coils[*].max_current_A missing or invalid ({exc})") from exc
-    if max_A.shape != (N_COILS,):
-        raise ConfigError(f"rig file: expected {N_COILS} coils, got {max_A.shape[0]}")
-    return max_A, (float(total) if total is not None else None)
+    if isinstance(rig, Rig):
+        return rig
+    if isinstance(rig, dict):
+        return rig_from_dict(rig, "<rig mapping>")
+    return load_rig(rig)
 
 
 def _nan(*shape: int) -> np.ndarray:
@@ -80,9 +66,10 @@ class RigBackend:
         original Arduino Due board (see :mod:`ufsmm_sim.rig.legacy` for its limits).
     camera : object, optional
         Anything with ``read() -> Frame`` and ``close()`` (:mod:`ufsmm_sim.rig.camera`).
-    rig : path or dict, optional
-        Rig file for the current limits (default ``models/rig_default.yaml``). The limits
-        enforced are the smaller of the rig file's and the board's (HELLO).
+    rig : Rig, path or dict, optional
+        The rig configuration (default ``models/rig_default.yaml``): its coil limits (the
+        limits enforced are the smaller of the rig file's and the board's HELLO), camera and
+        coils (what the controller allocates with), as :attr:`rig`.
     supervisor : Supervisor, optional
         Host-side safety checks (default: a Supervisor with its default limits).
     **driver_kwargs
@@ -91,6 +78,7 @@ class RigBackend:
     """
 
     n_coils = N_COILS
+    has_truth = False
 
     def __init__(
         self,
@@ -98,11 +86,13 @@ class RigBackend:
         *,
         driver: str = "ufsmm",
         camera=None,
-        rig: str | Path | dict | None = None,
+        rig: Rig | str | Path | dict | None = None,
         supervisor: Supervisor | None = None,
         **driver_kwargs,
     ) -> None:
-        self.max_A, self.total_max_A = rig_limits(rig)
+        self.rig: Rig = _load(rig)
+        self.max_A = np.asarray(self.rig.coils.max_current_A, dtype=float).copy()
+        self.total_max_A = self.rig.coils.total_max_current_A
         self.camera = camera
         self.supervisor = supervisor if supervisor is not None else Supervisor()
         self.supervisor.on_trip = self._on_trip
@@ -197,13 +187,14 @@ class RigBackend:
             currents_A=currents,
         )
 
-    def grab_frame(self) -> Frame:
+    def grab_frame(self, roi=None) -> Frame:
+        """The camera's next frame, cropped to ``roi`` = ``(col0, row0, w, h)`` if given."""
         self._check_open()
         if self.camera is None:
             raise ConfigError("RigBackend has no camera; pass camera=... (ufsmm_sim.rig.camera)")
         frame = self.camera.read()
         self.supervisor.report_frame(frame.t_s)
-        return frame
+        return frame if roi is None else frame.crop(roi)
 
     def close(self) -> None:
         """Zero the coils, disarm, release the port and camera. Safe to call twice."""
