@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ufsmm_sim.control.limiter import ramp
 from ufsmm_sim.envs.layout import decode
 
 
@@ -214,10 +215,8 @@ class ScriptedPushPolicy:
             if push_f > cfg.retreat_fraction * thr:
                 self.phase, self._retreat_left = "retreat", cfg.retreat_steps
                 return self._act(-heading * cfg.retreat_uN)
-            if push_f > cfg.slow_fraction * thr:
-                mag *= max(0.0, (cfg.retreat_fraction * thr - push_f)) / (
-                    (cfg.retreat_fraction - cfg.slow_fraction) * thr
-                )
+            # the shared limiter's ramp (:mod:`ufsmm_sim.control.limiter`), on the tracked fy
+            mag *= ramp(push_f, cfg.slow_fraction * thr, cfg.retreat_fraction * thr)
         corr = max(-0.5, min(0.5, cfg.lateral_gain * lat_robot))
         direction = _unit(u - corr * n)
         return self._act(direction * mag)
