@@ -25,6 +25,8 @@ SPRING_COLOURS = ("light_red", "dark_red", "light_blue", "dark_blue")
 END_EFFECTORS = ("t_bar", "fork", "paddle")
 UM = 1e-6
 UN = 1e-6
+PIXEL_SIZE_M = 6.17e-6
+"""Camera pixel size at the sample, m (FACTS, Sec. III-B): Table I's resolution is K x this."""
 
 
 def shipped_dir(folder: str) -> Path:
@@ -168,7 +170,7 @@ class Robot:
     published_resolution_N: np.ndarray
     end_effector: str
     geometry: RobotGeometry
-    pixel_size_m: float = 6.17e-6
+    pixel_size_m: float = PIXEL_SIZE_M
 
     @property
     def deflection_limit_m(self) -> np.ndarray:
@@ -234,7 +236,7 @@ def _geometry() -> RobotGeometry:
 
 
 def robot_from_entry(
-    robot_id: int, entry: dict, where: str, pixel_size_m: float = 6.17e-6
+    robot_id: int, entry: dict, where: str, pixel_size_m: float = PIXEL_SIZE_M
 ) -> Robot:
     """Build a :class:`Robot` from one catalog mapping (as in ``robots.yaml`` or a
     calibration's catalog entry), validating every field."""
