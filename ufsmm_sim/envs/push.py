@@ -83,7 +83,7 @@ import math
 
 import numpy as np
 
-from ufsmm_sim.envs.core import MicroPushEnv, RewardWeights
+from ufsmm_sim.envs.core import MicroPushEnv, RewardWeights  # noqa: F401 - RewardWeights re-exported
 from ufsmm_sim.scene import ObstacleSpec, PartSpec
 
 PART_SIDE_M = 150e-6  # SU-8 parts of Fig. 8: 150 x 150 x 70 um
@@ -131,41 +131,10 @@ class PushEnv(MicroPushEnv):
     **Version history.** v0: first release.
     """
 
-    def __init__(
-        self,
-        robot: int = 2,
-        *,
-        action_type: str = "force",
-        force_source: str = "truth",
-        render_mode: str | None = None,
-        max_force_uN: float = 20.0,
-        goal_distance_m: float = 0.8e-3,
-        success_tolerance_m: float = 50e-6,
-        max_turn_rad: float = 0.5,
-        reverse_cone_rad: float = 2.4,
-        reward_weights: RewardWeights | None = None,
-        terminate_on_success: bool = True,
-        render_roi_px: int = 512,
-        threshold_uN: float | None = None,
-        fail_margin: float | None = None,
-    ) -> None:
+    def __init__(self, robot: int = 2, *, goal_distance_m: float = 0.8e-3, **kwargs) -> None:
+        """Keyword arguments: see the table above and :class:`~ufsmm_sim.envs.core.MicroPushEnv`."""
         self.goal_distance_m = float(goal_distance_m)
-        super().__init__(
-            robot=robot,
-            part_specs=(_square("part"),),
-            action_type=action_type,
-            force_source=force_source,
-            render_mode=render_mode,
-            max_force_uN=max_force_uN,
-            threshold_uN=threshold_uN,
-            fail_margin=fail_margin,
-            success_tolerance_m=success_tolerance_m,
-            max_turn_rad=max_turn_rad,
-            reverse_cone_rad=reverse_cone_rad,
-            terminate_on_success=terminate_on_success,
-            reward_weights=reward_weights,
-            render_roi_px=render_roi_px,
-        )
+        super().__init__(robot=robot, part_specs=(_square("part"),), **kwargs)
 
     def _sample_start(self):
         rng = self.np_random
@@ -211,38 +180,21 @@ class ForceLimitedPushEnv(MicroPushEnv):
         self,
         robot: int = 2,
         *,
-        action_type: str = "force",
-        force_source: str = "truth",
-        render_mode: str | None = None,
-        max_force_uN: float = 20.0,
         threshold_uN: float = 10.0,
         fail_margin: float = 0.5,
         goal_distance_m: float = 0.8e-3,
-        success_tolerance_m: float = 50e-6,
-        max_turn_rad: float = 0.5,
-        reverse_cone_rad: float = 2.4,
-        reward_weights: RewardWeights | None = None,
-        terminate_on_success: bool = True,
-        render_roi_px: int = 512,
+        **kwargs,
     ) -> None:
+        """Keyword arguments: see the table of :class:`PushEnv`."""
         self.goal_distance_m = float(goal_distance_m)
         wall = ObstacleSpec("wall", (1.6e-3, 100e-6), pose=(0.0, self.WALL_FACE_Y_M + 50e-6, 0.0))
         super().__init__(
             robot=robot,
             part_specs=(_square("part"),),
             obstacles=(wall,),
-            action_type=action_type,
-            force_source=force_source,
-            render_mode=render_mode,
-            max_force_uN=max_force_uN,
             threshold_uN=threshold_uN,
             fail_margin=fail_margin,
-            success_tolerance_m=success_tolerance_m,
-            max_turn_rad=max_turn_rad,
-            reverse_cone_rad=reverse_cone_rad,
-            terminate_on_success=terminate_on_success,
-            reward_weights=reward_weights,
-            render_roi_px=render_roi_px,
+            **kwargs,
         )
 
     def _sample_start(self):
@@ -288,37 +240,20 @@ class SquareAssemblyEnv(MicroPushEnv):
         self,
         robot: int = 3,
         *,
-        action_type: str = "force",
-        force_source: str = "truth",
-        render_mode: str | None = None,
-        max_force_uN: float = 20.0,
         threshold_uN: float = 3.0,
         fail_margin: float | None = None,
         square_pitch_m: float = 300e-6,
-        success_tolerance_m: float = 50e-6,
-        max_turn_rad: float = 0.5,
-        reverse_cone_rad: float = 2.4,
-        reward_weights: RewardWeights | None = None,
-        terminate_on_success: bool = True,
-        render_roi_px: int = 512,
+        **kwargs,
     ) -> None:
+        """Keyword arguments: see the table of :class:`PushEnv`."""
         self.square_pitch_m = float(square_pitch_m)
         parts = tuple(_square(f"p{i}", (x, 0.0, 0.0)) for i, x in enumerate(self.LINE_X_M))
         super().__init__(
             robot=robot,
             part_specs=parts,
-            action_type=action_type,
-            force_source=force_source,
-            render_mode=render_mode,
-            max_force_uN=max_force_uN,
             threshold_uN=threshold_uN,
             fail_margin=fail_margin,
-            success_tolerance_m=success_tolerance_m,
-            max_turn_rad=max_turn_rad,
-            reverse_cone_rad=reverse_cone_rad,
-            terminate_on_success=terminate_on_success,
-            reward_weights=reward_weights,
-            render_roi_px=render_roi_px,
+            **kwargs,
         )
 
     def _sample_start(self):
