@@ -11,9 +11,12 @@ sinks, never by the controller. Outputs in the run folder:
 * ``summary.json``  the result (keys listed in :data:`SUMMARY_KEYS`)
 * ``log.csv``       per frame: phase, commands, tracked and true pose/force, ok flag
 * ``video.mp4``     the live overlay (force readout green below the threshold, red above)
-* ``force.png``     force vs frame with the threshold line (like Fig. 7 and 8)
+* ``force.png``     tracked and true force over time with the threshold and the task phases
+  (like Fig. 7 and 8)
 * ``session/``      the session recording (see :mod:`ufsmm_sim.session`): every frame's
-  commands, readings and truth; lossless frames every ``session_frame_stride``-th frame
+  commands, readings and truth; with ``outputs.session_frames`` (or ``--session-frames``)
+  also lossless full frames every ``session_frame_stride``-th frame (~2 MB each: off by
+  default, so a run folder is a few MB)
 """
 
 from __future__ import annotations
@@ -64,10 +67,11 @@ SUMMARY_KEYS = (
     "version",
 )
 SESSION_FRAME_STRIDE = 16
-"""Lossless full frames are rendered and stored every 16th frame (2.5 Hz): PNG of a noisy
-1280 x 1024 frame takes ~80 ms on this CPU (on a writer thread) and its render and effects
-~45 ms, against a 25 ms camera period. Every frame's commands, readings and truth are logged;
-``ufsmm-sim twin --record`` stores every frame."""
+"""Full frames are rendered every 16th frame (2.5 Hz; the part detector then sees every part,
+and the video's background is refreshed) and, when session frames are asked for, stored
+lossless: PNG of a noisy 1280 x 1024 frame takes ~80 ms on this CPU (on a writer thread) and
+its render and effects ~45 ms, against a 25 ms camera period. Every frame's commands,
+readings and truth are logged; ``ufsmm-sim twin --record`` stores every frame."""
 VIDEO_SCALE = 0.5
 ROI_PX = 384
 """Side of the window rendered around the robot between full frames (2.4 mm: the robot's
@@ -78,6 +82,19 @@ ROI_PX = 384
 class RunResult:
     summary: dict
     out_dir: Path
+
+
+@dataclass(frozen=True)
+class _Options:
+    """How one run differs from the scenario file (resolved from :func:`run_scenario`)."""
+
+    seed: int
+    guiding: bool
+    backend: str
+    max_frames: int | None
+    progress: object
+    shadow: str | bool | None
+    session_frames: bool
 
 
 def build_backend(
@@ -175,6 +192,7 @@ def run_scenario(
     max_frames: int | None = None,
     camera=None,
     shadow: str | bool | None = None,
+    session_frames: bool | None = None,
 ) -> RunResult:
     """Run a scenario and write its outputs into ``out_dir``.
 
@@ -194,23 +212,31 @@ def run_scenario(
         Run a twin beside the backend on the same commands (live shadow mode): True for the
         scenario's rig, or a (fitted) rig file. Its discrepancy goes to ``summary.json``
         under ``shadow`` and per frame to ``shadow.csv``.
+    session_frames : bool, optional
+        Overrides ``outputs.session_frames`` (store lossless full frames in the session).
     progress : callable, optional
-        Called as ``progress(t_s, phase, max_tracked_uN)`` once per frame.
+        Called once per frame as ``progress(t_s, phase, max_tracked_uN, tasks_done,
+        tasks_total)``.
     """
-    seed = sc.seed if seed is None else int(seed)
-    guiding = sc.controller.guiding if guiding is None else bool(guiding)
+    opt = _Options(
+        seed=sc.seed if seed is None else int(seed),
+        guiding=sc.controller.guiding if guiding is None else bool(guiding),
+        backend=backend or sc.backend,
+        max_frames=max_frames,
+        progress=progress,
+        shadow=shadow,
+        session_frames=sc.outputs["session_frames"] if session_frames is None else session_frames,
+    )
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    be = build_backend(sc, seed, backend, port, camera)
+    be = build_backend(sc, opt.seed, opt.backend, port, camera)
     try:
-        return _run(
-            sc, be, out_dir, seed, guiding, backend or sc.backend, max_frames, progress, shadow
-        )
+        return _run(sc, be, out_dir, opt)
     finally:
         be.close()
 
 
-def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, shadow) -> RunResult:
+def _run(sc: Scenario, be, out_dir: Path, opt: _Options) -> RunResult:
     """Configure the loop for ``sc`` on the backend ``be``, run it, score it."""
     from ufsmm_sim.control.perception import Perception
     from ufsmm_sim.session import SessionWriter
@@ -219,17 +245,17 @@ def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, sha
     # the same code drives the twin and the rig
     robot, rig = sc.robot_config, sc.rig_config
     cam = rig.camera
-    settings = autopilot_settings(sc, guiding)
+    settings = autopilot_settings(sc, opt.guiding)
     ctrl = make_controller(sc, settings)
     limiter = (
         ForceLimiter.guiding(sc.threshold_N, sc.threshold_axis, settings.friction_N)
-        if guiding
+        if opt.guiding
         else None
     )
     actuator = Actuator.for_robot(robot, rig, ActuationConfig.autopilot())
     perception = Perception(robot, cam, sc.scene, tracker=sc.tracker)
     period = camera_period_s(rig)
-    n_max = int(math.ceil(sc.duration_s / period)) if max_frames is None else max_frames
+    n_max = int(math.ceil(sc.duration_s / period)) if opt.max_frames is None else opt.max_frames
     stats = ForceStats(sc.threshold_N, sc.threshold_axis, be.has_truth)
     sinks: list = [stats]
     shadow_sink = None
@@ -256,17 +282,16 @@ def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, sha
                 meta={
                     "scenario": sc.name,
                     "scenario_file": str(sc.path),
-                    "guiding": guiding,
-                    "session_frame_stride": SESSION_FRAME_STRIDE,
+                    "guiding": opt.guiding,
+                    "session_frame_stride": SESSION_FRAME_STRIDE if opt.session_frames else None,
                 },
             )
-            sinks.append(SessionSink(writer, SESSION_FRAME_STRIDE))
-        if shadow:
+            sinks.append(SessionSink(writer, SESSION_FRAME_STRIDE, store=opt.session_frames))
+        if opt.shadow:
             from ufsmm_sim.twin.shadow import Shadow
 
-            twin = Shadow(
-                robot, rig=sc.rig if shadow is True else shadow, scene=sc.scene, pose=sc.start_pose
-            )
+            rig_file = sc.rig if opt.shadow is True else opt.shadow
+            twin = Shadow(robot, rig=rig_file, scene=sc.scene, pose=sc.start_pose)
             shadow_sink = ShadowSink(twin, out_dir / "shadow.csv")
             sinks.append(shadow_sink)
         view = TrackingView(
@@ -276,9 +301,12 @@ def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, sha
             be, perception, ctrl, actuator, limiter=limiter, period_s=period, view=view, sinks=sinks
         )
 
+        n_tasks = len(sc.tasks)
+
         def report(rec) -> None:
-            if progress is not None:
-                progress(rec.t_s, rec.phase, stats.max_tracked_uN() or 0.0)
+            if opt.progress is not None:
+                done = getattr(ctrl, "task_i", n_tasks if ctrl.done else 0)
+                opt.progress(rec.t_s, rec.phase, stats.max_tracked_uN() or 0.0, done, n_tasks)
 
         loop.run(n_max, progress=report)
     finally:
@@ -312,17 +340,17 @@ def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, sha
         "sim_time_s": float(st.t_s),
         "wall_time_s": round(wall, 3),
         "tracker_hz": round(frames / loop.perception_s, 1) if loop.perception_s > 0 else None,
-        "seed": seed,
+        "seed": opt.seed,
         "version": __version__,
         # more than the contract asks:
         "scenario": sc.name,
-        "guiding": guiding,
+        "guiding": opt.guiding,
         "tasks_done": getattr(ctrl, "task_i", None),
         "tasks_total": len(sc.tasks),
         "frames": frames,
         "tracking_lost_frames": stats.lost_frames,
         "threshold_axis": sc.threshold_axis,
-        "backend": backend_name,
+        "backend": opt.backend,
         "scored_on": "twin truth"
         if be.has_truth
         else "tracked force and detected parts (rig: no truth)",
@@ -331,32 +359,54 @@ def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, sha
         summary["shadow"] = shadow_sink.summary()
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     (out_dir / "autopilot.log").write_text("\n".join(ctrl.log) + "\n")
-    plot_forces(
-        out_dir / "force.png", np.array(stats.tracked_N), np.array(stats.true_N), sc.threshold_N, sc
-    )
+    plot_forces(out_dir / "force.png", stats, sc)
     return RunResult(summary, out_dir)
 
 
-def plot_forces(
-    path: Path, tracked: np.ndarray, true: np.ndarray, thr: float, sc: Scenario
-) -> None:
-    """Force vs frame with the threshold line, like Fig. 7 and 8 of the paper."""
+def plot_forces(path: Path, stats: ForceStats, sc: Scenario) -> None:
+    """Tracked and true force over time (s) with the threshold and the task phases shaded,
+    like Fig. 7 and 8 of the paper. The truth is drawn above the tracked trace (thin, dark), so
+    where the two agree both stay visible."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
-    frames = np.arange(len(true))
-    ax.plot(frames, true * 1e6, color="0.6", lw=1.0, label="twin truth")
-    ax.plot(frames, tracked * 1e6, color="tab:blue", lw=1.2, label="tracked (vision)")
-    ax.axhline(thr * 1e6, color="tab:red", ls="--", lw=1.2, label=f"threshold {thr * 1e6:g} uN")
+    t = np.asarray(stats.t_s, dtype=float)
+    tracked = np.asarray(stats.tracked_N, dtype=float) * 1e6
+    true = np.asarray(stats.true_N, dtype=float) * 1e6
+    thr = stats.threshold_N * 1e6
+    fig, ax = plt.subplots(figsize=(9, 3.8), dpi=110)
+    for t0, t1, label, k in _phase_spans(t, stats.phases):
+        ax.axvspan(t0, t1, color=f"C{k % 10}", alpha=0.08, lw=0)
+        ax.text((t0 + t1) / 2, 1.0, label, transform=ax.get_xaxis_transform(), ha="center",
+                va="bottom", fontsize=7, clip_on=False)  # fmt: skip
+    ax.plot(t, tracked, color="tab:blue", lw=2.0, label="tracked (vision)", zorder=2)
+    if np.any(np.isfinite(true)):
+        ax.plot(t, true, color="black", lw=0.8, label="twin truth", zorder=3)
+    ax.axhline(thr, color="tab:red", ls="--", lw=1.2, label=f"threshold {thr:g} uN", zorder=4)
     what = "|F_y|" if sc.threshold_axis == "y" else "|F|"
-    ax.set_xlabel("frame (40 Hz)")
+    ax.set_xlabel("time (s)")
     ax.set_ylabel(f"{what} (uN)")
-    ax.set_title(f"{sc.name}: spring force")
+    ax.set_title(f"{sc.name}: spring force", pad=14)
+    if t.size:
+        ax.set_xlim(t[0], t[-1])
+    ax.set_ylim(bottom=0)
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def _phase_spans(t: np.ndarray, phases: list[str]):
+    """``(t0, t1, label, index)`` of each run of frames in one task (the phase label up to its
+    ``:``, e.g. ``task 2/4 B``); baseline and lost frames join the run before them."""
+    spans: list[list] = []
+    for ti, ph in zip(t, phases, strict=True):
+        key = ph.split(":")[0] if ph.startswith("task ") else None
+        if spans and (key is None or spans[-1][2] == key):
+            spans[-1][1] = ti
+        elif key is not None:
+            spans.append([ti, ti, key])
+    return [(a, b, label, k) for k, (a, b, label) in enumerate(spans)]

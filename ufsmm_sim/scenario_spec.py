@@ -32,7 +32,9 @@ operator writes them; everything is converted to SI on load)::
       max_pull_uN: 20
     tracker: {type: color}        # color | feature
     camera: {effects: default}    # default | clean
-    outputs: {video: true, session: true}
+    outputs: {video: true, session: true, session_frames: false}
+                                  # session: frames.csv + meta.json of every frame;
+                                  # session_frames: also lossless full frames (~2 MB each)
 
 Unknown keys are errors, never ignored.
 """
@@ -420,7 +422,7 @@ def load_scenario(path: str | Path) -> Scenario:
     cam = data.get("camera") or {}
     ck.mapping(cam, ("camera",), set(), {"effects"})
     out = data.get("outputs") or {}
-    ck.mapping(out, ("outputs",), set(), {"video", "session"})
+    ck.mapping(out, ("outputs",), set(), {"video", "session", "session_frames"})
     return Scenario(
         path=path,
         name=str(data["name"]),
@@ -447,6 +449,7 @@ def load_scenario(path: str | Path) -> Scenario:
         outputs={
             "video": ck.boolean(out, "video", ("outputs",), True),
             "session": ck.boolean(out, "session", ("outputs",), True),
+            "session_frames": ck.boolean(out, "session_frames", ("outputs",), False),
         },
         raw=data,
     )

@@ -168,7 +168,8 @@ class VideoComposer:
 
 
 class VideoSink:
-    """The live overlay as ``video.mp4`` (OpenCV ``mp4v``), ``scale`` x the sensor size.
+    """The live overlay as ``video.mp4`` (H.264, :mod:`ufsmm_sim.video`), ``scale`` x the
+    sensor size.
 
     Parameters
     ----------
@@ -183,16 +184,13 @@ class VideoSink:
     """
 
     def __init__(self, path: Path, cam, overlay, threshold_N: float, axis: str, scale: float):
-        import cv2
+        from ufsmm_sim.video import H264Writer
 
-        self._cv2 = cv2
         self.composer = VideoComposer(scale)
         self.overlay = overlay
         self.threshold_N, self.axis, self.scale = threshold_N, axis, scale
         vw, vh = round(cam.width_px * scale), round(cam.height_px * scale)
-        self._w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), cam.fps, (vw, vh))
-        if not self._w.isOpened():
-            raise OSError(f"cannot open {path} for writing (OpenCV mp4v)")
+        self._w = H264Writer(path, cam.fps, (vw, vh))
 
     def write(self, rec) -> None:
         if rec.frame is None:
@@ -201,24 +199,26 @@ class VideoSink:
         img = self.overlay(
             view, rec.reading, self.threshold_N, rec.parts, scale=self.scale, mode=self.axis
         )
-        self._w.write(self._cv2.cvtColor(img, self._cv2.COLOR_RGB2BGR))
+        self._w.write(img)
 
     def close(self) -> None:
-        self._w.release()
+        self._w.close()
 
 
 class SessionSink:
-    """Every frame's commands, reading and state into a session, and the frame itself on the
-    ``stride`` (lossless PNG of a noisy full frame costs ~80 ms): only full frames when
-    ``full_only``, else whatever the loop grabbed (the console's window)."""
+    """Every frame's commands, reading and state into a session and, when ``store``, the frame
+    itself on the ``stride`` (lossless PNG of a noisy full frame costs ~80 ms and ~2 MB):
+    only full frames when ``full_only``, else whatever the loop grabbed (the console's
+    window)."""
 
-    def __init__(self, writer, stride: int = 1, full_only: bool = True) -> None:
+    def __init__(self, writer, stride: int = 1, full_only: bool = True, store: bool = True):
         self.writer = writer
         self.stride = max(1, int(stride))
         self.full_only = bool(full_only)
+        self.store = bool(store)
 
     def write(self, rec) -> None:
-        on_stride = rec.index % self.stride == 0 and rec.frame is not None
+        on_stride = self.store and rec.index % self.stride == 0 and rec.frame is not None
         stored = rec.frame if on_stride and (rec.full_frame or not self.full_only) else None
         self.writer.write(
             stored, state=rec.state, reading=rec.reading, commanded_A=rec.currents_A, t_s=rec.t_s

@@ -40,6 +40,13 @@ def register(sub) -> None:
         help="run a twin beside the backend on the same commands and report the force "
         "discrepancy (optionally with a fitted rig file)",
     )
+    p.add_argument(
+        "--session-frames",
+        action="store_true",
+        default=None,
+        help="also store lossless full frames in the run's session (every 16th frame, ~2 MB "
+        "each; by default the session holds every frame's data but no images)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -75,17 +82,20 @@ def run(args) -> int:
         bar = Progress(
             TextColumn("[bold]{task.fields[name]}"),
             BarColumn(),
-            TextColumn("t={task.completed:5.2f}/{task.total:.0f} s"),
+            TextColumn("tasks {task.completed:.0f}/{task.total:.0f}"),
+            TextColumn("t={task.fields[t]:5.2f} s"),
             TextColumn("{task.fields[phase]}"),
             TextColumn("max F {task.fields[fmax]:5.2f} uN"),
             TimeElapsedColumn(),
             transient=False,
         )
         bar.start()
-        task = bar.add_task("run", total=sc.duration_s, name=sc.name, phase="", fmax=0.0)
+        task = bar.add_task(
+            "run", total=max(1, len(sc.tasks)), name=sc.name, phase="", fmax=0.0, t=0.0
+        )
 
-        def progress(t, phase, fmax):
-            bar.update(task, completed=t, phase=phase[:40], fmax=fmax)
+        def progress(t, phase, fmax, done, total):
+            bar.update(task, completed=done, total=total, t=t, phase=phase[:40], fmax=fmax)
 
     try:
         result = run_scenario(
@@ -98,6 +108,7 @@ def run(args) -> int:
             progress=progress,
             camera=args.camera,
             shadow=args.shadow,
+            session_frames=args.session_frames,
         )
     finally:
         if bar is not None:

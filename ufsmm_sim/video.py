@@ -1,0 +1,160 @@
+"""H.264 video files that browsers play: RGB frames piped into ffmpeg's libx264.
+
+OpenCV's wheel writes ``mp4v`` (MPEG-4 Part 2) only, which browsers do not play; videos here
+are H.264 in an MP4 container with ``yuv420p`` chroma (what every browser decodes) and the
+index at the front (``+faststart``, so a page can play it while loading).
+
+The encoder is the system ``ffmpeg`` when it has libx264 (Debian's has), else the one the
+``imageio-ffmpeg`` dependency ships (a static build with libx264). Nothing is downloaded.
+"""
+
+from __future__ import annotations
+
+import functools
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+
+@functools.cache
+def ffmpeg_exe() -> str:
+    """Path of an ffmpeg with libx264.
+
+    Raises
+    ------
+    RuntimeError
+        Neither the system ffmpeg nor imageio-ffmpeg's has libx264.
+    """
+    candidates = []
+    system = shutil.which("ffmpeg")
+    if system:
+        candidates.append(system)
+    try:
+        import imageio_ffmpeg
+
+        candidates.append(imageio_ffmpeg.get_ffmpeg_exe())
+    except (ImportError, RuntimeError):
+        pass
+    for exe in candidates:
+        try:
+            out = subprocess.run(
+                [exe, "-hide_banner", "-encoders"], capture_output=True, text=True, timeout=20
+            ).stdout
+        except (OSError, subprocess.SubprocessError):
+            continue
+        if "libx264" in out:
+            return exe
+    raise RuntimeError(
+        "no ffmpeg with libx264 found (tried: "
+        + (", ".join(candidates) or "none")
+        + "); install Debian's ffmpeg or the Python package imageio-ffmpeg"
+    )
+
+
+class H264Writer:
+    """Write RGB frames of one size to an H.264 MP4 file.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file (``.mp4``); its folder must exist.
+    fps : float
+        Frame rate of the file.
+    size : (width, height)
+        Frame size in pixels; odd sizes are padded by one pixel (yuv420p needs even ones).
+    crf : int
+        libx264 quality (lower is better; 23 is its default).
+
+    Raises
+    ------
+    OSError
+        The encoder could not be started or the file not written (on :meth:`close`).
+    """
+
+    def __init__(self, path, fps: float, size: tuple[int, int], crf: int = 23) -> None:
+        self.path = Path(path)
+        self.size = (int(size[0]), int(size[1]))
+        if self.size[0] < 2 or self.size[1] < 2:
+            raise ValueError(f"video size must be at least 2 x 2 px, got {self.size}")
+        if not fps > 0:
+            raise ValueError(f"fps must be > 0, got {fps!r}")
+        w, h = self.size
+        cmd = [
+            ffmpeg_exe(),
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-y",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "-s",
+            f"{w}x{h}",
+            "-r",
+            f"{float(fps):g}",
+            "-i",
+            "-",
+            "-vf",
+            "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+            "-c:v",
+            "libx264",
+            "-preset",
+            "veryfast",
+            "-crf",
+            str(int(crf)),
+            "-pix_fmt",
+            "yuv420p",
+            "-movflags",
+            "+faststart",
+            str(self.path),
+        ]
+        try:
+            self._proc = subprocess.Popen(
+                cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+            )
+        except OSError as exc:
+            raise OSError(f"cannot start ffmpeg for {self.path}: {exc}") from exc
+        self.frames = 0
+
+    def write(self, rgb: np.ndarray) -> None:
+        """Append one frame, uint8 (height, width, 3) RGB of the writer's size."""
+        a = np.ascontiguousarray(rgb, dtype=np.uint8)
+        if a.shape != (self.size[1], self.size[0], 3):
+            raise ValueError(
+                f"frame shape {a.shape} does not match the video's {self.size[1]} x "
+                f"{self.size[0]} x 3"
+            )
+        try:
+            self._proc.stdin.write(a.tobytes())
+        except (BrokenPipeError, OSError) as exc:
+            raise OSError(f"ffmpeg stopped while writing {self.path}: {self._stderr()}") from exc
+        self.frames += 1
+
+    def close(self) -> None:
+        """Finish the file. Safe to call twice."""
+        if self._proc.stdin is None or self._proc.stdin.closed:
+            return
+        try:
+            self._proc.stdin.close()
+        except OSError:
+            pass
+        rc = self._proc.wait()
+        err = self._stderr() if rc != 0 else ""
+        self._proc.stderr.close()
+        if rc != 0:
+            raise OSError(f"ffmpeg failed writing {self.path} (exit {rc}): {err}")
+
+    def _stderr(self) -> str:
+        try:
+            return self._proc.stderr.read().decode(errors="replace").strip()[-500:]
+        except (OSError, ValueError):
+            return ""
+
+    def __enter__(self) -> H264Writer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
