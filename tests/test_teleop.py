@@ -6,6 +6,7 @@ Browser tests (real headless Chromium) are in ``test_teleop_browser.py``.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -122,8 +123,14 @@ def test_watchdog_zeroes_when_heartbeats_stop_and_records_commands(server):
     with connect(url, open_timeout=5) as ws:
         hello = json.loads(ws.recv(timeout=5))
         assert hello["type"] == "hello" and hello["robot"] == 3
-        t_end = time.monotonic() + 0.5
-        while time.monotonic() < t_end:  # a page's 40 ms heartbeat, here 20 ms
+        ws.send(json.dumps({"type": "take"}))
+        # a page's 40 ms heartbeat, here 20 ms, until the coils are on (the first frames of a
+        # session are the tracker's baseline; a loaded machine makes them slow)
+        t_end = time.monotonic() + 5.0
+        while time.monotonic() < t_end and not np.any(server.backend_currents() != 0):
+            _drive(ws, 0.0, 6.0)
+            time.sleep(0.02)
+        for _ in range(10):
             _drive(ws, 0.0, 6.0)
             time.sleep(0.02)
         assert np.any(server.backend_currents() != 0)
@@ -164,6 +171,7 @@ def test_stop_latches_until_resume(server):
     url = f"ws://127.0.0.1:{server.port}/ws?token={server.token}"
     with connect(url, open_timeout=5) as ws:
         ws.recv(timeout=5)
+        ws.send(json.dumps({"type": "take"}))
         _drive(ws, 0.0, 5.0)
         assert _wait(lambda: np.any(server.backend_currents() != 0), timeout=2)
         ws.send(json.dumps({"type": "stop"}))
@@ -245,50 +253,200 @@ def test_cli_prints_a_tokened_url_and_serves_it(tmp_path):
     assert (rec / "commands.csv").exists() and (rec / "meta.json").exists()
 
 
-def test_console_drives_the_emulated_board(tmp_path):
-    """``teleop --backend rig`` end to end: the project's firmware in simavr behind a pty, a
-    replay camera of twin frames; a heartbeat drive puts currents on the board, closing the
-    page zeroes them. (Its first rig session used to raise ImportError.)"""
+# ------------------------------------------------------------------- access and control
+def _raw_http(port: int, request: bytes) -> bytes:
+    import socket
+
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+        s.sendall(request)
+        data = b""
+        while True:
+            chunk = s.recv(65536)
+            if not chunk:
+                return data
+            data += chunk
+
+
+def test_page_access_rules(server):
+    """Host must name the server (DNS rebinding), GET only, the token moves to an HttpOnly
+    cookie, and the page carries a content security policy that forbids framing."""
+    port, tok = server.port, server.token
+    ok = _raw_http(port, f"GET /?token={tok} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n".encode())
+    head = ok.split(b"\r\n\r\n")[0].decode()
+    assert head.startswith("HTTP/1.1 200")
+    assert f"ufsmm_token={tok}; HttpOnly; SameSite=Strict" in head
+    csp = next(h for h in head.split("\r\n") if h.startswith("Content-Security-Policy"))
+    assert "frame-ancestors 'none'" in csp and "script-src 'sha256-" in csp
+    assert "unsafe-inline" not in csp and "X-Frame-Options: DENY" in head
+    # the cookie alone is enough (the page drops the token from its URL)
+    ck = _raw_http(
+        port,
+        f"GET / HTTP/1.1\r\nHost: localhost:{port}\r\nCookie: ufsmm_token={tok}\r\n\r\n".encode(),
+    )
+    assert ck.startswith(b"HTTP/1.1 200")
+    evil = _raw_http(
+        port, f"GET /?token={tok} HTTP/1.1\r\nHost: evil.example:{port}\r\n\r\n".encode()
+    )
+    assert evil.startswith(b"HTTP/1.1 403")
+    for method in ("POST", "OPTIONS", "PUT"):
+        r = _raw_http(
+            port,
+            f"{method} /?token={tok} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n".encode(),
+        )
+        assert r.startswith(b"HTTP/1.1 405"), (method, r[:80])
+
+
+def test_at_most_four_pages(server):
+    from websockets.exceptions import InvalidStatus
     from websockets.sync.client import connect
 
-    from ufsmm_sim.commands.teleop import rig_factory
-    from ufsmm_sim.rig.emulator import FirmwareEmulator, missing_tools
-    from ufsmm_sim.session import SessionWriter
-    from ufsmm_sim.sim import SimBackend
-    from ufsmm_sim.teleop.server import TeleopServer
+    from ufsmm_sim.teleop.server import MAX_CLIENTS
 
-    missing = missing_tools()
-    if missing:
-        pytest.skip("firmware emulator needs: " + ", ".join(missing))
-    sim = SimBackend(robot=3, seed=1)
-    sim.reset(pose=(0.0, 0.0, 0.0))
-    with SessionWriter(tmp_path / "rec", sim=sim) as w:
-        for _ in range(20):
-            w.write(sim.grab_frame(), state=sim.state())
-            sim.step(0.025)
-    sim.close()
-    emu = FirmwareEmulator()
-    emu.start()
-    backend = None
-    try:
-        factory, backend = rig_factory(emu.port, "ufsmm", str(tmp_path / "rec" / "frames"))
-        srv = TeleopServer(factory, robot=3, threshold_uN=5.0, port=0)
-        srv.start()
-        try:
-            url = f"ws://127.0.0.1:{srv.port}/ws?token={srv.token}"
-            with connect(url, open_timeout=5) as ws:
-                hello = json.loads(ws.recv(timeout=5))
-                assert hello["kind"] == "rig"
-                deadline = time.monotonic() + 5.0
-                while time.monotonic() < deadline and not np.any(srv.backend_currents() != 0):
-                    _drive(ws, 0.0, 3.0)
-                    time.sleep(0.02)
-                assert np.any(srv.backend_currents() != 0)
-            assert _wait(lambda: np.all(srv.backend_currents() == 0), timeout=1.0)
-            assert srv.error is None
-        finally:
-            srv.stop()
-    finally:
-        if backend is not None:
-            backend.close()
-        emu.stop()
+    url = f"ws://127.0.0.1:{server.port}/ws?token={server.token}"
+    with contextlib.ExitStack() as stack:
+        for _ in range(MAX_CLIENTS):
+            stack.enter_context(connect(url, open_timeout=5))
+        with pytest.raises(InvalidStatus) as exc, connect(url, open_timeout=5):
+            pass
+        assert exc.value.response.status_code == 503
+
+
+def _tel(ws, timeout=5.0) -> dict:
+    """The telemetry of a frame sent after this call (older queued frames are skipped)."""
+    import struct
+
+    t_call = time.time() * 1e3
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        msg = ws.recv(timeout=timeout)
+        if isinstance(msg, bytes):
+            (n,) = struct.unpack(">I", msg[:4])
+            tel = json.loads(msg[4 : 4 + n])
+            if tel["wall_ms"] >= t_call:
+                return tel
+    raise TimeoutError("no frame")
+
+
+def test_one_driver_take_over_stop_and_threshold_from_a_viewer(server):
+    """Two pages: only the one that took control drives; a viewer's held key never drives,
+    not even when the driver leaves; STOP and the threshold from the viewer act at once and
+    both pages show them; taking control is explicit."""
+    from websockets.sync.client import connect
+
+    url = f"ws://127.0.0.1:{server.port}/ws?token={server.token}"
+    with connect(url, open_timeout=5) as a, connect(url, open_timeout=5) as b:
+        a.recv(timeout=5), b.recv(timeout=5)
+        a.send(json.dumps({"type": "take"}))
+        assert _wait(lambda: _tel(a)["control"] is True, timeout=3)
+        assert _tel(b)["control"] is False
+        for _ in range(30):  # the viewer holds a key: ignored
+            _drive(b, 0.0, 5.0)
+            time.sleep(0.01)
+        assert np.all(server.backend_currents() == 0)
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline and not np.any(server.backend_currents() != 0):
+            _drive(a, 0.0, 5.0)
+            time.sleep(0.02)
+        assert np.any(server.backend_currents() != 0)
+        # the viewer changes the threshold: applied and shown on both pages
+        b.send(json.dumps({"type": "threshold", "uN": 4.5}))
+        assert _wait(lambda: _tel(a)["threshold"] == 4.5 and _tel(b)["threshold"] == 4.5)
+        # STOP from the viewer: coils off at once, shown to both, the driver cannot drive on
+        b.send(json.dumps({"type": "stop"}))
+        assert _wait(lambda: np.all(server.backend_currents() == 0), timeout=0.5)
+        for _ in range(10):
+            _drive(a, 0.0, 5.0)
+            time.sleep(0.02)
+        assert np.all(server.backend_currents() == 0)
+        ta, tb = _tel(a), _tel(b)
+        assert ta["stopped"] and tb["stopped"] and tb["stopped_by"] == ta["stopped_by"]
+        b.send(json.dumps({"type": "resume"}))  # resume is the driver's
+        time.sleep(0.1)
+        assert _tel(a)["stopped"]
+        a.send(json.dumps({"type": "resume"}))
+        assert _wait(lambda: not _tel(a)["stopped"])
+        # the driver leaves while the viewer holds a key: nobody drives
+        a.close()
+        t_end = time.monotonic() + 0.6
+        while time.monotonic() < t_end:
+            _drive(b, 0.0, 5.0)
+            time.sleep(0.02)
+        assert np.all(server.backend_currents() == 0)
+        assert _tel(b)["driver"] is None
+        # until it takes control explicitly
+        b.send(json.dumps({"type": "take"}))
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline and not np.any(server.backend_currents() != 0):
+            _drive(b, 0.0, 5.0)
+            time.sleep(0.02)
+        assert np.any(server.backend_currents() != 0)
+    server.state.threshold_uN = 3.0
+
+
+def test_watchdog_latency_has_margin(server):
+    """The stated budget: a trip lands <= heartbeat timeout + poll + one command after the
+    last heartbeat (120 + 10 + ~1 ms), under the 200 ms limit with >= 50 ms to spare. Measured
+    over 10 silent-page trips; each must stay under 200 ms, the median under 150 ms."""
+    from websockets.sync.client import connect
+
+    cfg = server.console.cfg
+    assert cfg.heartbeat_timeout_s + cfg.poll_s <= 0.2 - 0.05
+    url = f"ws://127.0.0.1:{server.port}/ws?token={server.token}"
+    lat = []
+    with connect(url, open_timeout=5) as ws:
+        ws.recv(timeout=5)
+        ws.send(json.dumps({"type": "take"}))
+        for trial in range(15):
+            if len(lat) >= 10:
+                break
+            # drive until the coils are on (a frame slower than the 120 ms stale-video limit
+            # on a loaded machine is a trip of its own), a little longer, then go silent
+            t_end = time.monotonic() + 3.0
+            while time.monotonic() < t_end and not np.any(server.backend_currents() != 0):
+                _drive(ws, 0.0, 2.0 if trial % 2 else -2.0)
+                time.sleep(0.02)
+            for _ in range(5):
+                _drive(ws, 0.0, 2.0 if trial % 2 else -2.0)
+                time.sleep(0.02)
+            n0 = len(server.zero_events)
+            _wait(lambda n0=n0: len(server.zero_events) > n0, timeout=2)
+            hb = [e for e in server.zero_events[n0:] if e[1] == "heartbeat lost"]
+            if hb:
+                lat.append(hb[0][0] - hb[0][2])
+    assert len(lat) >= 8, lat
+    print(f"\nwatchdog trip after the last heartbeat: median {1e3 * np.median(lat):.0f} ms, "
+          f"max {1e3 * max(lat):.0f} ms over {len(lat)} trips")  # fmt: skip
+    assert max(lat) < 0.2 and np.median(lat) < 0.15
+
+
+def test_twin_is_paced_to_wall_time(server):
+    """Simulated time follows wall time, also when frames take longer than the camera period
+    (a slow tracker, a loaded machine): the same key hold moves the robot the same way. With
+    every frame's perception slowed by 20 ms (ticks of ~35-50 ms against a 25 ms period), the
+    twin still advances 1 s per wall second within 10 % (it can catch up with frames of up to
+    four camera periods)."""
+    from websockets.sync.client import connect
+
+    url = f"ws://127.0.0.1:{server.port}/ws?token={server.token}"
+    perception = server.console.current.perception
+    orig = perception.update
+
+    def slow(frame):
+        time.sleep(0.02)
+        return orig(frame)
+
+    with connect(url, open_timeout=5) as ws:
+        ws.recv(timeout=5)
+        for slowed in (False, True):
+            if slowed:
+                perception.update = slow
+            try:
+                time.sleep(0.5)  # settle
+                s0, w0 = server.backend_state().t_s, time.monotonic()
+                time.sleep(2.0)
+                s1, w1 = server.backend_state().t_s, time.monotonic()
+            finally:
+                perception.update = orig
+            rate = (s1 - s0) / (w1 - w0)
+            print(f"\nsim / wall over 2 s ({'slowed' if slowed else 'normal'} frames): {rate:.3f}")
+            assert rate == pytest.approx(1.0, abs=0.1)

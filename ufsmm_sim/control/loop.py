@@ -167,8 +167,10 @@ class ClosedLoop:
         ``safety(obs) -> reason or None``, asked with this frame's observation just before
         the coils are commanded; a reason holds them at zero (the console's watchdog).
     lock : context manager, optional
-        Held around every backend call (the console's watchdog thread zeroes the coils from
-        another thread under the same lock).
+        Held around every coil command with its safety decision (the console's watchdog
+        thread zeroes the coils from another thread under the same lock, so the loop cannot
+        put currents back on after a trip). Sensing and stepping do not take it: a zeroing
+        from the watchdog never waits for a render or a physics step.
     on_command : callable, optional
         ``on_command(currents, held)``, called under ``lock`` right after every command.
     """
@@ -212,11 +214,10 @@ class ClosedLoop:
     def sense(self) -> Sensed:
         """Grab a frame (if the perception needs one) and perceive it."""
         frame, roi = None, None
-        with self.lock:
-            if getattr(self.perception, "needs_frames", True):
-                roi = None if self.view is None else self.view.roi(self.index)
-                frame = self.backend.grab_frame(roi)
-            state = self.backend.state()
+        if getattr(self.perception, "needs_frames", True):
+            roi = None if self.view is None else self.view.roi(self.index)
+            frame = self.backend.grab_frame(roi)
+        state = self.backend.state()
         t0 = time.perf_counter()
         reading, parts = self.perception.update(frame)
         self.perception_s += time.perf_counter() - t0
@@ -257,8 +258,7 @@ class ClosedLoop:
 
     def advance(self) -> None:
         """Advance the backend by one period (physics in the twin, real time on the rig)."""
-        with self.lock:
-            self.backend.step(self.period_s)
+        self.backend.step(self.period_s)
 
     # -------------------------------------------------------------------------------- tick
     def tick(self) -> Record:

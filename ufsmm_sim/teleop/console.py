@@ -7,7 +7,7 @@ loop       owns the backend (MuJoCo's GL context is bound to the thread that mad
            :meth:`~ufsmm_sim.control.loop.ClosedLoop.tick` per camera period (grab, track,
            the operator's request through the shared limiter and actuation law, command,
            record, step), then hands the record to the publisher. Deadline-scheduled at the
-           camera rate.
+           camera rate; the twin is paced to wall time (see :class:`Console`).
 watchdog   every ``poll_s`` evaluates :func:`~ufsmm_sim.teleop.control.watchdog_reason`
            (client gone, heartbeat lost, stale video on the server or the page, tracking lost,
            stop) and zeroes the coils itself, under the backend lock, without waiting for the
@@ -28,10 +28,30 @@ from pathlib import Path
 
 import numpy as np
 
+from ufsmm_sim.errors import SafetyError
 from ufsmm_sim.teleop.control import Request, WatchdogConfig, watchdog_reason
 from ufsmm_sim.teleop.operator import ConsoleOperator
 
 log = logging.getLogger(__name__)
+
+MAX_CATCHUP_PERIODS = 3
+"""Extra camera periods of physics one tick may run to catch up with wall time."""
+MAX_LAG_S = 0.25
+"""Simulated time further behind wall time than this is given up (the twin ran slower than
+real time: shown on the page) instead of being caught up later in a burst of fast motion."""
+EDGE_MARGIN_M = 0.1e-3
+"""The edge guard acts this far inside the view less the robot's half diagonal."""
+
+
+def _pull_bounds(robot, cam):
+    """Where the console lets the tracked robot origin be pulled: the camera view less the
+    robot's half diagonal and :data:`EDGE_MARGIN_M` (so its whole footprint stays in view)."""
+    from ufsmm_sim.pixels import view_half_extent_m
+
+    g = robot.geometry
+    m = math.hypot(g.width, g.height) / 2 + EDGE_MARGIN_M
+    hx, hy = view_half_extent_m(cam)
+    return ((-(hx - m), hx - m), (-(hy - m), hy - m))
 
 
 @dataclass
@@ -192,6 +212,22 @@ class ConsoleState:
 class Console:
     """The console without its web side: sessions, loop thread, watchdog thread.
 
+    Pacing: the twin's simulated time follows wall time. Each tick steps the physics by one
+    camera period plus the lag of simulated behind wall time (rounded to physics steps, at
+    most :data:`MAX_CATCHUP_PERIODS` extra periods per tick), so a slow frame (a full-frame
+    search, a loaded machine) does not slow the robot down: the same key hold moves it the
+    same distance. A lag beyond :data:`MAX_LAG_S` is given up rather than caught up later in
+    a burst; then, and whenever frames take longer than four periods, the simulated time runs
+    slower than wall time and ``stats["realtime"]`` (simulated / wall seconds over the last
+    second) says by how much; the page shows it. The rig is real time by nature (its
+    ``step`` waits).
+
+    Watchdog budget (the coils must be zero within 200 ms of the operator going away): a trip
+    lands at most ``heartbeat_timeout_s + poll_s`` after the last heartbeat plus one coil
+    command (the backend lock is held only around commands, never around a render or a
+    physics step): 120 + 10 ms + ~1 ms in the twin, a serial round trip (~5-20 ms) on the
+    rig: >= 50 ms of margin (tested).
+
     Parameters
     ----------
     factory : callable
@@ -240,12 +276,16 @@ class Console:
         self._last_frame_wall: float | None = None
         self._currents_on = False
         self.reason: str | None = "no client"
+        self.hint = ""
         self.status = "starting"
+        self._recentre = False
+        self._rearm = False
+        self._tripped: str | None = None
         # each trip: (monotonic s, reason, monotonic s of the last heartbeat before it or None)
         self.zero_events: list[tuple[float, str, float | None]] = []
         self._last_hb_seen: float | None = None
         self.error: BaseException | None = None
-        self.stats = {"fps": math.nan, "loop_ms": math.nan, "frames": 0}
+        self.stats = {"fps": math.nan, "loop_ms": math.nan, "frames": 0, "realtime": math.nan}
         self.ready = threading.Event()
 
     # ---------------------------------------------------------------------- lifecycle
@@ -271,6 +311,11 @@ class Console:
         """Switch to another robot (done by the loop thread)."""
         if robot_id != self._robot and self._pending_robot is None:
             self._pending_robot = int(robot_id)
+
+    def recentre(self) -> None:
+        """Twin: put the robot back at the view centre, parts where they are (the way back
+        from a robot driven out of view). Done by the loop thread."""
+        self._recentre = True
 
     def restart(self) -> None:
         """Rebuild the current robot's session (twin: robot back at its start pose, fresh
@@ -370,9 +415,12 @@ class Console:
             meta,
         )
         self._apply_limiter()
+        self.operator.bounds_m = _pull_bounds(s.robot, s.rig.camera)
         self._tracking_ok = False
         self._n_sessions += 1
         self.generation += 1
+        self._t_open = time.monotonic()
+        self._sim_elapsed = 0.0
 
     def _close(self) -> None:
         cur, self.current = self.current, None
@@ -382,7 +430,14 @@ class Console:
     def _safety(self, obs) -> str | None:
         """The loop's gate: the watchdog's question with this frame's tracking state."""
         self._tracking_ok = bool(obs.robot_ok)
+        if self._tripped is not None:
+            return "rig safety trip"
         return self.zero_reason()
+
+    def rearm(self) -> None:
+        """Rig: clear a safety trip and re-arm the board (the driver's 'reset'). Done by the
+        loop thread."""
+        self._rearm = True
 
     def _apply_limiter(self) -> None:
         from ufsmm_sim.control.limiter import ForceLimiter
@@ -424,9 +479,9 @@ class Console:
 
     def _run_loop(self) -> None:
         period = self._period()
-        self.current.loop.period_s = period
         t_next = time.monotonic()
         t_prev = None
+        rate_win: list[tuple[float, float]] = []  # (wall, simulated elapsed) over ~1 s
         while not self._stop_evt.is_set():
             t_iter = time.monotonic()
             if self._pending_robot is not None:
@@ -435,17 +490,42 @@ class Console:
                 self._close()
                 self._open(rid)
                 period = self._period()
-                self.current.loop.period_s = period
                 t_next = time.monotonic()
+                rate_win.clear()
+            cur = self.current
+            if self._recentre:
+                self._recentre = False
+                self._do_recentre(cur)
+            if self._rearm:
+                self._rearm = False
+                with self._blk:
+                    cur.session.backend.reset()
+                self._tripped = None
+                self.status = "rig connected"
             if self._settings_dirty:
                 self._settings_dirty = False
                 self._apply_limiter()
-            cur = self.current
-            rec = cur.loop.tick()
+            dt = self._step_for(period, t_iter) if cur.session.kind == "twin" else period
+            cur.loop.period_s = dt
+            try:
+                rec = cur.loop.tick()
+            except SafetyError as exc:  # the rig's own safety tripped: coils are zero
+                self._tripped = str(exc)
+                self.status = f"rig safety trip: {exc}"
+                self._stop_evt.wait(period)
+                continue
+            self._sim_elapsed += dt
             self._last_frame_wall = time.monotonic()
             self._tracking_ok = bool(rec.reading.ok)
+            self.hint = self._hint(rec)
             self.publish(rec)
             now = time.monotonic()
+            rate_win.append((now - self._t_open, self._sim_elapsed))
+            while len(rate_win) > 2 and rate_win[-1][0] - rate_win[0][0] > 1.0:
+                rate_win.pop(0)
+            if len(rate_win) > 1 and rate_win[-1][0] > rate_win[0][0]:
+                (w0, s0), (w1, s1) = rate_win[0], rate_win[-1]
+                self.stats["realtime"] = (s1 - s0) / (w1 - w0)
             if t_prev is not None:
                 rate = 1.0 / max(now - t_prev, 1e-6)
                 f = self.stats["fps"]
@@ -457,3 +537,37 @@ class Console:
             if t_next < now - period:  # fell behind (slow machine): do not burst to catch up
                 t_next = now
             self._stop_evt.wait(max(0.0, t_next - now))
+
+    def _step_for(self, period: float, now: float) -> float:
+        """Physics time to advance this tick: one period plus the simulated time's lag behind
+        wall time (at most :data:`MAX_CATCHUP_PERIODS` periods), in whole physics steps; a
+        lag beyond :data:`MAX_LAG_S` is given up."""
+        ts = self.current.session.rig.timestep_s
+        lag = (now - self._t_open) - self._sim_elapsed
+        if lag > MAX_LAG_S:  # behind for good (startup, a stall): forgive the excess
+            self._t_open += lag - MAX_LAG_S
+            lag = MAX_LAG_S
+        extra = min(max(lag, 0.0), MAX_CATCHUP_PERIODS * period)
+        return ts * max(1, round((period + extra) / ts))
+
+    def _do_recentre(self, cur: ConsoleLoop) -> None:
+        b = cur.session.backend
+        with self._blk:
+            st = b.state()
+            th = float(st.robot_pose[2]) if math.isfinite(st.robot_pose[2]) else 0.0
+            b.reset(pose=(0.0, 0.0, th), parts={p.name: tuple(p.pose) for p in st.parts})
+            self._on_command(np.zeros(b.n_coils), "recentre")
+        cur.view.recentre()
+        # simulated time restarts at zero on reset: keep the pacing's reference with it
+        self._t_open, self._sim_elapsed = time.monotonic(), 0.0
+
+    def _hint(self, rec) -> str:
+        """What the operator can do about the state the page shows."""
+        if self._tripped is not None:
+            return "the rig's safety tripped (coils off): check the robot, then press 'reset'"
+        if rec.phase == "lost":
+            twin = self.current.session.kind == "twin"
+            return "tracking lost: the robot may have left the camera view or be covered; " + (
+                "press 'recentre' to bring the twin back" if twin else "bring it back into view"
+            )
+        return self.operator.note

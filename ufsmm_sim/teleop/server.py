@@ -17,24 +17,44 @@ pose, heading, force vector, green/red by the threshold on its axis), not burnt 
 with :func:`ufsmm_sim.tracking.overlay.draw_overlay`: the stream stays the raw camera image,
 the page already holds every number, and the loop saves the ~1-2 ms of drawing per frame.
 
+Access and safety
+-----------------
+The server listens on 127.0.0.1 only. Every HTTP request and the socket need the access token:
+``?token=...`` once (401 without, 403 wrong); the page's answer sets it as an ``HttpOnly``,
+``SameSite=Strict`` cookie and the page removes it from the address bar and history. The
+``Host`` header must name this server (127.0.0.1 or localhost with its port: a DNS-rebinding
+page cannot reach it), a socket's ``Origin`` too; the page is served to ``GET`` only (405
+otherwise) with a content security policy (its own inline script and style by hash, nothing
+external, ``frame-ancestors 'none'``). At most :data:`MAX_CLIENTS` pages connect (503 beyond).
+
+Control
+-------
+One page drives at a time, after an explicit "take control" (``{"type": "take"}``): it takes
+over from the page that drove, whose request is dropped; when the driver closes, nobody drives
+until a page takes control (a viewer's held key never takes over). STOP, the threshold and the
+assistance switch act from every page at once and are shown on all; resume, robot choice,
+reset and recentre are the driver's.
+
 Wire protocol
 -------------
-Every HTTP request and the socket need ``?token=...`` (401 without, 403 wrong). Server ->
-page: one text ``{"type": "hello", ...}`` on connect, then per frame one binary message
-``uint32 big-endian n | n bytes telemetry JSON | JPEG``. Page -> server: JSON text
-``{"type": "hb", "fx": uN, "fy": uN, "video_age_ms": ms, "client_ms": Date.now()}`` every
-40 ms and on every input change (the heartbeat *is* the command), ``{"type": "stop"}``,
-``{"type": "resume"}``, ``{"type": "threshold", "uN": x}``, ``{"type": "assist", "on": b}``,
-``{"type": "robot", "id": n}``, ``{"type": "reset"}`` (twin). Only the oldest connected page
-drives; others watch.
+Server -> page: one text ``{"type": "hello", ...}`` on connect (``{"type": "refused"}`` when
+full), then per frame one binary message ``uint32 big-endian n | n bytes telemetry JSON |
+JPEG``. Page -> server: JSON text ``{"type": "hb", "fx": uN, "fy": uN, "video_age_ms": ms,
+"client_ms": Date.now()}`` every 40 ms and on every input change (the driver's heartbeat *is*
+the command), ``{"type": "take"}``, ``{"type": "stop"}``, ``{"type": "resume"}``,
+``{"type": "threshold", "uN": x}``, ``{"type": "assist", "on": b}``, ``{"type": "robot",
+"id": n}``, ``{"type": "reset"}`` and ``{"type": "recentre"}`` (twin).
 """
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import hmac
 import json
 import logging
 import math
+import re
 import secrets
 import struct
 import threading
@@ -56,12 +76,35 @@ log = logging.getLogger(__name__)
 STATIC = Path(__file__).resolve().parent / "static"
 FULL_FRAME_STREAM_SCALE = 0.5
 """A full sensor frame (while the tracker acquires) is streamed at this scale."""
+MAX_CLIENTS = 4
+"""Pages connected at once (a fifth is refused with 503): every page costs a JPEG send per
+frame, and the console is one operator's tool."""
+COOKIE = "ufsmm_token"
+
+
+def _csp(html: str) -> str:
+    """Content security policy for the page: its inline script and style by SHA-256, the
+    socket to this server, nothing else, and no framing."""
+
+    def hashes(tag: str) -> str:
+        blocks = re.findall(rf"<{tag}>(.*?)</{tag}>", html, flags=re.S)
+        return " ".join(
+            "'sha256-" + base64.b64encode(hashlib.sha256(b.encode()).digest()).decode() + "'"
+            for b in blocks
+        )
+
+    return (
+        f"default-src 'none'; script-src {hashes('script')}; style-src {hashes('style')}; "
+        "img-src data: blob:; connect-src 'self'; base-uri 'none'; form-action 'none'; "
+        "frame-ancestors 'none'"
+    )
 
 
 @dataclass
 class _Client:
     conn: object
     since: float
+    id: int
     cond: threading.Condition = field(default_factory=threading.Condition)
     payload: bytes | None = None
     closed: bool = False
@@ -126,8 +169,13 @@ class TeleopServer:
         self.console = Console(
             factory, robot, self.state, self._publish, record, view_px, watchdog, fps
         )
-        self._lock = threading.Lock()  # clients
+        self._lock = threading.Lock()  # clients and the driver
         self._clients: list[_Client] = []
+        self._driver: _Client | None = None
+        self._next_id = 1
+        self._stopped_by: str | None = None
+        self._page = (STATIC / "index.html").read_text()
+        self._csp = _csp(self._page)
         self._last_client_ms: float | None = None
         self._cmd_latency_ms = math.nan
         self._reading = None
@@ -273,7 +321,10 @@ class TeleopServer:
             "applied": [_num(applied[0]), _num(applied[1])],
             "currents": [_num(v, 4) for v in rec.currents_A],
             "reason": con.reason,
+            "hint": con.hint,
             "stopped": st.stopped,
+            "stopped_by": self._stopped_by,
+            "realtime": _num(con.stats["realtime"], 2),
             "assist": st.assist_on,
             "status": con.status,
             "robot": con.robot,
@@ -284,9 +335,12 @@ class TeleopServer:
         }
         with self._lock:
             clients = list(self._clients)
-            ctrl = self._controller()
+            ctrl = self._driver
+        tel["driver"] = None if ctrl is None else ctrl.id
+        tel["clients"] = len(clients)
         for c in clients:
             tel["control"] = c is ctrl
+            tel["you"] = c.id
             head = json.dumps(tel).encode()
             payload = struct.pack(">I", len(head)) + head + jpg.tobytes()
             with c.cond:
@@ -296,60 +350,89 @@ class TeleopServer:
             con.ready.set()
 
     # ---------------------------------------------------------------------- HTTP / socket
-    def _token_ok(self, path: str) -> int | None:
-        """None if the request carries the token, else the HTTP status to refuse with."""
-        q = parse_qs(urlsplit(path).query)
+    def _token_ok(self, request) -> int | None:
+        """None if the request carries the token (query or cookie), else the HTTP status to
+        refuse with."""
+        q = parse_qs(urlsplit(request.path).query)
         got = q.get("token", [None])[0]
+        if not got:
+            for part in request.headers.get("Cookie", "").split(";"):
+                k, _, v = part.strip().partition("=")
+                if k == COOKIE:
+                    got = v
         if not got:
             return 401
         return None if hmac.compare_digest(got.encode(), self.token.encode()) else 403
+
+    def _allowed_hosts(self) -> set[str]:
+        return {f"{h}:{self.port}" for h in ("127.0.0.1", "localhost", self.host)}
 
     def _process_request(self, conn, request):
         from websockets.datastructures import Headers
         from websockets.http11 import Response
 
-        refused = self._token_ok(request.path)
+        if request.headers.get("Host", "") not in self._allowed_hosts():
+            return conn.respond(HTTPStatus.FORBIDDEN, "unknown Host\n")
+        refused = self._token_ok(request)
         if refused is not None:
             return conn.respond(
                 HTTPStatus(refused), "missing access token\n" if refused == 401 else "bad token\n"
             )
+        if getattr(request, "method", "GET") != "GET":
+            resp = conn.respond(HTTPStatus.METHOD_NOT_ALLOWED, "only GET\n")
+            resp.headers["Allow"] = "GET"
+            return resp
         route = urlsplit(request.path).path
         if route == "/ws":
             origin = request.headers.get("Origin")
-            if origin is not None and urlsplit(origin).hostname not in ("127.0.0.1", "localhost"):
+            if origin is not None and urlsplit(origin).netloc not in self._allowed_hosts():
                 return conn.respond(HTTPStatus.FORBIDDEN, "cross-origin socket refused\n")
+            with self._lock:
+                full = len(self._clients) >= MAX_CLIENTS
+            if full:
+                return conn.respond(
+                    HTTPStatus.SERVICE_UNAVAILABLE, f"at most {MAX_CLIENTS} pages at once\n"
+                )
             return None  # go on with the WebSocket handshake
         if route in ("/", "/index.html"):
-            body = (STATIC / "index.html").read_bytes()
+            body = self._page.encode()
             headers = Headers(
                 [
                     ("Content-Type", "text/html; charset=utf-8"),
                     ("Content-Length", str(len(body))),
                     ("Cache-Control", "no-store"),
                     ("Referrer-Policy", "no-referrer"),
+                    ("Content-Security-Policy", self._csp),
+                    ("X-Frame-Options", "DENY"),
+                    ("X-Content-Type-Options", "nosniff"),
+                    (
+                        "Set-Cookie",
+                        f"{COOKIE}={self.token}; HttpOnly; SameSite=Strict; Path=/",
+                    ),
                     ("Connection", "close"),
                 ]
             )
             return Response(200, "OK", headers, body)
         return conn.respond(HTTPStatus.NOT_FOUND, "not found\n")
 
-    def _controller(self) -> _Client | None:
-        """The driving page: the oldest connected one (caller holds ``_lock``)."""
-        live = [c for c in self._clients if not c.closed]
-        return min(live, key=lambda c: c.since) if live else None
-
     def _set_connected(self) -> None:
-        """Console state follows the driving page (caller holds ``_lock``)."""
-        ctrl = self._controller()
+        """The console's safety state follows the driving page (caller holds ``_lock``)."""
+        d = self._driver
         with self.state.lock:
-            self.state.connected = ctrl is not None
-            self.state.client_video_age_s = None if ctrl is None else ctrl.video_age_s
+            self.state.connected = d is not None
+            self.state.client_video_age_s = None if d is None else d.video_age_s
+
+    def _drop_request(self) -> None:
+        """A new driver (or none) starts from zero: its own heartbeat must come first."""
+        self.console.operator.set_request(Request())
+        with self.state.lock:
+            self.state.last_heartbeat_s = None
 
     def _handle(self, conn) -> None:
-        client = _Client(conn=conn, since=time.monotonic())
         with self._lock:
+            client = _Client(conn=conn, since=time.monotonic(), id=self._next_id)
+            self._next_id += 1
             self._clients.append(client)
-            self._set_connected()
         sender = threading.Thread(target=self._sender, args=(client,), daemon=True)
         sender.start()
         try:
@@ -357,6 +440,7 @@ class TeleopServer:
                 json.dumps(
                     {
                         "type": "hello",
+                        "you": client.id,
                         "robots": self.robots,
                         "robot": self.console.robot,
                         "threshold": self.state.threshold_uN,
@@ -375,17 +459,15 @@ class TeleopServer:
             pass
         finally:
             with self._lock:
-                was_ctrl = client is self._controller()
                 client.closed = True
                 self._clients.remove(client)
-                if was_ctrl:  # the next page must send its own heartbeat before it drives
-                    self.console.operator.set_request(Request())
-                    with self.state.lock:
-                        self.state.last_heartbeat_s = None
+                if client is self._driver:  # nobody drives until a page takes control
+                    self._driver = None
+                    self._drop_request()
                 self._set_connected()
             with client.cond:
                 client.cond.notify_all()
-            # do not wait for the watchdog's poll: a closed page zeroes at once
+            # do not wait for the watchdog's poll: a closed driver zeroes at once
             if self.console.zero_reason() is not None:
                 self.console.zero_now("page closed")
 
@@ -408,38 +490,24 @@ class TeleopServer:
             kind = msg.get("type")
         except (ValueError, AttributeError):
             return
-        with self._lock:
-            is_ctrl = client is self._controller()
-        if not is_ctrl:
-            return  # watchers cannot drive
         now = time.monotonic()
         st, con = self.state, self.console
-        if kind == "hb":
-            try:
-                req = Request.parse(msg.get("fx", 0), msg.get("fy", 0), self.max_request_uN)
-                age = msg.get("video_age_ms")
-                age_s = float(age) / 1e3 if age is not None else None
-            except (TypeError, ValueError):
-                req, age_s = Request(), None
-            cms = msg.get("client_ms")
-            with st.lock:
-                if not st.stopped:
-                    con.operator.set_request(req)
-                st.last_heartbeat_s = now
-                st.client_video_age_s = age_s
-            client.video_age_s = age_s
-            con.heartbeat_seen(now)
-            if isinstance(cms, int | float):
-                self._cmd_latency_ms = time.time() * 1e3 - float(cms)
-        elif kind == "stop":
+        with self._lock:
+            if kind == "take" and client is not self._driver:
+                self._driver = client
+                self._drop_request()
+                client.video_age_s = None
+                self._set_connected()
+            is_driver = client is self._driver
+        # ---- from every page, at once, shown to all
+        if kind == "stop":
             with st.lock:
                 st.stopped = True
+            self._stopped_by = f"page {client.id}"
             con.operator.set_request(Request())
             con.zero_now("stop")
-        elif kind == "resume":
-            with st.lock:
-                st.stopped = False
-        elif kind == "threshold":
+            return
+        if kind == "threshold":
             try:
                 v = float(msg.get("uN"))
             except (TypeError, ValueError):
@@ -448,10 +516,40 @@ class TeleopServer:
                 with st.lock:
                     st.threshold_uN = v
                 con.settings_changed()
-        elif kind == "assist":
+            return
+        if kind == "assist":
             with st.lock:
                 st.assist_on = bool(msg.get("on"))
             con.settings_changed()
+            return
+        if kind == "hb":
+            try:
+                age = msg.get("video_age_ms")
+                age_s = float(age) / 1e3 if age is not None else None
+            except (TypeError, ValueError):
+                age_s = None
+            client.video_age_s = age_s
+        if not is_driver:
+            return  # viewers watch: their keys and heartbeats never drive
+        # ---- the driver's
+        if kind == "hb":
+            try:
+                req = Request.parse(msg.get("fx", 0), msg.get("fy", 0), self.max_request_uN)
+            except (TypeError, ValueError):
+                req = Request()
+            cms = msg.get("client_ms")
+            with st.lock:
+                if not st.stopped:
+                    con.operator.set_request(req)
+                st.last_heartbeat_s = now
+                st.client_video_age_s = client.video_age_s
+            con.heartbeat_seen(now)
+            if isinstance(cms, int | float):
+                self._cmd_latency_ms = time.time() * 1e3 - float(cms)
+        elif kind == "resume":
+            with st.lock:
+                st.stopped = False
+            self._stopped_by = None
         elif kind == "robot":
             try:
                 rid = int(msg.get("id"))
@@ -459,5 +557,7 @@ class TeleopServer:
                 return
             if rid in self.robots:
                 con.select_robot(rid)
-        elif kind == "reset" and con.current.session.kind == "twin":
-            con.restart()
+        elif kind == "reset":
+            con.restart() if con.current.session.kind == "twin" else con.rearm()
+        elif kind == "recentre" and con.current.session.kind == "twin":
+            con.recentre()
