@@ -6,6 +6,12 @@ namespace, returning the exit status). Heavy imports stay inside those functions
 ``ufsmm-sim --help`` is fast.
 
 Exit status: 0 success, 1 task failure, 2 invalid input (bad file, bad argument).
+
+Invalid input never ends in a traceback: argument values are checked by the shared types of
+:mod:`ufsmm_sim.commands.args` (argparse exits 2 with one line), and a
+:class:`~ufsmm_sim.errors.ConfigError` raised while a command runs (a bad file, a value out of
+range for this robot or rig) is printed as one line, exit 2. Any other exception is a bug and
+keeps its traceback.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ import importlib
 import sys
 
 from ufsmm_sim import __version__
+from ufsmm_sim.commands.args import ArgumentParser
 from ufsmm_sim.errors import ConfigError
 
 # one module per line: parallel work adds lines without touching its neighbours
@@ -32,7 +39,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="ufsmm-sim",
         description="Digital twin of the uFSMM force-sensing magnetic microrobot rig.",
     )
@@ -52,8 +59,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
-        print(f"ufsmm-sim {args.command}: error: {exc}", file=sys.stderr)
+        print(f"ufsmm-sim {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
+
+
+def one_line(message: str) -> str:
+    """``message`` on one line (a YAML or OS message may span several)."""
+    return "; ".join(part.strip() for part in message.splitlines() if part.strip())
 
 
 if __name__ == "__main__":

@@ -214,6 +214,61 @@ class _Checker:
         self.mapping(d, path, {"x_um", "y_um"})
         return (self.number(d, "x_um", path) * UM, self.number(d, "y_um", path) * UM)
 
+    def string(self, d, key, path, default=None) -> str:
+        """A non-empty string (a name); numbers, lists and empty text are refused."""
+        v = d.get(key, default)
+        if not isinstance(v, str) or not v.strip():
+            self.fail((*path, key), f"value {v!r} is not allowed; expected a non-empty string")
+        return v
+
+    def sequence(self, d, key, path, what: str) -> list:
+        """A YAML list (``parts:``, ``obstacles:``); missing or empty is an empty list."""
+        v = d.get(key)
+        if v is None:
+            return []
+        if not isinstance(v, list):
+            self.fail((*path, key), f"value {v!r} is not allowed; expected a list of {what}")
+        return v
+
+    def lengths(self, d, key, path, names: tuple[str, ...]) -> tuple[float, ...]:
+        """A list of ``len(names)`` finite lengths > 0 in um (``size_um: [w, h]``), in m.
+
+        ``names`` say what each value is (``("side_um",)``) for the message; a bare number,
+        a string or a list of the wrong length is refused, never read element by element.
+        """
+        v = d.get(key)
+        form = f"[{', '.join(names)}]"
+        expect = (
+            f"expected a list of {len(names)} finite number(s) > 0 in um, {form}, "
+            f"e.g. {key}: [{', '.join(['150'] * len(names))}]"
+        )
+        if key not in d:
+            self.fail(path, f"missing key {key!r}; {expect}")
+        if not isinstance(v, list) or len(v) != len(names):
+            self.fail((*path, key), f"value {v!r} is not allowed; {expect}")
+        for x in v:
+            if not _finite_number(x) or not x > 0:
+                self.fail((*path, key), f"value {v!r} is not allowed; {expect}")
+        return tuple(float(x) * UM for x in v)
+
+    def vertices(self, d, key, path) -> tuple[tuple[float, float], ...]:
+        """``vertices_um: [[x, y], ...]``: at least 3 pairs of finite numbers (um), in m."""
+        v = d.get(key)
+        expect = "expected a list of >= 3 [x_um, y_um] pairs, e.g. [[0, 0], [200, 0], [100, 170]]"
+        if key not in d:
+            self.fail(path, f"missing key {key!r}; {expect}")
+        ok = isinstance(v, list) and len(v) >= 3
+        ok = ok and all(
+            isinstance(q, list) and len(q) == 2 and all(_finite_number(c) for c in q) for q in v
+        )
+        if not ok:
+            self.fail((*path, key), f"value {v!r} is not allowed; {expect}")
+        return tuple((float(a) * UM, float(b) * UM) for a, b in v)
+
+
+def _finite_number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
 
 def shipped_scenarios() -> dict[str, Path]:
     """Scenario files shipped with the package: name -> path."""
@@ -224,15 +279,30 @@ def shipped_scenarios() -> dict[str, Path]:
 
 
 def resolve_scenario_path(name: str | Path) -> Path:
-    """A path as given if it exists, else a bare file name among the shipped scenarios."""
+    """The scenario file ``name`` names: an existing file as given, else a shipped
+    scenario's bare name (``transport`` or ``transport.yaml``, also ``scenarios/transport``).
+
+    Raises
+    ------
+    ConfigError
+        ``name`` is a folder (and no shipped scenario's name), or is found nowhere; the
+        message lists the shipped names.
+    """
     p = Path(name)
-    if p.exists():
+    if p.is_file():
         return p
     shipped = shipped_scenarios()
-    if p.name in shipped and (len(p.parts) == 1 or p.parent.name == "scenarios"):
-        return shipped[p.name]
+    key = p.name if p.suffix == ".yaml" else f"{p.name}.yaml"
+    if key in shipped and (len(p.parts) == 1 or p.parent.name == "scenarios"):
+        return shipped[key]
+    allowed = (
+        "allowed: a scenario YAML file, or a shipped scenario's name "
+        f"({', '.join(n.removesuffix('.yaml') for n in shipped)})"
+    )
+    if p.is_dir():
+        raise ConfigError(f"scenario {str(name)!r} is a folder, not a scenario file; {allowed}")
     raise ConfigError(
-        f"scenario {str(name)!r} not found here, nor among the shipped scenarios {sorted(shipped)}"
+        f"scenario {str(name)!r} not found here, nor among the shipped scenarios; {allowed}"
     )
 
 
@@ -262,34 +332,46 @@ def load_scenario(path: str | Path) -> Scenario:
         Naming the file, line, key, the bad value and what is allowed.
     """
     path = resolve_scenario_path(path)
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) else f"not UTF-8 text ({exc.reason})"
+        raise ConfigError(f"{path}: cannot read the scenario file: {why}") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f":{mark.line + 1}" if mark else ""
-        raise ConfigError(f"{path}{line}: not valid YAML ({exc})") from exc
+        # one line: yaml's own text spans several (with a caret drawing)
+        what = "; ".join(
+            str(x) for x in (getattr(exc, "context", None), getattr(exc, "problem", None)) if x
+        )
+        raise ConfigError(f"{path}{line}: not valid YAML ({what or exc})") from None
     ck = _Checker(path, _Lines(text))
     ck.mapping(data, (), TOP_REQUIRED, TOP_OPTIONAL)
     if data["schema_version"] != 1:
         ck.fail(("schema_version",), f"value {data['schema_version']!r} is not allowed; expected 1")
     robot = data["robot"]
-    if robot not in robot_ids():
+    if not _finite_number(robot) or robot not in robot_ids():
         ck.fail(("robot",), f"value {robot!r} is not allowed; expected one of {robot_ids()}")
     rig = data.get("rig", "default")
-    if not isinstance(rig, str):
+    if not isinstance(rig, str) or not rig.strip():
         ck.fail(("rig",), f"value {rig!r} is not allowed; expected 'default' or a rig file path")
     rig_path = (
         None
         if rig == "default"
         else str((path.parent / rig) if not Path(rig).is_absolute() else Path(rig))
     )
-    if rig_path is not None and not Path(rig_path).exists():
-        ck.fail(("rig",), f"rig file {rig_path} does not exist")
+    if rig_path is not None and not Path(rig_path).is_file():
+        what = "is a folder" if Path(rig_path).is_dir() else "does not exist"
+        ck.fail(("rig",), f"rig file {rig_path} {what}; expected 'default' or a rig file path")
+    ck.string(data, "name", ())
+    if not isinstance(data.get("description", ""), str):
+        ck.fail(("description",), f"value {data['description']!r} is not allowed; expected text")
 
     parts = []
     names: set[str] = set()
-    for i, p in enumerate(data.get("parts") or []):
+    for i, p in enumerate(ck.sequence(data, "parts", (), "parts")):
         pp = ("parts", i)
         ck.mapping(
             p,
@@ -297,48 +379,55 @@ def load_scenario(path: str | Path) -> Scenario:
             {"name", "shape", "pose"},
             {"size_um", "thickness_um", "vertices_um", "density_kg_m3"},
         )
-        if not isinstance(p["name"], str) or p["name"] in names:
-            ck.fail((*pp, "name"), f"value {p['name']!r} is not allowed; expected a unique string")
-        names.add(p["name"])
+        name = ck.string(p, "name", pp)
+        if name in names:
+            ck.fail((*pp, "name"), f"value {name!r} is not allowed; names must be unique")
+        names.add(name)
         shape = ck.choice(p, "shape", pp, ("square", "rectangle", "disk", "polygon"))
-        size = tuple(float(v) * UM for v in p.get("size_um", []))
-        verts = tuple((float(a) * UM, float(b) * UM) for a, b in p.get("vertices_um", []))
-        try:
+        if shape == "polygon":
+            if "size_um" in p:
+                ck.fail((*pp, "size_um"), "a polygon part takes vertices_um, not size_um")
+            size, verts = (), ck.vertices(p, "vertices_um", pp)
+        else:
+            if "vertices_um" in p:
+                ck.fail((*pp, "vertices_um"), f"a {shape} part takes size_um, not vertices_um")
+            size_names = {
+                "square": ("side_um",),
+                "rectangle": ("width_um", "height_um"),
+                "disk": ("diameter_um",),
+            }[shape]
+            size, verts = ck.lengths(p, "size_um", pp, size_names), ()
+        pose = ck.pose(p["pose"], (*pp, "pose"))
+        thickness = ck.number(p, "thickness_um", pp, lo=1, default=70.0) * UM
+        density = ck.number(p, "density_kg_m3", pp, lo=1, default=1190.0)
+        try:  # PartSpec's own checks (a convex polygon) name the part, not the file
             parts.append(
                 PartSpec(
-                    name=p["name"],
+                    name=name,
                     shape=shape,
                     size_m=size,
-                    pose=ck.pose(p["pose"], (*pp, "pose")),
-                    thickness_m=ck.number(p, "thickness_um", pp, lo=1, default=70.0) * UM,
-                    density_kg_m3=ck.number(p, "density_kg_m3", pp, lo=1, default=1190.0),
+                    pose=pose,
+                    thickness_m=thickness,
+                    density_kg_m3=density,
                     vertices_m=verts,
                 )
             )
         except ConfigError as exc:
             ck.fail(pp, str(exc))
     obstacles = []
-    for i, o in enumerate(data.get("obstacles") or []):
+    for i, o in enumerate(ck.sequence(data, "obstacles", (), "obstacles")):
         op = ("obstacles", i)
         ck.mapping(o, op, {"name", "size_um", "pose"}, {"thickness_um"})
-        if o["name"] in names:
-            ck.fail((*op, "name"), f"value {o['name']!r} is not allowed; names must be unique")
-        names.add(o["name"])
-        size = o["size_um"]
-        if not (isinstance(size, list) and len(size) == 2):
-            ck.fail(
-                (*op, "size_um"), f"value {size!r} is not allowed; expected [width_um, height_um]"
-            )
+        name = ck.string(o, "name", op)
+        if name in names:
+            ck.fail((*op, "name"), f"value {name!r} is not allowed; names must be unique")
+        names.add(name)
+        size = ck.lengths(o, "size_um", op, ("width_um", "height_um"))
+        pose = ck.pose(o["pose"], (*op, "pose"))
+        thickness = ck.number(o, "thickness_um", op, lo=1, default=100.0) * UM
         try:
-            obstacles.append(
-                ObstacleSpec(
-                    o["name"],
-                    (size[0] * UM, size[1] * UM),
-                    ck.pose(o["pose"], (*op, "pose")),
-                    ck.number(o, "thickness_um", op, lo=1, default=100.0) * UM,
-                )
-            )
-        except (ConfigError, TypeError) as exc:
+            obstacles.append(ObstacleSpec(name, size, pose, thickness))
+        except ConfigError as exc:
             ck.fail(op, str(exc))
     part_names = {p.name for p in parts}
     tasks = []
@@ -348,7 +437,7 @@ def load_scenario(path: str | Path) -> Scenario:
         tp = ("tasks", i)
         if isinstance(t, dict) and "push" in t:
             ck.mapping(t, tp, {"push", "to"}, {"tolerance_um"})
-            if t["push"] not in part_names:
+            if not isinstance(t["push"], str) or t["push"] not in part_names:
                 ck.fail(
                     (*tp, "push"),
                     f"value {t['push']!r} is not allowed; expected a part name {sorted(part_names)}",

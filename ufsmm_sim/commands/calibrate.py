@@ -10,7 +10,24 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ufsmm_sim.commands import args as argtypes
 from ufsmm_sim.errors import ConfigError
+
+DESCRIPTION = """\
+Fit the spring stiffness Kx, Ky of a robot from probe push data: a CSV with
+columns axis, displacement_um, force_uN (optional time_s, session). Points
+before contact and past the hard-stop knee are left out of the fit. Prints a
+summary (with --json, exactly one JSON object); with --out DIR it also writes
+DIR/catalog_entry.yaml (a robot entry for models/robots.yaml),
+DIR/calibration.json and DIR/calibration.png.
+
+With --twin --robot N the probe calibration runs in the twin instead (no DATA
+file) and is fitted like real data.
+
+examples:
+  ufsmm-sim calibrate probe.csv --robot 3 --out cal/
+  ufsmm-sim calibrate --twin --robot 3 --json
+"""
 
 
 def _default_catalog() -> Path:
@@ -24,24 +41,47 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "calibrate",
         help="fit spring stiffness from probe push data (or run the probe calibration in the twin)",
-        description=__doc__,
+        description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("data", nargs="?", help="probe push CSV: axis,displacement_um,force_uN[,...]")
-    p.add_argument("--pixel-um", type=float, default=6.17, help="pixel size (um), default 6.17")
+    p.add_argument(
+        "data",
+        nargs="?",
+        metavar="DATA",
+        type=argtypes.ExistingFile("probe push CSV"),
+        help="probe push CSV: axis,displacement_um,force_uN[,...]",
+    )
+    p.add_argument(
+        "--pixel-um",
+        type=argtypes.positive("um"),
+        default=6.17,
+        help="pixel size (um), default 6.17",
+    )
     p.add_argument(
         "--robot",
-        type=int,
+        # an id of --catalog, which may hold robots the shipped catalog does not
+        type=argtypes.Int("robot id of the catalog", ge=1),
         help="catalog robot this is: its spring_colour/end_effector are copied into the entry, "
         "its hard stop (range / K) is the model deflection limit when the data have no knee",
     )
     p.add_argument(
-        "--catalog", type=Path, default=None, help="robot catalog YAML (default: the shipped one)"
+        "--catalog",
+        type=argtypes.ExistingFile("robot catalog YAML"),
+        default=None,
+        help="robot catalog YAML (default: the shipped one)",
     )
     p.add_argument("--axes", choices=("xy", "x", "y"), default="xy", help="axes required")
-    p.add_argument("--stop-x-um", type=float, help="model deflection limit along x (um)")
-    p.add_argument("--stop-y-um", type=float, help="model deflection limit along y (um)")
-    p.add_argument("--out", type=Path, help="write catalog_entry.yaml, calibration.json/.png")
+    p.add_argument(
+        "--stop-x-um", type=argtypes.positive("um"), help="model deflection limit along x (um)"
+    )
+    p.add_argument(
+        "--stop-y-um", type=argtypes.positive("um"), help="model deflection limit along y (um)"
+    )
+    p.add_argument(
+        "--out",
+        type=argtypes.OutputFolder("calibration outputs"),
+        help="write catalog_entry.yaml, calibration.json/.png into this folder",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument(
         "--twin",
@@ -49,7 +89,12 @@ def register(subparsers) -> None:
         help="run the probe calibration in the twin for --robot N (writes twin_probe.csv to "
         "--out, or a temporary file) and fit it like probe data",
     )
-    p.add_argument("--seed", type=int, default=0, help="--twin: probe noise seed")
+    p.add_argument(
+        "--seed",
+        type=argtypes.non_negative_int("random seed"),
+        default=0,
+        help="--twin: probe noise seed (default 0)",
+    )
     p.set_defaults(func=run)
 
 
@@ -72,6 +117,8 @@ def run(args) -> int:
 
     from ufsmm_sim import calibration as cal
 
+    args.out = None if args.out is None else Path(args.out)
+    args.catalog = None if args.catalog is None else Path(args.catalog)
     tmp = None
     if args.twin:
         if args.robot is None:

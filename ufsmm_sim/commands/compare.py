@@ -3,6 +3,8 @@ the twin is from it (trajectory, forces; report.md + comparison.json + PNG plots
 
 from __future__ import annotations
 
+from ufsmm_sim.commands import args as argtypes
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -13,11 +15,22 @@ def register(sub) -> None:
         "the twin's frames when one is installed, and write report.md, comparison.json and "
         "PNG plots (trajectories, force traces, error histograms).",
     )
-    p.add_argument("session", metavar="SESSION_DIR")
-    p.add_argument("--out", default=None, help="output folder (default SESSION_DIR/compare)")
+    p.add_argument(
+        "session",
+        metavar="SESSION_DIR",
+        type=argtypes.ExistingFolder("session folder"),
+        help="a recorded session (ufsmm-sim twin --record, teleop --record, a rig run)",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        type=argtypes.OutputFolder("comparison report"),
+        help="output folder (default SESSION_DIR/compare)",
+    )
     p.add_argument(
         "--rig",
         default=None,
+        type=argtypes.ExistingFile("rig YAML"),
         help="rig YAML for the twin, e.g. a fitted rig (default: the session's rig file "
         "when readable, else the shipped default rig)",
     )
@@ -28,25 +41,25 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--contact-threshold-uN",
-        type=float,
+        type=argtypes.positive("uN"),
         default=None,
         help="|F| above which a frame counts as in contact (default 2 x robot resolution)",
     )
-    p.add_argument("--seed", type=int, default=0, help="camera-noise seed of the twin")
+    p.add_argument(
+        "--seed",
+        type=argtypes.non_negative_int("random seed"),
+        default=0,
+        help="camera-noise seed of the twin",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from pathlib import Path
 
-    from ufsmm_sim.errors import ConfigError
     from ufsmm_sim.twin import compare_session
 
     thr = args.contact_threshold_uN
-    if thr is not None and not thr > 0:
-        raise ConfigError(f"--contact-threshold-uN must be > 0, got {thr}")
-    if args.rig is not None and not Path(args.rig).is_file():
-        raise ConfigError(f"--rig {args.rig}: no such file")
     out = Path(args.out) if args.out else Path(args.session) / "compare"
     r = compare_session(
         args.session,

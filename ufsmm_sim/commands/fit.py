@@ -3,6 +3,11 @@ rig file."""
 
 from __future__ import annotations
 
+from ufsmm_sim.commands import args as argtypes
+
+PARAMS = ("ni_moment_scale", "coil_gain", "drag_scale", "friction", "stiffness")
+BOUNDS = argtypes.Reals(("LO", "HI"), ("scale", "scale"), "0.2,5", gt=0, increasing=True)
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -13,18 +18,39 @@ def register(sub) -> None:
         "replays), report values, 1-sigma uncertainty and errors before/after, score held-out "
         "sessions, and write the fitted rig YAML.",
     )
-    p.add_argument("sessions", nargs="+", metavar="SESSION_DIR")
+    session = argtypes.ExistingFolder("session folder")
+    p.add_argument(
+        "sessions", nargs="+", metavar="SESSION_DIR", type=session, help="sessions to fit"
+    )
     p.add_argument(
         "--params",
         default="ni_moment_scale,coil_gain,drag_scale,friction",
+        type=argtypes.Names(PARAMS),
         help="comma-separated: ni_moment_scale, coil_gain, drag_scale, friction, stiffness",
     )
-    p.add_argument("--out", required=True, help="fitted rig YAML to write")
-    p.add_argument("--rig", default=None, help="base rig YAML (default: the shipped default)")
-    p.add_argument("--validate", nargs="+", default=[], metavar="SESSION_DIR")
+    p.add_argument(
+        "--out",
+        required=True,
+        type=argtypes.OutputFile("fitted rig YAML"),
+        help="fitted rig YAML to write",
+    )
+    p.add_argument(
+        "--rig",
+        default=None,
+        type=argtypes.ExistingFile("rig YAML"),
+        help="base rig YAML (default: the shipped default)",
+    )
+    p.add_argument(
+        "--validate",
+        nargs="+",
+        default=[],
+        metavar="SESSION_DIR",
+        type=session,
+        help="held-out sessions scored before and after the fit",
+    )
     p.add_argument(
         "--ref-coil",
-        type=int,
+        type=argtypes.Int("coil index", ge=0, le=3),
         default=0,
         help="coil (0-3) whose gain is held when the Ni moment is fitted too (default 0)",
     )
@@ -35,10 +61,31 @@ def register(sub) -> None:
         help="observations: tracker columns (track), twin ground truth (truth), or track when "
         "present (auto, default)",
     )
-    p.add_argument("--bounds", default="0.2,5", help="LO,HI bounds on every scale")
-    p.add_argument("--max-iter", type=int, default=40, help="least-squares evaluations cap")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: CPUs)")
-    p.add_argument("--report", default=None, help="also write the fit report as JSON here")
+    p.add_argument(
+        "--bounds",
+        default="0.2,5",
+        type=BOUNDS,
+        metavar=BOUNDS.metavar,
+        help="bounds on every scale, 0 < LO < HI (default 0.2,5)",
+    )
+    p.add_argument(
+        "--max-iter",
+        type=argtypes.Int("evaluations", ge=1),
+        default=40,
+        help="least-squares evaluations cap (default 40)",
+    )
+    p.add_argument(
+        "--workers",
+        type=argtypes.Int("processes", ge=1),
+        default=None,
+        help="processes (default: CPUs)",
+    )
+    p.add_argument(
+        "--report",
+        default=None,
+        type=argtypes.OutputFile("fit report JSON"),
+        help="also write the fit report as JSON here",
+    )
     p.set_defaults(func=run)
 
 
@@ -46,14 +93,10 @@ def run(args) -> int:
     import json
     from pathlib import Path
 
-    from ufsmm_sim.errors import ConfigError
     from ufsmm_sim.twin import fit, load_rig_dict, load_session, write_fitted_rig
 
-    try:
-        lo, hi = (float(v) for v in args.bounds.split(","))
-    except ValueError:
-        raise ConfigError(f"--bounds {args.bounds!r}: expected LO,HI") from None
-    groups = [g.strip() for g in args.params.split(",") if g.strip()]
+    lo, hi = args.bounds
+    groups = args.params
     base, src = load_rig_dict(args.rig)
     train = [load_session(s, observe=args.observe) for s in args.sessions]
     val = [load_session(s, observe=args.observe) for s in args.validate]

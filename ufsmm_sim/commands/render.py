@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from ufsmm_sim.commands.twin import _floats
+from ufsmm_sim.commands import args as argtypes
+from ufsmm_sim.commands.twin import POSE, check_pose_in_dish
+
+DEFLECTION = argtypes.Reals(("DX_UM", "DY_UM"), ("um", "um"), "0,-20")
+ROI = argtypes.Reals(
+    ("COL0", "ROW0", "W", "H"), ("px",) * 4, "400,300,256,256", integer=True, ge=0, positive_from=2
+)
 
 
 def register(sub) -> None:
@@ -13,47 +19,71 @@ def register(sub) -> None:
         "spring set kinematically to DEFLECTION (no dynamics); writes OUT (PNG) and OUT with "
         ".json (the ground-truth record).",
     )
-    p.add_argument("--robot", default="3", help="robot id of Table I (1-7)")
-    p.add_argument("--rig", default=None, help="rig YAML file (default rig if omitted)")
+    p.add_argument(
+        "--robot", default="3", type=argtypes.RobotId(), help="robot id of Table I (1-7), default 3"
+    )
+    p.add_argument(
+        "--rig",
+        default=None,
+        type=argtypes.ExistingFile("rig YAML"),
+        help="rig YAML file (default rig if omitted)",
+    )
     p.add_argument(
         "--pose",
         default="0,0,0",
-        type=lambda s: _floats(s, 3, "--pose"),
-        help="X_UM,Y_UM,THETA_DEG: um from the dish centre, heading in degrees",
+        type=POSE,
+        metavar=POSE.metavar,
+        help="um from the dish centre and heading in degrees, e.g. --pose -800,0,90 (negative "
+        "values work after the flag)",
     )
     p.add_argument(
         "--deflection",
         default="0,0",
-        type=lambda s: _floats(s, 2, "--deflection"),
-        help="DX_UM,DY_UM spring deflection, robot frame, um",
+        type=DEFLECTION,
+        metavar=DEFLECTION.metavar,
+        help="spring deflection in the robot frame, um, e.g. --deflection 0,-20",
     )
     p.add_argument(
         "--noise",
-        type=float,
+        type=argtypes.non_negative("DN"),
         default=None,
         metavar="DN",
         help="read noise in DN (0 switches read and shot noise off; default: camera default)",
     )
     p.add_argument(
         "--blur",
-        type=float,
+        type=argtypes.non_negative("px"),
         default=None,
         metavar="SIGMA_PX",
         help="defocus blur sigma in px (default: camera default)",
     )
     p.add_argument(
-        "--vignetting", type=float, default=None, help="corner light loss 0-1 (default 0.12)"
+        "--vignetting",
+        type=argtypes.Real("fraction of light lost in the corners", ge=0, le=1),
+        default=None,
+        help="corner light loss 0-1 (default 0.12)",
     )
     p.add_argument("--bayer", action="store_true", help="add Bayer mosaic/demosaic artefacts")
     p.add_argument("--clean", action="store_true", help="no image effects at all (exact render)")
     p.add_argument(
         "--roi",
         default=None,
-        type=lambda s: [int(v) for v in _floats(s, 4, "--roi")],
-        help="COL0,ROW0,W,H: render only this sensor window",
+        type=ROI,
+        metavar=ROI.metavar,
+        help="render only this sensor window (px), e.g. --roi 400,300,256,256",
     )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="output PNG path")
+    p.add_argument(
+        "--seed",
+        type=argtypes.non_negative_int("random seed"),
+        default=0,
+        help="noise seed (default 0)",
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        type=argtypes.OutputFile("PNG image", suffixes=(".png",)),
+        help="output PNG path (its .json truth is written beside it)",
+    )
     p.set_defaults(func=run)
 
 
@@ -69,10 +99,9 @@ def run(args) -> int:
     from ufsmm_sim.sim import SimBackend
 
     out = Path(args.out)
-    if out.suffix.lower() != ".png":
-        raise ConfigError(f"--out {args.out!r}: must be a .png path (lossless)")
     sim = SimBackend(robot=args.robot, rig=args.rig, seed=args.seed)
     x, y, th = args.pose
+    check_pose_in_dish(args.pose, sim.rig.dish.radius_m)
     dx, dy = args.deflection
     try:
         sim.reset(pose=(x * 1e-6, y * 1e-6, math.radians(th)))

@@ -10,18 +10,56 @@ from __future__ import annotations
 
 import argparse
 
+from ufsmm_sim.commands import args as argtypes
+
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("rig", help="check or emulate the rig's coil-driver board")
+    parser = subparsers.add_parser(
+        "rig",
+        help="check or emulate the rig's coil-driver board",
+        description="Talk to the coil-driver board: 'rig check' runs a handshake, reads the "
+        "limits and status, and pulses each coil briefly; 'rig emulate' runs an emulated board "
+        "(the real firmware in simavr, or the legacy board in Python) on a pty.",
+    )
     sub = parser.add_subparsers(dest="rig_command", metavar="ACTION", required=True)
-    check = sub.add_parser("check", help="handshake, limits, status and a short current pulse")
+    check = sub.add_parser(
+        "check",
+        help="handshake, limits, status and a short current pulse",
+        description="HELLO, limits, STATUS, then a short safe pulse on each coil read back "
+        "through STATUS. Exit status 0 when all is as expected, 1 otherwise, 2 invalid input.",
+    )
     check.add_argument("--port", required=True, help="serial URL (/dev/ttyACM0, socket://h:p)")
-    check.add_argument("--pulse-mA", type=int, default=200, help="pulse current (default 200)")
-    check.add_argument("--pulse-s", type=float, default=0.2, help="pulse length (default 0.2)")
+    check.add_argument(
+        "--pulse-mA",
+        type=argtypes.Int("mA", ge=1, le=1000),
+        default=200,
+        help="pulse current, 1-1000 mA (default 200)",
+    )
+    check.add_argument(
+        "--pulse-s",
+        type=argtypes.Real("s", gt=0, le=2.0),
+        default=0.2,
+        help="pulse length, at most 2 s (default 0.2)",
+    )
     check.set_defaults(func=_check)
-    emu = sub.add_parser("emulate", help="run an emulated coil-driver board on a pty")
-    emu.add_argument("--driver", choices=["ufsmm", "legacy"], default="ufsmm")
-    emu.add_argument("--link", help="also symlink this path to the pty")
+    emu = sub.add_parser(
+        "emulate",
+        help="run an emulated coil-driver board on a pty",
+        description="Start an emulated coil-driver board, print 'PORT <pty>' and run until "
+        "Ctrl-C. --driver ufsmm runs the real firmware in simavr (needs avr-gcc and simavr); "
+        "--driver legacy the Python emulator of the legacy board.",
+    )
+    emu.add_argument(
+        "--driver",
+        choices=["ufsmm", "legacy"],
+        default="ufsmm",
+        help="which board to emulate (default ufsmm)",
+    )
+    emu.add_argument(
+        "--link",
+        type=argtypes.OutputFile("symlink to the pty"),
+        help="also symlink this path to the pty (an existing symlink there is replaced)",
+    )
     emu.set_defaults(func=_emulate)
 
 
@@ -32,9 +70,6 @@ def _check(args: argparse.Namespace) -> int:
     from ufsmm_sim.rig import protocol as p
     from ufsmm_sim.rig.driver import CoilDriver
 
-    if not 0 < args.pulse_mA <= 1000 or not 0 < args.pulse_s <= 2.0:
-        print("rig check: the pulse must be 1-1000 mA and at most 2 s (a safe check)")
-        return 2
     ok = True
     try:
         with CoilDriver(args.port) as drv:
@@ -83,6 +118,13 @@ def _emulate(args: argparse.Namespace) -> int:
     import os
     import time
 
+    from ufsmm_sim.errors import ConfigError
+
+    if args.link and os.path.lexists(args.link) and not os.path.islink(args.link):
+        # never delete a user's file to make room for the link
+        raise ConfigError(
+            f"--link {args.link}: a file is there; allowed: a new path or an existing symlink"
+        )
     if args.driver == "legacy":
         from ufsmm_sim.rig.legacy import LegacyBoardEmulator
 
@@ -93,7 +135,6 @@ def _emulate(args: argparse.Namespace) -> int:
                 os.unlink(args.link)
             os.symlink(port, args.link)
     else:
-        from ufsmm_sim.errors import ConfigError
         from ufsmm_sim.rig.emulator import EmulatorError, FirmwareEmulator
 
         board = FirmwareEmulator(link=args.link)

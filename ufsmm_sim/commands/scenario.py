@@ -2,23 +2,38 @@
 
 from __future__ import annotations
 
+from ufsmm_sim.commands import args as argtypes
+
 
 def register(sub) -> None:
     p = sub.add_parser(
         "scenario",
         help="run a scenario (YAML) under the force-guided autopilot and write its outputs",
         description="Run a scenario end to end: twin (or rig) backend, camera frames, the colour "
-        "tracker, and the force-guided autopilot. A bare file name not found here is looked up "
-        "among the shipped scenarios. Exit status: 0 success, 1 task failure, 2 invalid input.",
+        "tracker, and the force-guided autopilot. FILE is a scenario YAML or a shipped "
+        "scenario's name (square_assembly, transport, obstacle_assembly; with or without .yaml). "
+        "Exit status: 0 success, 1 task failure, 2 invalid input.",
     )
     p.add_argument(
-        "file", nargs="?", help="scenario YAML (path, or the name of a shipped scenario)"
+        "file",
+        nargs="?",
+        metavar="FILE",
+        type=argtypes.ScenarioFile(),
+        help="scenario YAML (a path, or the name of a shipped scenario)",
     )
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     p.add_argument(
-        "--out", default=None, help="output folder (default runs/<scenario>-<timestamp>/)"
+        "--out",
+        default=None,
+        type=argtypes.OutputFolder("run outputs"),
+        help="output folder (default runs/<scenario>-<timestamp>/)",
     )
-    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument(
+        "--seed",
+        type=argtypes.non_negative_int("random seed"),
+        default=None,
+        help="override the scenario's seed (an integer >= 0)",
+    )
     p.add_argument(
         "--guiding", choices=("on", "off"), default=None, help="force guiding on/off (override)"
     )
@@ -37,6 +52,7 @@ def register(sub) -> None:
         const=True,
         default=None,
         metavar="RIG_FILE",
+        type=argtypes.ExistingFile("rig YAML"),
         help="run a twin beside the backend on the same commands and report the force "
         "discrepancy (optionally with a fitted rig file)",
     )

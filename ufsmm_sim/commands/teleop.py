@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from ufsmm_sim.commands import args as argtypes
+
 DEFAULT_SCENE_NOTE = (
     "default scene: a 150 um SU-8 square 1 mm ahead of the robot and a fixed wall 2.2 mm ahead"
 )
@@ -24,11 +26,19 @@ def register(sub) -> None:
         "--scenario",
         default=None,
         metavar="FILE",
+        type=argtypes.ScenarioFile(),
         help="scenario YAML (the scenario runner's format, or a shipped scenario's name): "
         "robot, start pose, threshold, parts and obstacles; its tasks are ignored",
     )
-    p.add_argument("--robot", type=int, default=None, help="robot id 1-7 (default 3)")
-    p.add_argument("--backend", choices=["sim", "rig"], default="sim")
+    p.add_argument(
+        "--robot", type=argtypes.RobotId(), default=None, help="robot id 1-7 (default 3)"
+    )
+    p.add_argument(
+        "--backend",
+        choices=["sim", "rig"],
+        default="sim",
+        help="drive the twin (sim, default) or the real rig",
+    )
     p.add_argument(
         "--port",
         default="8765",
@@ -40,15 +50,46 @@ def register(sub) -> None:
         default=None,
         help="rig: serial URL of the coil driver (/dev/ttyACM0, socket://h:p)",
     )
-    p.add_argument("--driver", choices=["ufsmm", "legacy"], default="ufsmm")
+    p.add_argument(
+        "--driver",
+        choices=["ufsmm", "legacy"],
+        default="ufsmm",
+        help="rig: coil-driver protocol (default ufsmm)",
+    )
     p.add_argument(
         "--camera", default="0", help="rig: camera (UVC index, video file or PNG folder)"
     )
-    p.add_argument("--rig", default=None, help="rig YAML file (default: the shipped rig)")
-    p.add_argument("--threshold", type=float, default=None, help="force threshold, uN")
-    p.add_argument("--max-request", type=float, default=60.0, help="largest request, uN")
-    p.add_argument("--record", default=None, metavar="DIR", help="record a session to DIR")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--rig",
+        default=None,
+        type=argtypes.ExistingFile("rig YAML"),
+        help="rig YAML file (default: the shipped rig)",
+    )
+    p.add_argument(
+        "--threshold",
+        type=argtypes.positive("uN"),
+        default=None,
+        help="force threshold, uN (default: the scenario's, else 5)",
+    )
+    p.add_argument(
+        "--max-request",
+        type=argtypes.positive("uN"),
+        default=60.0,
+        help="largest force request, uN (default 60)",
+    )
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="DIR",
+        type=argtypes.OutputFolder("session recording"),
+        help="record a session to DIR",
+    )
+    p.add_argument(
+        "--seed",
+        type=argtypes.non_negative_int("random seed"),
+        default=0,
+        help="camera-noise seed of the twin (default 0)",
+    )
     p.set_defaults(func=run)
 
 
@@ -155,10 +196,17 @@ def run(args) -> int:
     http_port, rig_port = 8765, args.rig_port
     if args.port.isdigit():
         http_port = int(args.port)
+        if http_port > 65535:
+            raise ConfigError(
+                f"--port {args.port}: allowed: a TCP port 0-65535 (0 = any free port)"
+            )
     elif args.backend == "rig" and rig_port is None:
         rig_port = args.port
     else:
-        raise ConfigError(f"--port {args.port!r}: expected a TCP port number")
+        raise ConfigError(
+            f"--port {args.port!r} is not a port number; allowed: a TCP port 0-65535 (a serial "
+            "URL only with --backend rig)"
+        )
     backend = None
     if args.backend == "rig":
         if not rig_port:

@@ -2,21 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
+from ufsmm_sim.commands import args as argtypes
 
-
-def _floats(text: str, n: int, what: str) -> list[float]:
-    try:
-        vals = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{what}: {text!r} is not {n} comma-separated numbers"
-        ) from None
-    if len(vals) != n:
-        raise argparse.ArgumentTypeError(
-            f"{what}: expected {n} comma-separated numbers, got {len(vals)}"
-        )
-    return vals
+POSE = argtypes.Reals(("X_UM", "Y_UM", "THETA_DEG"), ("um", "um", "degrees"), "-800,0,90")
+"""``--pose`` of ``twin`` and ``render``: um from the dish centre and a heading in degrees."""
 
 
 def register(sub) -> None:
@@ -26,32 +15,60 @@ def register(sub) -> None:
         description="Run the MuJoCo twin under constant coil currents (A, order +x,-x,+y,-y) and "
         "print a table of robot pose, speed, spring deflection and spring force over time.",
     )
-    p.add_argument("--robot", default="3", help="robot id of Table I (1-7), default 3")
-    p.add_argument("--rig", default=None, help="rig YAML file (default: the shipped default rig)")
+    p.add_argument(
+        "--robot", default="3", type=argtypes.RobotId(), help="robot id of Table I (1-7), default 3"
+    )
+    p.add_argument(
+        "--rig",
+        default=None,
+        type=argtypes.ExistingFile("rig YAML"),
+        help="rig YAML file (default: the shipped default rig)",
+    )
+    currents = argtypes.Reals(("I_PX_A", "I_MX_A", "I_PY_A", "I_MY_A"), ("A",) * 4, "0,0,1.5,0")
     p.add_argument(
         "--currents",
         default="0,0,0,0",
-        type=lambda s: _floats(s, 4, "--currents"),
-        help="coil currents I+x,I-x,I+y,I-y in A, e.g. 0,0,1.5,0",
+        type=currents,
+        metavar=currents.metavar,
+        help="coil currents +x,-x,+y,-y in A, e.g. 0,0,1.5,0 or -1,0,0,0 (negative values "
+        "work after the flag)",
     )
-    p.add_argument("--seconds", type=float, default=2.0, help="simulated duration, s (default 2)")
+    p.add_argument(
+        "--seconds",
+        type=argtypes.positive("s"),
+        default=2.0,
+        help="simulated duration, s (default 2)",
+    )
     p.add_argument(
         "--pose",
         default="0,0,0",
-        type=lambda s: _floats(s, 3, "--pose"),
-        help="start pose X_UM,Y_UM,THETA_DEG (um from the dish centre, degrees)",
+        type=POSE,
+        metavar=POSE.metavar,
+        help="start pose: um from the dish centre and heading in degrees, e.g. --pose -800,0,90 "
+        "(negative values work after the flag)",
     )
-    p.add_argument("--every", type=float, default=0.1, help="print interval, s (default 0.1)")
+    p.add_argument(
+        "--every", type=argtypes.positive("s"), default=0.1, help="print interval, s (default 0.1)"
+    )
     p.add_argument(
         "--record",
         default=None,
         metavar="DIR",
+        type=argtypes.OutputFolder("session recording"),
         help="record a session (frames + CSV + meta) to DIR",
     )
     p.add_argument(
-        "--fps", type=float, default=None, help="camera rate for --record (default: rig camera fps)"
+        "--fps",
+        type=argtypes.positive("frames per second"),
+        default=None,
+        help="camera rate for --record (default: rig camera fps)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seed",
+        type=argtypes.non_negative_int("random seed"),
+        default=0,
+        help="noise seed (default 0)",
+    )
     p.set_defaults(func=run)
 
 
@@ -63,10 +80,9 @@ def run(args) -> int:
     from ufsmm_sim.errors import ConfigError
     from ufsmm_sim.sim import SimBackend
 
-    if not (math.isfinite(args.seconds) and args.seconds > 0):
-        raise ConfigError(f"--seconds must be > 0, got {args.seconds}")
     sim = SimBackend(robot=args.robot, rig=args.rig, seed=args.seed)
     x, y, th = args.pose
+    check_pose_in_dish(args.pose, sim.rig.dish.radius_m)
     try:
         sim.reset(pose=(x * 1e-6, y * 1e-6, math.radians(th)))
         sim.set_currents(args.currents)
@@ -116,3 +132,18 @@ def run(args) -> int:
             print(f"session recorded in {recorder.path}")
         sim.close()
     return 0
+
+
+def check_pose_in_dish(pose_um_deg, radius_m: float) -> None:
+    """Refuse a ``--pose`` (um, degrees) outside the dish, in the units the user typed."""
+    import math
+
+    from ufsmm_sim.errors import ConfigError
+
+    x, y, th = pose_um_deg
+    r_um, lim_um = math.hypot(x, y), radius_m * 1e6
+    if r_um > lim_um:
+        raise ConfigError(
+            f"--pose {x:g},{y:g},{th:g}: {r_um:.0f} um from the dish centre lies outside the "
+            f"dish; allowed: a position within {lim_um:.0f} um of the centre"
+        )

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import csv
+import math
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import cv2
 
@@ -13,17 +16,64 @@ from ufsmm_sim.backend import Frame
 IMAGE_EXT = (".png", ".tif", ".tiff")
 
 
+@dataclass(frozen=True)
+class UnreadableFrame:
+    """An image file of a folder that could not be decoded (yielded in its frame's place by
+    ``ImageFolderSource(..., unreadable="mark")``).
+
+    Attributes
+    ----------
+    index : int
+        Frame counter from the source's start (the file's place in the sorted folder).
+    t_s : float
+        The frame's timestamp, s (as a readable frame there would have had).
+    path : Path
+        The file.
+    reason : str
+        Why it could not be read, naming the file.
+    """
+
+    index: int
+    t_s: float
+    path: Path
+    reason: str
+
+
+def _check_fps(fps: float) -> float:
+    fps = float(fps)
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a finite number > 0, got {fps!r}")
+    return fps
+
+
 class ImageFolderSource:
     """PNG/TIFF files sorted by name; ``t_s`` from ``frames.csv`` beside them (columns
     ``file,t_s`` or ``frame,t_s``), or from a session's ``frames.csv`` one folder up, if
-    present, else ``index / fps``."""
+    present, else ``index / fps``.
 
-    def __init__(self, path, fps: float = 40.0) -> None:
+    A file that cannot be decoded (corrupt, truncated, not an image) raises OSError when
+    iterated, or with ``unreadable="mark"`` is yielded as an :class:`UnreadableFrame` and the
+    iteration goes on (``ufsmm-sim track`` writes it as a not-ok row).
+
+    Raises
+    ------
+    FileNotFoundError
+        The folder holds no PNG/TIFF file.
+    ValueError
+        ``fps`` is not finite and > 0, or ``frames.csv`` has a row without a numeric ``t_s``.
+    """
+
+    def __init__(
+        self, path, fps: float = 40.0, unreadable: Literal["raise", "mark"] = "raise"
+    ) -> None:
         self.path = Path(path)
         self.files = sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_EXT)
         if not self.files:
             raise FileNotFoundError(f"no PNG/TIFF images in {self.path}")
-        self.fps = float(fps)
+        if unreadable not in ("raise", "mark"):
+            raise ValueError(f"unreadable must be 'raise' or 'mark', got {unreadable!r}")
+        self.unreadable = unreadable
+        self.fps = _check_fps(fps)
         self.times: dict[str, float] = {}
         csv_path = self.path / "frames.csv"
         if not csv_path.exists() and (self.path.parent / "frames.csv").exists():
@@ -34,17 +84,30 @@ class ImageFolderSource:
             with open(csv_path, newline="") as fh:
                 for i, row in enumerate(csv.DictReader(fh)):
                     key = Path(row["file"]).name if row.get("file") else str(row.get("frame", i))
-                    self.times[key] = float(row["t_s"])
+                    try:
+                        self.times[key] = float(row["t_s"])
+                    except (KeyError, TypeError, ValueError):
+                        raise ValueError(
+                            f"{csv_path}:{i + 2}: t_s {row.get('t_s')!r} is not a number "
+                            "(expected columns file,t_s or frame,t_s)"
+                        ) from None
 
     def __len__(self) -> int:
         return len(self.files)
 
     def __iter__(self) -> Iterator[Frame]:
         for i, p in enumerate(self.files):
-            img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-            if img is None:
-                raise OSError(f"cannot read image {p}")
             t = self.times.get(p.name, self.times.get(str(i), i / self.fps))
+            try:
+                img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+            except cv2.error:  # some decoders raise instead of returning None
+                img = None
+            if img is None:
+                reason = f"cannot read image {p} (corrupt, truncated or not a PNG/TIFF image)"
+                if self.unreadable == "raise":
+                    raise OSError(reason)
+                yield UnreadableFrame(index=i, t_s=t, path=p, reason=reason)
+                continue
             yield Frame(rgb=cv2.cvtColor(img, cv2.COLOR_BGR2RGB), t_s=t, index=i)
 
 
@@ -56,8 +119,11 @@ class VideoSource:
         self.path = str(path)
         cap = cv2.VideoCapture(self.path)
         if not cap.isOpened():
-            raise OSError(f"cannot open video {self.path}")
-        self.fps = float(fps or cap.get(cv2.CAP_PROP_FPS) or 40.0)
+            raise OSError(f"cannot open video {self.path} (not a video file OpenCV can read)")
+        file_fps = cap.get(cv2.CAP_PROP_FPS)
+        self.fps = _check_fps(
+            fps or (file_fps if math.isfinite(file_fps) and file_fps > 0 else 40.0)
+        )
         cap.release()
 
     def __iter__(self) -> Iterator[Frame]:
@@ -92,11 +158,11 @@ class TwinSource:
             i += 1
 
 
-def open_source(path, fps: float = 40.0):
-    """An image folder or a video file."""
+def open_source(path, fps: float = 40.0, unreadable: Literal["raise", "mark"] = "raise"):
+    """An image folder (``unreadable``: see :class:`ImageFolderSource`) or a video file."""
     p = Path(path)
     if p.is_dir():
-        return ImageFolderSource(p, fps=fps)
+        return ImageFolderSource(p, fps=fps, unreadable=unreadable)
     if not p.exists():
         raise FileNotFoundError(f"no such video file or image folder: {p}")
     return VideoSource(p)
