@@ -185,3 +185,136 @@ def test_scripted_commands_replay_teleop_inputs(tmp_path):
     x0, x1 = float(rows[5]["true_x_um"]), float(rows[-1]["true_x_um"])
     assert 1000 < x1 - x0 < 4000, (x0, x1)
     assert s["frames"] == 80
+
+
+# --- issue 17: every field validated by type (file:line: key: the value, what is allowed) ---
+
+OBST = MINI.replace(
+    "tasks:\n",
+    "obstacles:\n  - {name: W, size_um: [1000, 100], pose: {x_um: 0, y_um: 1500, theta_deg: 0}}\n"
+    "tasks:\n",
+)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        # size_um must be a list of numbers > 0, one per dimension of the shape
+        (("size_um: [150]", "size_um: 150"), r"s\.yaml:9: parts\.0\.size_um: value 150 is not"),
+        (("size_um: [150]", "size_um: [abc]"), r"parts\.0\.size_um: value \['abc'\] is not"),
+        (("size_um: [150]", 'size_um: "150"'), r"parts\.0\.size_um: value '150' is not allowed"),
+        (("size_um: [150]", "size_um: []"), r"size_um: value \[\] .*\[side_um\], e\.g\. size_um"),
+        (("size_um: [150]", "size_um: [150, 70]"), r"expected a list of 1 finite number"),
+        (("size_um: [150]", "size_um: [.nan]"), r"parts\.0\.size_um: value \[nan\]"),
+        (("size_um: [150]", "size_um: [-150]"), r"parts\.0\.size_um: value \[-150\]"),
+        (("size_um: [150]", "size_um: [true]"), r"parts\.0\.size_um: value \[True\]"),
+        (
+            ("shape: square, size_um: [150]", "shape: rectangle, size_um: [150]"),
+            r"size_um: value \[150\] is not allowed; expected a list of 2 .*\[width_um, height_um\]",
+        ),
+        (("shape: square, size_um: [150]", "shape: disk"), r"parts\.0: missing key 'size_um'"),
+        (
+            ("shape: square, size_um: [150]", "shape: polygon, vertices_um: [[0, 0], [1, 0]]"),
+            r"parts\.0\.vertices_um: value \[\[0, 0\], \[1, 0\]\] is not allowed; expected a "
+            r"list of >= 3",
+        ),
+        (
+            (
+                "shape: square, size_um: [150]",
+                "shape: polygon, vertices_um: [[0, 0], [1, a], [0, 1]]",
+            ),
+            r"parts\.0\.vertices_um: value .*'a'.* is not allowed",
+        ),
+        (
+            ("shape: square, size_um: [150]", "shape: polygon, size_um: [150]"),
+            r"parts\.0\.size_um: a polygon part takes vertices_um",
+        ),
+        # names are non-empty strings, lists are lists
+        (("name: P,", "name: 5,"), r"s\.yaml:9: parts\.0\.name: value 5 is not allowed; expected"),
+        (("name: P,", "name: '',"), r"parts\.0\.name: value '' is not allowed"),
+        (
+            (MINI[MINI.index("parts:") : MINI.index("tasks:")], "parts: 5\n"),
+            r"s\.yaml:8: parts: value 5 is not allowed; expected a list",
+        ),
+        (("push: P", "push: [P]"), r"tasks\.0\.push: value \['P'\] is not allowed"),
+        (("name: mini_push", "name: [a]"), r"s\.yaml:2: name: value \['a'\] is not allowed"),
+        (("robot: 3", "robot: true"), r"s\.yaml:3: robot: value True is not allowed"),
+        # a NaN pose names the key once (no repeated "file:line: parts.0:" prefix)
+        (
+            ("x_um: 0, y_um: 0,", "x_um: .nan, y_um: 0,"),
+            r"^[^:]*s\.yaml:9: parts\.0\.pose\.x_um: value nan is not allowed; expected a finite number$",
+        ),
+    ],
+)
+def test_scenario_fields_are_checked_by_type(tmp_path, change, match):
+    p = write(tmp_path, MINI.replace(*change))
+    with pytest.raises(ConfigError, match=match) as e:
+        load_scenario(p)
+    assert str(e.value).count("s.yaml") == 1, str(e.value)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (
+            ("size_um: [1000, 100]", "size_um: [abc, 100]"),
+            r"obstacles\.0\.size_um: value \['abc', 100\]",
+        ),
+        (("size_um: [1000, 100]", "size_um: 1000"), r"obstacles\.0\.size_um: value 1000 is not"),
+        (("size_um: [1000, 100]", "size_um: [1000]"), r"\[width_um, height_um\]"),
+        (
+            ("name: W,", "name: P,"),
+            r"obstacles\.0\.name: value 'P' is not allowed; names must be unique",
+        ),
+        (
+            ("y_um: 1500, theta_deg: 0", "y_um: .inf, theta_deg: 0"),
+            r"obstacles\.0\.pose\.y_um: value inf",
+        ),
+    ],
+)
+def test_obstacle_fields_are_checked_by_type(tmp_path, change, match):
+    p = write(tmp_path, OBST.replace(*change))
+    with pytest.raises(ConfigError, match=match) as e:
+        load_scenario(p)
+    assert str(e.value).count("s.yaml") == 1, str(e.value)
+
+
+def test_a_valid_polygon_part_loads_in_si(tmp_path):
+    p = write(
+        tmp_path,
+        MINI.replace(
+            "shape: square, size_um: [150]",
+            "shape: polygon, vertices_um: [[0, 0], [200, 0], [100, 170]]",
+        ),
+    )
+    part = load_scenario(p).scene.parts[0]
+    assert part.size_m == ()
+    flat = [c for v in part.vertices_m for c in v]
+    assert flat == pytest.approx([0, 0, 200e-6, 0, 100e-6, 170e-6])
+
+
+def test_scenario_path_errors(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    shipped = shipped_scenarios()
+    # bare names with or without .yaml, also scenarios/NAME as the README writes it
+    assert resolve_scenario_path("transport") == shipped["transport.yaml"]
+    assert resolve_scenario_path("scenarios/square_assembly") == shipped["square_assembly.yaml"]
+    (tmp_path / "folder").mkdir()
+    with pytest.raises(ConfigError, match=r"'folder' is a folder, not a scenario file; allowed"):
+        load_scenario("folder")
+    with pytest.raises(ConfigError, match=r"not found here.*allowed: .*transport"):
+        load_scenario("transprot")
+    (tmp_path / "latin1.yaml").write_bytes("name: caf\xe9\n".encode("latin-1"))
+    with pytest.raises(
+        ConfigError, match=r"latin1\.yaml: cannot read the scenario file: not UTF-8"
+    ):
+        load_scenario("latin1.yaml")
+    (tmp_path / "broken.yaml").write_text("name: [\n")
+    with pytest.raises(ConfigError, match=r"broken\.yaml:2: not valid YAML \(") as e:
+        load_scenario("broken.yaml")
+    assert "\n" not in str(e.value)
+    rigdir = tmp_path / "rigdir"
+    rigdir.mkdir()
+    p = write(tmp_path, MINI.replace("robot: 3", "robot: 3\nrig: rigdir"))
+    with pytest.raises(ConfigError, match=r"s\.yaml:4: rig: rig file .*rigdir is a folder"):
+        load_scenario(p)
