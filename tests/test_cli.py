@@ -546,3 +546,38 @@ def test_no_partial_outputs_dir_for_scenario_file_typo(user_dir):
     r = cli("scenario", "transprot", cwd=user_dir)
     assert_input_error(r, "'transprot' not found", "transport")
     assert not (user_dir / "runs").exists()
+
+
+# ------------------------------------------------------------------- rig-facing inputs
+
+
+def test_a_camera_that_cannot_open_is_an_input_error(user_dir):
+    for argv in (
+        ["teleop", "--backend", "rig", "--rig-port", "/nonexistent", "--camera", "nope.mp4"],
+        ["scenario", "transport", "--backend", "rig", "--port", "/nonexistent"]
+        + ["--camera", "nope.mp4", "--quiet"],
+    ):
+        r = cli(*argv, cwd=user_dir)
+        assert_input_error(r, "--camera 'nope.mp4'", "a video file or a folder of PNG frames")
+
+
+def test_a_port_that_cannot_open_is_one_line_exit_1(frames, user_dir):
+    """The coil driver's port is opened after the camera: LinkError (a SafetyError) is one
+    line, exit 1 (as ``rig check`` reports it), and nothing was energised."""
+    good, _, _ = frames
+    r = cli(
+        "teleop", "--backend", "rig", "--rig-port", "/nonexistent", "--camera", str(good),
+        cwd=user_dir,
+    )  # fmt: skip
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "rig stopped, coils at zero" in lines[0]
+    assert "cannot open coil driver port '/nonexistent'" in lines[0]
+
+
+def test_rig_emulate_link_never_replaces_a_file(user_dir):
+    keep = user_dir / "precious.txt"
+    keep.write_text("keep\n")
+    r = cli("rig", "emulate", "--driver", "legacy", "--link", "precious.txt", cwd=user_dir)
+    assert_input_error(r, "--link precious.txt: a file is there", "an existing symlink")
+    assert keep.read_text() == "keep\n"

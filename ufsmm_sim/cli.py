@@ -10,19 +10,22 @@ Exit status: 0 success, 1 task failure, 2 invalid input (bad file, bad argument)
 Invalid input never ends in a traceback: argument values are checked by the shared types of
 :mod:`ufsmm_sim.commands.args` (argparse exits 2 with one line), and a
 :class:`~ufsmm_sim.errors.ConfigError` raised while a command runs (a bad file, a value out of
-range for this robot or rig) is printed as one line, exit 2. Any other exception is a bug and
-keeps its traceback.
+range for this robot or rig) is printed as one line, exit 2. A
+:class:`~ufsmm_sim.errors.SafetyError` (the rig's port cannot be opened, the link or the board
+failed; the coils were zeroed before it was raised) is one line too, exit 1, like ``rig check``.
+Any other exception is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ufsmm_sim import __version__
 from ufsmm_sim.commands.args import ArgumentParser
-from ufsmm_sim.errors import ConfigError
+from ufsmm_sim.errors import ConfigError, SafetyError
 
 # one module per line: parallel work adds lines without touching its neighbours
 COMMAND_MODULES: tuple[str, ...] = (
@@ -51,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # OpenCV's WARN lines ("can't open camera by index") would bury the one-line error; its
+    # errors still print, and OPENCV_LOG_LEVEL set by the user wins
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -59,8 +65,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
-        print(f"ufsmm-sim {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
+        print(f"ufsmm-sim {_words(args)}: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
+    except SafetyError as exc:  # the rig (or its port) failed; the coils were zeroed first
+        print(
+            f"ufsmm-sim {_words(args)}: rig stopped, coils at zero: {one_line(str(exc))}",
+            file=sys.stderr,
+        )
+        return 1
+
+
+def _words(args) -> str:
+    return " ".join(w for w in (args.command, getattr(args, "rig_command", None)) if w)
 
 
 def one_line(message: str) -> str:

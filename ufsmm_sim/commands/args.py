@@ -31,6 +31,9 @@ from pathlib import Path
 # number, and its own test (^-\d+$|^-\d*\.\d+$) misses "-800,0,0" and "-inf": those failed
 # with "expected one argument". No option of this CLI looks like a number, so anything
 # starting with -DIGIT, -.DIGIT, -inf or -nan is a value here.
+CAMERA_ALLOWED = "a camera device index (0, 1, ...), a video file or a folder of PNG frames"
+"""What ``--camera`` of ``scenario`` and ``teleop`` takes (checked when the camera opens)."""
+
 NEGATIVE_VALUE = re.compile(r"^-\.?\d|^-(inf|nan)", re.IGNORECASE)
 
 

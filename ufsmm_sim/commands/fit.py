@@ -110,6 +110,9 @@ def run(args) -> int:
         workers=args.workers,
         ref_coil=args.ref_coil,
     )
+    for f in (args.out, args.report):  # the argument types allow folders still to be made
+        if f:
+            Path(f).parent.mkdir(parents=True, exist_ok=True)
     write_fitted_rig(Path(args.out), base, res, base_source=src)
     print(
         f"fit of {len(train)} session(s) in {res.seconds:.1f} s, {res.nfev} replays: {res.message}"

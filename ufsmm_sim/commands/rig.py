@@ -125,6 +125,8 @@ def _emulate(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--link {args.link}: a file is there; allowed: a new path or an existing symlink"
         )
+    if args.link:
+        os.makedirs(os.path.dirname(os.path.abspath(args.link)), exist_ok=True)
     if args.driver == "legacy":
         from ufsmm_sim.rig.legacy import LegacyBoardEmulator
 

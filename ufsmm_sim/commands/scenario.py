@@ -77,7 +77,15 @@ def run(args) -> int:
     if not args.file:
         raise ConfigError("give a scenario file (or --list)")
     sc = load_scenario(args.file)
-    from ufsmm_sim.scenario import run_scenario
+    from ufsmm_sim.scenario import open_rig_camera, run_scenario
+
+    if args.camera is not None and (args.backend or sc.backend) == "rig":
+        try:  # open it once here so that a camera that is not there is an input error
+            open_rig_camera(args.camera).close()
+        except OSError as exc:
+            raise ConfigError(
+                f"--camera {args.camera!r}: {exc}; allowed: {argtypes.CAMERA_ALLOWED}"
+            ) from None
 
     out = (
         Path(args.out) if args.out else Path("runs") / f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"

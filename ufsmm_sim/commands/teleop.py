@@ -150,19 +150,25 @@ def rig_factory(port: str, driver: str, camera: str, rig=None, scene=None):
     from pathlib import Path
 
     from ufsmm_sim.catalog import load_rig, load_robot
+    from ufsmm_sim.errors import ConfigError
     from ufsmm_sim.rig import camera as rigcam
     from ufsmm_sim.rig.backend import RigBackend
     from ufsmm_sim.scene import SceneSpec
     from ufsmm_sim.teleop.console import Session
 
     rig_cfg = load_rig(rig)
-    cam = (
-        rigcam.ReplayCamera(camera, fps=rig_cfg.camera.fps, loop=True, live_clock=True)
-        if Path(camera).is_dir()
-        else rigcam.VideoCaptureCamera(
-            int(camera) if camera.isdigit() else camera, exposure_s=rig_cfg.camera.exposure_s
+    try:
+        cam = (
+            rigcam.ReplayCamera(camera, fps=rig_cfg.camera.fps, loop=True, live_clock=True)
+            if Path(camera).is_dir()
+            else rigcam.VideoCaptureCamera(
+                int(camera) if camera.isdigit() else camera, exposure_s=rig_cfg.camera.exposure_s
+            )
         )
-    )
+    except OSError as exc:  # the camera the user named cannot be opened
+        raise ConfigError(
+            f"--camera {camera!r}: {exc}; allowed: {argtypes.CAMERA_ALLOWED}"
+        ) from None
     backend = RigBackend(port, driver=driver, camera=cam, rig=rig_cfg)
 
     def make(robot_id: int) -> Session:
