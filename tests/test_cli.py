@@ -117,22 +117,19 @@ def test_scenario_nan_part_pose_has_one_prefix(user_dir):
     assert line.count("f.yaml") == 1 and line.count("parts.0") == 1, line
 
 
-def test_bare_shipped_names_resolve_in_every_command(user_dir):
+def test_bare_shipped_names_resolve_in_every_command(user_dir, monkeypatch):
     """``scenario transport`` and ``teleop --scenario square_assembly`` (with or without
-    .yaml) name the shipped files; parsing alone shows it, the run is below."""
+    .yaml) name the shipped files; parsing alone shows it, the runs are below."""
     from ufsmm_sim.scenario_spec import shipped_scenarios
 
     shipped = shipped_scenarios()
-    os.chdir(user_dir)
-    try:
-        p = build_parser()
-        for name in ("transport", "transport.yaml", "scenarios/transport.yaml"):
-            assert p.parse_args(["scenario", name]).file == str(shipped["transport.yaml"])
-        for name in ("square_assembly", "square_assembly.yaml"):
-            got = p.parse_args(["teleop", "--scenario", name]).scenario
-            assert got == str(shipped["square_assembly.yaml"])
-    finally:
-        os.chdir(REPO)
+    monkeypatch.chdir(user_dir)
+    p = build_parser()
+    for name in ("transport", "transport.yaml", "scenarios/transport.yaml"):
+        assert p.parse_args(["scenario", name]).file == str(shipped["transport.yaml"])
+    for name in ("square_assembly", "square_assembly.yaml"):
+        got = p.parse_args(["teleop", "--scenario", name]).scenario
+        assert got == str(shipped["square_assembly.yaml"])
 
 
 def test_teleop_with_a_bare_scenario_name_serves_the_console(user_dir):
