@@ -15,6 +15,8 @@ operator writes them; everything is converted to SI on load)::
     threshold_axis: magnitude     # magnitude | y  (y: the robot's push axis only)
     start_pose: {x_um: 0, y_um: -1500, theta_deg: 0}
     parts:                        # SU-8 micro-parts (shape: square | rectangle | disk | polygon)
+                                  # size_um is a list: [side] (square), [diameter] (disk),
+                                  # [width, height] (rectangle); polygon: vertices_um
       - {name: A, shape: square, size_um: [150], thickness_um: 70,
          pose: {x_um: -900, y_um: 0, theta_deg: 0}}
       - {name: T, shape: polygon, vertices_um: [[0,0],[200,0],[100,170]], pose: {...}}
