@@ -123,23 +123,25 @@ def test_static_friction_holds_below_threshold():
 
 def test_coil_pulls_robot_and_turns_it_to_the_field():
     """A soft magnet is pulled toward the energised coil and turns its long axis (robot y)
-    to the field: +y coil at 1 A -> the robot moves to +y and theta -> 0 from 0.4 rad."""
+    to the field: +y coil at 2 A -> the robot moves to +y and theta -> 0 from 0.4 rad.
+    (2 A and 200 um since the iron-core rig of issue 14: ~13 uN and ~1.5 mm/s here.)"""
     sim = SimBackend(robot=3)
     sim.reset(pose=(0.0, 0.0, 0.4))
-    sim.set_currents([0.0, 0.0, 1.0, 0.0])
+    sim.set_currents([0.0, 0.0, 2.0, 0.0])
     settle(sim, 0.3)
     x, y, th = sim.robot_pose()
-    assert y > 500e-6 and abs(x) < 0.2 * y
+    assert y > 200e-6 and abs(x) < 0.2 * y
     assert abs(th) < math.radians(1)
 
 
 def test_spring_force_balances_magnetic_pull_against_wall():
     """Robot 2 pulled into a fixed wall by the +y coil: at rest, spring force K * deflection
-    equals the magnetic pull less at most the Coulomb friction mu W' (force balance)."""
+    equals the magnetic pull less at most the Coulomb friction mu W' (force balance).
+    (3 A for 1 s since the iron-core rig of issue 14: ~30 uN, at the wall after ~0.3 s.)"""
     scene = SceneSpec(obstacles=(ObstacleSpec("wall", (2e-3, 200e-6), (0.0, 1.4e-3, 0.0)),))
     sim = SimBackend(robot=2, scene=scene)
-    sim.set_currents([0.0, 0.0, 2.0, 0.0])
-    settle(sim, 0.5)
+    sim.set_currents([0.0, 0.0, 3.0, 0.0])
+    settle(sim, 1.0)
     st = sim.state()
     fmag = st.magnetic_force_N[1]
     fspring = st.probe_force_N[1]
@@ -251,7 +253,8 @@ def test_ten_seconds_of_random_currents_no_nan_no_tunnelling():
     """10 s of random currents with four parts: the state stays finite, no contact between
     robot, probe and parts penetrates deeper than 10 um (a 150 um part would have to be
     crossed to tunnel), the 1 mm dish wall is never entered deeper than 100 um even when the
-    robot hits it at ~70 mm/s near a coil, and every body ends inside the dish."""
+    robot hits it near a coil (up to ~15 mm/s at these currents), and every body ends inside
+    the dish."""
     traj, worst_bodies, worst_wall, sim = random_run(3, 10.0)
     assert np.all(np.isfinite(traj))
     assert worst_bodies > -10e-6
@@ -328,3 +331,177 @@ def test_end_effector_variants_build_and_push(effector):
     names = {sim.model.geom(i).name for i in range(sim.model.ngeom)}
     assert ("probe_prong_l" in names) == (effector == "fork")
     assert [int(w.number) for w in sim.data.warning] == [0] * len(sim.data.warning)
+
+
+# ------------------------------------------------------------------------------ held magnetics
+
+
+class _StepRecorder:
+    """Stands in for the ``mujoco`` module inside one SimBackend: runs ``mj_step(m, d, k)``
+    one step at a time and records, before each step, the body's pose, the currents, the
+    wrench MuJoCo applies in the step (xfrc_applied, and the yaw spring at the true heading)
+    and the pose the hold evaluated it at. Holds the backend undoes (``mj_setState``) are
+    dropped."""
+
+    def __init__(self, sim: SimBackend) -> None:
+        self._mj = sim._mj
+        self._sim = sim
+        self.rows: list[tuple] = []
+        self._mark = 0
+        self._pred = None
+        orig = sim._hold_begin
+
+        def begin(max_steps):
+            k, pred = orig(max_steps)
+            self._pred = pred
+            self._mark = len(self.rows)
+            return k, pred
+
+        sim._hold_begin = begin
+        sim._mj = self
+
+    def __getattr__(self, name):
+        return getattr(self._mj, name)
+
+    def mj_setState(self, m, d, state, sig):  # noqa: N802 (MuJoCo's name)
+        del self.rows[self._mark :]
+        self._mj.mj_setState(m, d, state, sig)
+
+    def mj_step(self, m, d, nstep=1):
+        sim = self._sim
+        xf = d.xfrc_applied[sim._body_robot]
+        for _ in range(nstep):
+            px, py, pz, _, _, th, _ = sim._pose_now()
+            k_yaw = m.jnt_stiffness[sim._j_yaw] / 1e12  # sim torque units per N m
+            ref = m.qpos_spring[sim._qs_yaw]
+            force = np.array(xf[:3]) / 1e9
+            tz = xf[5] / 1e12 - k_yaw * (th - ref)  # total z moment about the centre of mass
+            pose = (px, py, pz, th)
+            row = (pose, sim._currents.copy(), force, tz, self._pred[3:], nstep)
+            self.rows.append(row)
+            self._mj.mj_step(m, d)
+
+
+def _exact_wrench(sim, currents, px, py, pz, th):
+    """Force (N) and total z moment about the centre of mass (N m) from the exact coil model
+    at a pose (no map, no hold)."""
+    B, G = sim.rig.coils.field_gradient([px, py, pz], currents)
+    F, tau = magnetics.magnetic_wrench_planar(sim.magnet, th, B[0].tolist(), G[0].tolist())
+    c, s = math.cos(th), math.sin(th)
+    nx, ny, _ = sim._ni
+    cx, cy = sim._com
+    rx, ry = c * (nx - cx) - s * (ny - cy), s * (nx - cx) + c * (ny - cy)
+    return np.array(F), tau[2] + rx * F[1] - ry * F[0]
+
+
+def test_held_magnetics_stay_within_their_error_bound():
+    """The held wrench (evaluated once per hold of up to 32 steps; the aligning torque as an
+    implicit yaw spring) against the exact per-step wrench at the body's true pose, with
+    random currents (up to 1.8 A per coil, a new command every 100 ms) and four parts, every
+    step recorded: (1) in holds
+    of 2 or more steps the evaluation pose lies within HOLD_POSITION_M = 10 um and
+    HOLD_HEADING_RAD = 1 mrad of the true pose at every step (single steps are evaluated at
+    the step's predicted mid-point, like a per-step scheme); (2) at 150 random steps the
+    force error is within what the pose deviation allows, |dF/dp| dp + |dF/dtheta| dtheta +
+    1e-5 |F| (field map) with dp, dtheta the bounds (holds) or 1.1 x the actual deviation
+    (single steps), derivatives by differences of the exact model at the true pose; the z
+    moment about the centre of mass likewise. (This schedule keeps the robot turning and
+    twisting against four parts, so most holds are short; see the next test for the steady
+    case.)"""
+    from ufsmm_sim.sim import HOLD_HEADING_RAD, HOLD_POSITION_M
+
+    rng = np.random.default_rng(12)
+    parts = tuple(
+        PartSpec(
+            f"p{i}",
+            "square",
+            (150e-6,),
+            (rng.uniform(-1e-3, 1e-3), rng.uniform(0.3e-3, 1.2e-3), 0.0),
+        )
+        for i in range(4)
+    )
+    sim = SimBackend(robot=2, scene=SceneSpec(parts=parts))
+    sim.reset(pose=(0.0, -0.6e-3, 0.0))
+    rec = _StepRecorder(sim)
+    for _ in range(6):  # 0.6 s: turns, free runs, pushes; commands held for 4 frames
+        sim.set_currents(rng.uniform(-1.8, 1.8, 4))
+        for _ in range(4):
+            sim.step(0.025)
+    rows = rec.rows
+    assert len(rows) == 1200
+
+    def dev(r):
+        return math.hypot(r[0][0] - r[4][0], r[0][1] - r[4][1]), abs(r[0][3] - r[4][2])
+
+    held = [r for r in rows if r[5] > 1]
+    assert len(held) > 900, len(held)
+    assert max(dev(r)[0] for r in held) <= HOLD_POSITION_M
+    assert max(dev(r)[1] for r in held) <= HOLD_HEADING_RAD
+    h, ht = 1e-5, 1e-3
+    for i in rng.choice(len(rows), 150, replace=False):
+        (px, py, pz, th), cur, f_app, tz_app, _, k = rows[i]
+        dp, dth = (HOLD_POSITION_M, HOLD_HEADING_RAD) if k > 1 else (1.1 * d for d in dev(rows[i]))
+
+        def w(dx=0.0, dy=0.0, dt=0.0, cur=cur, px=px, py=py, pz=pz, th=th):
+            return _exact_wrench(sim, cur, px + dx, py + dy, pz, th + dt)
+
+        f_ex, tz_ex = w()
+        (fxp, txp), (fxm, txm) = w(dx=h), w(dx=-h)
+        (fyp, typ), (fym, tym) = w(dy=h), w(dy=-h)
+        (ftp, ttp), (ftm, ttm) = w(dt=ht), w(dt=-ht)
+        grad_f = math.hypot(np.linalg.norm(fxp - fxm), np.linalg.norm(fyp - fym)) / (2 * h)
+        bound_f = grad_f * dp + np.linalg.norm(ftp - ftm) / (2 * ht) * dth
+        assert np.linalg.norm(f_app - f_ex) <= bound_f + 1e-5 * np.linalg.norm(f_ex) + 1e-13
+        grad_t = math.hypot(txp - txm, typ - tym) / (2 * h)
+        bound_t = grad_t * dp + abs(ttp - ttm) / (2 * ht) * dth
+        assert abs(tz_app - tz_ex) <= bound_t + 1e-5 * abs(tz_ex) + 1e-19
+
+
+def test_held_magnetics_save_work_when_settled():
+    """Holds save work where the robot spends its time: pushing a row of parts into a wall
+    (the benchmark scene: ~0.45 s of approach at ~1 mm/s, then the push), more than 10
+    physics steps per evaluation of the magnetics over 1 s."""
+    parts = tuple(
+        PartSpec(f"p{i}", "square", (150e-6,), (0.0, 0.9e-3 + i * 160e-6, 0.0)) for i in range(4)
+    )
+    wall = ObstacleSpec(
+        "wall", (1e-3, 100e-6), (0.0, 0.9e-3 + 3 * 160e-6 + 75e-6 + 10e-6 + 50e-6, 0.0)
+    )
+    sim = SimBackend(robot=2, scene=SceneSpec(parts=parts, obstacles=(wall,)))
+    sim.reset(pose=(0.0, -0.3e-3, 0.0))
+    sim.set_currents([0.0, 0.0, 1.5, 0.0])
+    settle(sim, 1.0)
+    st = sim.hold_stats
+    assert st["steps"] == 2000 and st["steps"] / st["holds"] > 10
+    assert sim.state().probe_force_N[1] > 3e-6  # in contact: pushing
+
+
+def test_held_magnetics_follow_the_exact_per_step_motion(monkeypatch):
+    """The held magnetics (default) move the robot as the exact model recomputed at every
+    step does (the per-step scheme with its unit-field cache refreshed every step): a pull
+    and turn, then a push of a part into a wall, 0.6 s, ~1.1 mm of travel; the robot's path
+    agrees within 2 um (a 1e-3 force error over the travel) and the final probe force
+    within 0.1 %."""
+    import ufsmm_sim.sim as sim_module
+
+    scene = SceneSpec(
+        parts=(PartSpec("p1", "square", (150e-6,), (0.0, 0.9e-3, 0.0)),),
+        obstacles=(ObstacleSpec("wall", (1e-3, 100e-6), (0.0, 1.2e-3, 0.0)),),
+    )
+    out = {}
+    for mode in ("hold", "per_step"):
+        if mode == "per_step":
+            monkeypatch.setattr(sim_module, "FIELD_CACHE_RADIUS_M", 0.0)
+        sim = SimBackend(robot=2, scene=scene)
+        sim.magnetics_mode = mode
+        sim.reset(pose=(0.2e-3, -0.5e-3, 0.3))
+        path = []
+        for cur in ([0.0, 0.0, 2.0, 0.0], [0.5, 0.0, 2.5, 0.0], [0.0, 0.0, 3.0, 0.0]):
+            sim.set_currents(cur)
+            for _ in range(8):
+                sim.step(0.025)
+                path.append(sim.robot_pose()[:2])
+        out[mode] = (np.array(path), sim.state().probe_force_N[1])
+    assert out["hold"][1] > 20e-6
+    assert np.max(np.linalg.norm(out["hold"][0] - out["per_step"][0], axis=1)) < 2e-6
+    assert out["hold"][1] == pytest.approx(out["per_step"][1], rel=1e-3)

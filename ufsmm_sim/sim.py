@@ -1,14 +1,20 @@
 """SimBackend: the MuJoCo twin of the rig behind the :class:`~ufsmm_sim.backend.Backend`
 interface.
 
-Per physics step (``rig.timestep_s``, 0.5 ms by default) the magnetic force ``(m . grad) B``
-and torque ``m x B`` on the Ni body are recomputed from the coil currents and the robot's
-pose and applied through ``xfrc_applied`` at the body's centre of mass (with the lever arm of
-the Ni centre). The aligning torque turns the robot on a ~2 ms time scale, so the magnetics
-cannot be held over a camera frame; they are cheap because the per-coil unit field and
-gradient at the robot are cached and extrapolated linearly (``B(p + d) = B(p) + G d``; the
-cache is refreshed every :data:`FIELD_CACHE_RADIUS_M`, where the neglected second-order term
-is ~(50 um / 18 mm)^2 ~ 1e-5 of B).
+The magnetic force ``(m . grad) B`` and torque ``m x B`` on the Ni body are applied as a
+*hold* over ``k`` physics steps (``rig.timestep_s``, 0.5 ms by default), which MuJoCo then
+advances natively (``mj_step(m, d, nstep=k)``): the force through ``xfrc_applied`` at the
+body's centre of mass (with the lever arm of the Ni centre), evaluated at the hold's
+predicted mid-point from the precomputed field map (:mod:`ufsmm_sim.magnetics.fieldmap`); the
+aligning torque as a yaw-joint stiffness and spring reference linearised there, so that the
+``discrete`` integrator treats it implicitly. ``k`` keeps the evaluation pose within
+:data:`HOLD_POSITION_M` and :data:`HOLD_HEADING_RAD` of the true pose at every step of the hold
+(from the velocity at its start; checked at its end, and a hold that broke the bound is undone
+and redone shorter). The error bound and the measured cost are in
+:mod:`ufsmm_sim.magnetics` ("Speed") and benchmarks/results/physics.md.
+``magnetics_mode = "per_step"`` restores the previous scheme (the wrench recomputed in Python
+every step from per-coil unit fields cached every :data:`FIELD_CACHE_RADIUS_M` and extrapolated
+linearly; the torque explicit), kept as the benchmark's reference.
 
 All public methods take and return SI; :mod:`ufsmm_sim.units` converts at this boundary.
 """
@@ -22,11 +28,27 @@ import numpy as np
 from ufsmm_sim import units as U
 from ufsmm_sim.backend import N_COILS, PartState, State, validate_currents
 from ufsmm_sim.catalog import Rig, Robot, load_rig, load_robot
-from ufsmm_sim.magnetics import magnetic_wrench_planar
+from ufsmm_sim.magnetics import magnetic_wrench_planar, planar_wrench
+from ufsmm_sim.magnetics.fieldmap import shared_field_map
 from ufsmm_sim.model import ModelInfo, build_model, compile_model, ni_magnet
 from ufsmm_sim.scene import SceneSpec
 
 FIELD_CACHE_RADIUS_M = 50e-6
+"""``per_step`` mode: refresh radius of the per-coil unit-field cache, m."""
+
+HOLD_POSITION_M = 10e-6
+"""Largest distance between the pose the held wrench was evaluated at and the Ni centre's
+true position at any step of the hold, m."""
+
+HOLD_HEADING_RAD = 2e-3
+"""Largest difference between the heading the held force was evaluated at and the true
+heading at any step of the hold, rad."""
+
+HOLD_MAX_STEPS = 32
+"""Longest hold, physics steps (16 ms at 0.5 ms): bounds how long an unforeseen change of
+velocity (a contact that starts or ends) can go unnoticed before the end-of-hold check."""
+
+_HOLD_IDLE_STEPS = 1000  # no current: nothing magnetic to hold, only the loop's granularity
 
 
 class SimBackend:
@@ -86,6 +108,7 @@ class SimBackend:
         self._cache_p = None
         self._camera = None
         self._last_wrench = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self._init_magnetics()
         self.reset()
 
     # ---------------------------------------------------------------------------------- set-up
@@ -186,10 +209,15 @@ class SimBackend:
         n = round(dt_s / ts)
         if n < 1 or abs(n * ts - dt_s) > 1e-6 * ts:
             raise ValueError(f"dt_s = {dt_s} s is not a multiple of the time step {ts} s")
-        mj, m, d = self._mj, self.model, self.data
-        for _ in range(n):
-            self._apply_magnetics()
-            mj.mj_step(m, d)
+        if self.magnetics_mode == "per_step":
+            mj, m, d = self._mj, self.model, self.data
+            for _ in range(n):
+                self._apply_magnetics()
+                mj.mj_step(m, d)
+        else:
+            left = n
+            while left > 0:
+                left -= self._advance(left)
         self._check_finite()
 
     def state(self) -> State:
@@ -365,8 +393,160 @@ class SimBackend:
         return np.array(F), np.array(tau), B[0]
 
     # ------------------------------------------------------------------------------- physics
+    magnetics_mode: str = "hold"
+    """``"hold"`` (default: wrench held over sub-steps, torque implicit) or ``"per_step"``
+    (the previous scheme, the benchmark's reference)."""
+
+    def _init_magnetics(self) -> None:
+        """Field map, yaw-joint handles and counters of the held magnetics."""
+        mj, m = self._mj, self.model
+        self._fieldmap = shared_field_map(self.rig.coils, float(self._ni[2]))
+        self._amps = np.zeros(self.rig.coils.n_sheets)
+        j = mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, "robot_yaw")
+        self._j_yaw = j
+        self._qs_yaw = int(m.jnt_qposadr[j])
+        self._k0_yaw = float(m.jnt_stiffness[j])  # the model's own (0 for the default build)
+        self._r0_yaw = float(m.qpos_spring[self._qs_yaw])
+        self._hold_state = np.empty(mj.mj_stateSize(m, mj.mjtState.mjSTATE_INTEGRATION))
+        self._hold_grow = 1
+        self._hold_extra = None
+        self._hold_last = None  # (x, y, heading, time) at the start of the previous hold
+        self.hold_stats = {"holds": 0, "steps": 0, "rejected": 0}
+        """Counters of the held magnetics: holds run, steps covered, holds undone."""
+
+    def _pose_now(self) -> tuple[float, ...]:
+        """Ni centre position and velocity (world, m and m/s), heading and yaw rate."""
+        d, qa, va = self.data, self._q_robot, self._v_robot
+        L = U.LENGTH
+        th = float(d.qpos[qa[3]])
+        w = float(d.qvel[va[3]])
+        c, s = math.cos(th), math.sin(th)
+        hx, hy = self._hinge
+        # hinge (the footprint centroid, where the yaw joint sits) in the world
+        cx, cy = d.qpos[qa[0]] / L + hx, d.qpos[qa[1]] / L + hy
+        nx, ny, nz = self._ni
+        rx, ry = c * (nx - hx) - s * (ny - hy), s * (nx - hx) + c * (ny - hy)
+        px, py, pz = cx + rx, cy + ry, d.qpos[qa[2]] / L + nz
+        vx = d.qvel[va[0]] / L - w * ry
+        vy = d.qvel[va[1]] / L + w * rx
+        return px, py, pz, vx, vy, th, w
+
+    def _hold_begin(self, max_steps: int) -> tuple[int, tuple[float, ...]]:
+        """Choose the hold length ``k``, evaluate the wrench at the hold's predicted mid-point
+        and write it into MuJoCo (force and lever torque into ``xfrc_applied``, aligning torque
+        as yaw stiffness). Returns ``k`` and the prediction for :meth:`_hold_end`."""
+        m, d = self.model, self.data
+        if self._cache_p is None or self._hold_extra is not self._extra_force:
+            # new currents, reset or new external force: amplitudes, and restart small
+            self._amps = self.rig.coils.amplitudes(self._currents)[0]
+            self._cache_p = ()
+            self._hold_extra = self._extra_force
+            self._hold_grow = 1
+            self._hold_last = None
+        px, py, pz, vx, vy, th, w = self._pose_now()
+        dt = self.rig.timestep_s
+        t_now = float(d.time)
+        # Soft contacts chatter: the velocity of a body pressed on parts jumps by tens of % from
+        # step to step. Predict with the mean velocity over the previous hold (same wrench
+        # regime), size the hold with the larger of mean and instantaneous rates.
+        speed, rate = math.hypot(vx, vy), abs(w)
+        last = self._hold_last
+        if last is not None and t_now > last[3]:
+            span = t_now - last[3]
+            vx, vy, w = (px - last[0]) / span, (py - last[1]) / span, (th - last[2]) / span
+            speed, rate = max(speed, math.hypot(vx, vy)), max(rate, abs(w))
+        self._hold_last = (px, py, th, t_now)
+        idle = not self._currents.any()
+        k = min(max_steps, _HOLD_IDLE_STEPS if idle else HOLD_MAX_STEPS, self._hold_grow)
+        # evaluate at the mid-point of the predicted path from the hold's start to its end:
+        # both ends then lie v k dt / 2 from it, within the bounds if k <= 2 bound / (v dt)
+        if k > 1 and speed > 0.0:
+            k = max(1, min(k, int(2.0 * HOLD_POSITION_M / (speed * dt))))
+        if k > 1 and rate > 0.0:
+            k = max(1, min(k, int(2.0 * HOLD_HEADING_RAD / (rate * dt))))
+        half = 0.5 * k * dt
+        pmx, pmy, thm = px + vx * half, py + vy * half, th + w * half
+        fs, ts, e, et = U.FORCE, U.TORQUE, self._extra_force, self._extra_torque
+        xf = d.xfrc_applied[self._body_robot]
+        if idle:
+            F, tau, B, k_s, tz = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0
+        else:
+            B, G = self._fieldmap.field_gradient(pmx, pmy, pz, self._amps)
+            F, tau, dtau = planar_wrench(self.magnet, thm, B, G, stiffness=True)
+            # xfrc_applied acts at the centre of mass: add the lever arm of the Ni centre
+            c, s = math.cos(thm), math.sin(thm)
+            nx, ny, _ = self._ni
+            cx, cy = self._com
+            rx, ry = c * (nx - cx) - s * (ny - cy), s * (nx - cx) + c * (ny - cy)
+            tz = rx * F[1] - ry * F[0]
+            k_s = -dtau
+            if k_s > 0.0:
+                # tau_z(theta) ~ tau_z(thm) - k_s (theta - thm) = -k_s (theta - ref)
+                ref = thm + tau[2] / k_s
+            else:
+                # near the unstable (across-field) heading the torque curve falls: no implicit
+                # spring; apply it explicitly (its rate |k_s| / c_rot is slow there)
+                k_s, tz = 0.0, tz + tau[2]
+        self._last_wrench = (F, tau, B)
+        xf[0], xf[1], xf[2] = F[0] * fs + e[0], F[1] * fs + e[1], F[2] * fs + e[2]
+        xf[3], xf[4], xf[5] = tau[0] * ts + et[0], tau[1] * ts + et[1], tz * ts + et[2]
+        k0 = self._k0_yaw
+        if k_s > 0.0:
+            kt = k0 + k_s * ts
+            m.jnt_stiffness[self._j_yaw] = kt
+            m.qpos_spring[self._qs_yaw] = (k0 * self._r0_yaw + k_s * ts * ref) / kt
+        else:
+            m.jnt_stiffness[self._j_yaw] = k0
+            m.qpos_spring[self._qs_yaw] = self._r0_yaw
+        if k > 1:
+            self._mj.mj_getState(m, d, self._hold_state, self._mj.mjtState.mjSTATE_INTEGRATION)
+        return k, (px, py, th, pmx, pmy, thm)
+
+    def _hold_end(self, k: int, pred: tuple[float, ...]) -> bool:
+        """Check a finished hold: its end pose must lie within the bounds of the evaluation
+        pose (its start does by construction; on the near-straight path of an overdamped body
+        the steps in between then do too). On failure restore the state from before the hold
+        and return False."""
+        _, _, _, pmx, pmy, thm = pred
+        px, py, _, _, _, th, _ = self._pose_now()
+        ok = (px - pmx) ** 2 + (py - pmy) ** 2 <= HOLD_POSITION_M**2 and abs(
+            th - thm
+        ) <= HOLD_HEADING_RAD
+        st = self.hold_stats
+        if ok:
+            st["holds"] += 1
+            st["steps"] += k
+            self._hold_grow = min(2 * self._hold_grow, HOLD_MAX_STEPS)
+            return True
+        st["rejected"] += 1
+        mj = self._mj
+        mj.mj_setState(self.model, self.data, self._hold_state, mj.mjtState.mjSTATE_INTEGRATION)
+        self._hold_grow = max(1, k // 4)
+        return False
+
+    def _advance(self, max_steps: int) -> int:
+        """One hold of the magnetics: evaluate, step ``k <= max_steps`` times natively, check
+        (redoing shorter if the bound was broken). Returns the number of steps taken."""
+        mj, m, d = self._mj, self.model, self.data
+        while True:
+            k, pred = self._hold_begin(max_steps)
+            mj.mj_step(m, d, k)
+            if k == 1:
+                st = self.hold_stats
+                st["holds"] += 1
+                st["steps"] += 1
+                self._hold_grow = min(2 * self._hold_grow, HOLD_MAX_STEPS)
+                return 1
+            if self._hold_end(k, pred):
+                return k
+
     def _apply_magnetics(self) -> None:
+        """``per_step`` mode: the wrench for the next step (explicit torque), from per-coil
+        unit fields cached every :data:`FIELD_CACHE_RADIUS_M` and extrapolated linearly."""
         d, qa = self.data, self._q_robot
+        m = self.model
+        m.jnt_stiffness[self._j_yaw] = self._k0_yaw
+        m.qpos_spring[self._qs_yaw] = self._r0_yaw
         th = d.qpos[qa[3]]
         c, s = math.cos(th), math.sin(th)
         hx, hy = self._hinge
@@ -377,10 +557,10 @@ class SimBackend:
         px, py, pz = ox + c * nx - s * ny, oy + s * nx + c * ny, oz + nz
         cp = self._cache_p
         if (
-            cp is None
+            not cp
             or (px - cp[0]) ** 2 + (py - cp[1]) ** 2 + (pz - cp[2]) ** 2 > FIELD_CACHE_RADIUS_M**2
         ):
-            Bk, Gk = self.rig.coils.unit_fields(np.array([px, py, pz]))
+            Bk, Gk = self.rig.coils.unit_fields(np.array([px, py, pz]), self._currents)
             self._cache_p = (px, py, pz)
             self._cache_B = (self._currents @ Bk).tolist()
             self._cache_G = np.tensordot(self._currents, Gk, axes=1).tolist()
