@@ -6,9 +6,13 @@ Scenes (robot 2, +y coil at 1.5 A, heading 0 so the probe faces the coil):
 * contact-rich pushing: the robot pushes a row of four 150 um SU-8 squares (10 um gaps) into
   a fixed wall, so robot-floor, probe-part, part-part, part-floor and part-wall contacts are
   active (counted, and the mean ``data.ncon`` reported, per row);
-* the same push with the per-step breakdown: ``mujoco.mj_step`` vs the Python magnetics update
-  (``SimBackend._apply_magnetics``), timed separately in a loop that mirrors
-  ``SimBackend.step``;
+* each with the magnetics as they are now (``magnetics_mode = "hold"``: the wrench held over
+  sub-steps, read from the field map, MuJoCo stepping natively) and as they were before
+  (``"per_step"``: the Python update every step), in the same process, interleaved;
+* the push with the per-step split: ``mujoco.mj_step`` vs the magnetics (before:
+  ``SimBackend._apply_magnetics`` every step; after: ``_hold_begin`` / ``_hold_end`` once
+  per hold), timed separately in loops that mirror ``SimBackend.step``;
+* the cost of one exact field evaluation and of one field-map evaluation;
 * each at the rig time step (0.5 ms, ``models/rig_default.yaml``) and at 1 ms (the same rig
   dict with ``sim.timestep_s`` changed, through ``catalog.rig_from_dict``).
 
@@ -107,17 +111,18 @@ def contact_kinds(sim: SimBackend) -> set[str]:
     return kinds
 
 
-def make(scene: str, dt: float) -> SimBackend:
+def make(scene: str, dt: float, mode: str = "hold") -> SimBackend:
     rig = None if dt == 5e-4 else rig_with_timestep(dt)
     sim = SimBackend(robot=ROBOT, rig=rig, scene=push_scene() if scene == "push" else None)
+    sim.magnetics_mode = mode
     assert abs(sim.timestep_s - dt) < 1e-12
     return sim
 
 
 def start(sim: SimBackend, scene: str) -> None:
-    # alone: start 3 mm behind the centre (it crosses ~5 mm per second at 1.5 A);
-    # push: 0.3 mm behind the row's first part, contact after ~0.15 s
-    sim.reset(pose=(0.0, -3e-3 if scene == "alone" else -0.3e-3, 0.0))
+    # alone: start 3 mm behind the centre (it crosses ~1 mm per second at 1.5 A);
+    # push: 0.12 mm behind the row's first part, contact after ~0.15 s
+    sim.reset(pose=(0.0, -3e-3 if scene == "alone" else -0.12e-3, 0.0))
     sim.set_currents(CURRENTS)
 
 
@@ -146,29 +151,57 @@ def episode(sim: SimBackend, scene: str, seconds: float) -> dict:
 
 
 def breakdown(sim: SimBackend, scene: str, seconds: float) -> dict:
-    """The loop of SimBackend.step with each call timed: per-step microseconds in
-    _apply_magnetics and mj_step, solver iterations and ncon every step, and the deepest
-    penetration between movable bodies and the wall (floor contacts excluded)."""
+    """The loop of SimBackend.step with each call timed: per-step microseconds in the
+    magnetics and in mj_step, solver iterations and ncon, and the deepest penetration between
+    movable bodies and the wall (floor contacts excluded). ``per_step`` mode: the old loop
+    (``_apply_magnetics`` then ``mj_step`` every step); ``hold``: ``_hold_begin``,
+    ``mj_step(m, d, k)``, ``_hold_end`` per hold (SimBackend._advance)."""
     start(sim, scene)
     m, d = sim.model, sim.data
     n = round(seconds / sim.timestep_s)
-    t_mag = np.empty(n)
-    t_step = np.empty(n)
-    ncon = np.empty(n)
-    niter = np.empty(n)
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
     deepest = 0.0
     pc = time.perf_counter
+    t_mag = t_step = 0.0
+    ncon, niter = [], []
+    evaluations = 0
     t_all = pc()
-    for k in range(n):
-        t0 = pc()
-        sim._apply_magnetics()
-        t1 = pc()
-        mujoco.mj_step(m, d)
-        t2 = pc()
-        t_mag[k], t_step[k] = t1 - t0, t2 - t1
-        ncon[k], niter[k] = d.ncon, d.solver_niter[0]
-        if k % 10 == 0:
+    if sim.magnetics_mode == "per_step":
+        for k in range(n):
+            t0 = pc()
+            sim._apply_magnetics()
+            t1 = pc()
+            mujoco.mj_step(m, d)
+            t2 = pc()
+            t_mag += t1 - t0
+            t_step += t2 - t1
+            ncon.append(d.ncon)
+            niter.append(d.solver_niter[0])
+            if k % 10 == 0:
+                for i in range(d.ncon):
+                    c = d.contact[i]
+                    if floor not in (c.geom1, c.geom2):
+                        deepest = min(deepest, c.dist)
+        evaluations = n
+    else:
+        left = n
+        while left > 0:
+            while True:
+                t0 = pc()
+                k, pred = sim._hold_begin(left)
+                t1 = pc()
+                mujoco.mj_step(m, d, k)
+                t2 = pc()
+                ok = sim._hold_end(k, pred)
+                t3 = pc()
+                t_mag += (t1 - t0) + (t3 - t2)
+                t_step += t2 - t1
+                evaluations += 1
+                if ok:
+                    break
+            left -= k
+            ncon.append(d.ncon)
+            niter.append(d.solver_niter[0])
             for i in range(d.ncon):
                 c = d.contact[i]
                 if floor not in (c.geom1, c.geom2):
@@ -182,17 +215,40 @@ def breakdown(sim: SimBackend, scene: str, seconds: float) -> dict:
         ),
         default=0.0,
     )
+    st = sim.state()
     return {
-        "mag_us": float(np.mean(t_mag) * 1e6),
-        "step_us": float(np.mean(t_step) * 1e6),
+        "mag_us": t_mag / n * 1e6,
+        "step_us": t_step / n * 1e6,
         "loop_us": t_all / n * 1e6,
         "ncon": float(np.mean(ncon)),
         "niter": float(np.mean(niter)),
         "deepest_um": float(-deepest * 1e3),  # sim length unit is mm
         "rest_um": float(-min(rest, 0.0) * 1e3),
-        **stages(sim),
+        "steps_per_eval": n / evaluations,
+        "probe_force_uN": float(st.probe_force_N[1] * 1e6),
+        "robot_y_um": float(st.robot_pose[1] * 1e6),
         "dt": sim.timestep_s,
     }
+
+
+def field_costs(sim: SimBackend, n: int = 2000) -> dict:
+    """Microseconds per exact field evaluation (all sheets, 7-point gradient stencil) and
+    per field-map evaluation (one point, combined with the amplitudes), at the push."""
+    coils = sim.rig.coils
+    p = np.array([0.0, 0.5e-3, float(sim._ni[2])])
+    a, _ = coils.amplitudes(CURRENTS)
+    reps = max(20, n // 100)
+    t = time.perf_counter()
+    for _ in range(reps):
+        coils.field_gradient(p, CURRENTS)
+    exact = (time.perf_counter() - t) / reps * 1e6
+    fm = sim._fieldmap
+    fm.field_gradient(p[0], p[1], p[2], a)
+    t = time.perf_counter()
+    for i in range(n):
+        fm.field_gradient(p[0] + 1e-9 * i, p[1], p[2] + 1e-7, a)
+    mapped = (time.perf_counter() - t) / n * 1e6
+    return {"exact_us": exact, "map_us": mapped, "blocks": fm.blocks_built}
 
 
 def stages(sim: SimBackend, n: int = 2000) -> dict:
@@ -235,73 +291,96 @@ def main() -> None:
     rows, brk, checks = [], [], {}
     for dt in (5e-4, 1e-3):
         for scene in ("alone", "push"):
-            sim = make(scene, dt)
-            episode(sim, scene, 0.1)  # warm-up
-            eps = [episode(sim, scene, secs) for _ in range(reps)]
-            kinds = set().union(*(e["kinds"] for e in eps))
+            sims = {mode: make(scene, dt, mode) for mode in ("per_step", "hold")}
+            for sim in sims.values():
+                episode(sim, scene, 0.1)  # warm-up (builds the field map's blocks)
+            eps = {mode: [] for mode in sims}
+            for _ in range(reps):  # interleaved: both modes see the same machine load
+                for mode, sim in sims.items():
+                    eps[mode].append(episode(sim, scene, secs))
             label = (
-                "robot alone"
-                if scene == "alone"
-                else "robot + 4 parts, pushing the row into a wall"
+                "robot alone" if scene == "alone" else "robot + 4 parts pushing a row into a wall"
             )
-            rows.append(
-                (
-                    f"{label}, SimBackend.step",
-                    f"{dt * 1e3:g}",
-                    fmt_rtf([e["rtf"] for e in eps]),
-                    f"{eps[0]['ncon']:.1f}",
-                    ", ".join(sorted(kinds)),
+            for mode, name in (("per_step", "before (per-step)"), ("hold", "after (held)")):
+                e = eps[mode]
+                kinds = set().union(*(x["kinds"] for x in e))
+                rows.append(
+                    (
+                        f"{label}, {name}",
+                        f"{dt * 1e3:g}",
+                        fmt_rtf([x["rtf"] for x in e]),
+                        f"{e[0]['ncon']:.1f}",
+                        ", ".join(sorted(kinds)),
+                    )
                 )
-            )
-            checks[(scene, dt)] = eps[-1]
+                checks[(scene, dt, mode)] = e[-1]
+                if scene == "push":
+                    for need in ("part-probe", "part-part", "part-wall"):
+                        assert need in kinds, f"push scene at {dt} s: no {need} contact ({kinds})"
             if scene == "push":
-                for need in ("part-probe", "part-part", "part-wall"):
-                    assert need in kinds, f"push scene at {dt} s: no {need} contact ({kinds})"
-                bs = [breakdown(sim, scene, secs) for _ in range(reps)]
-                b = {k: statistics.median(x[k] for x in bs) for k in bs[0]}
-                b["rtf"] = [dt / (x["loop_us"] * 1e-6) for x in bs]
-                b["rtf_mj"] = [dt / (x["step_us"] * 1e-6) for x in bs]
-                brk.append(b)
-            sim.close()
+                bs = {mode: [] for mode in sims}
+                for _ in range(reps):
+                    for mode, sim in sims.items():
+                        bs[mode].append(breakdown(sim, scene, secs))
+                for mode in ("per_step", "hold"):
+                    b = {k: statistics.median(x[k] for x in bs[mode]) for k in bs[mode][0]}
+                    b["rtf"] = [dt / (x["loop_us"] * 1e-6) for x in bs[mode]]
+                    b["rtf_mj"] = [dt / (x["step_us"] * 1e-6) for x in bs[mode]]
+                    b["mode"] = mode
+                    b.update(stages(sims[mode]))
+                    brk.append(b)
+                if dt == 5e-4:
+                    costs = field_costs(sims["hold"])
+            for sim in sims.values():
+                sim.close()
 
     w0 = max(len(r[0]) for r in rows)
     table = [
-        f"| {'scene':<{w0}} | step (ms) | x real time, median (min-max) | mean ncon | "
+        f"| {'scene, magnetics':<{w0}} | step (ms) | x real time, median (min-max) | mean ncon | "
         "contact kinds seen |",
         f"|{'-' * (w0 + 2)}|---|---|---|---|",
         *[f"| {a:<{w0}} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in rows],
     ]
     table2 = [
-        "| step (ms) | mj_step (us/step) | _apply_magnetics (us/step) | whole loop (us/step) | "
+        "| step (ms) | magnetics | mj_step (us/step) | magnetics (us/step) | whole loop (us/step) | "
         "magnetics share | x real time, timed loop | x real time, mj_step alone | "
-        "solver iterations/step | mean ncon | deepest penetration, episode / at rest (um) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "steps per magnetics evaluation | solver iterations/step | mean ncon | "
+        "deepest penetration, episode / at rest (um) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for b in brk:
         table2.append(
-            f"| {b['dt'] * 1e3:g} | {b['step_us']:.1f} | {b['mag_us']:.1f} | {b['loop_us']:.1f} | "
+            f"| {b['dt'] * 1e3:g} | {'before (per-step)' if b['mode'] == 'per_step' else 'after (held)'} | "
+            f"{b['step_us']:.1f} | {b['mag_us']:.2f} | {b['loop_us']:.1f} | "
             f"{b['mag_us'] / b['loop_us'] * 100:.0f} % | {fmt_rtf(b['rtf'])} | "
-            f"{fmt_rtf(b['rtf_mj'])} | {b['niter']:.1f} | {b['ncon']:.1f} | "
-            f"{b['deepest_um']:.2f} / {b['rest_um']:.2f} |"
+            f"{fmt_rtf(b['rtf_mj'])} | {b['steps_per_eval']:.1f} | {b['niter']:.1f} | "
+            f"{b['ncon']:.1f} | {b['deepest_um']:.2f} / {b['rest_um']:.2f} |"
         )
     table3 = [
-        "| step (ms) | mj_collision | mj_fwdPosition (incl. collision) | mj_fwdVelocity | "
+        "| step (ms) | magnetics | mj_collision | mj_fwdPosition (incl. collision) | mj_fwdVelocity | "
         "mj_fwdAcceleration | mj_fwdConstraint (solver) | mj_forward | constraint rows |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
         *[
-            f"| {b['dt'] * 1e3:g} | {b['collision_us']:.1f} | {b['fwdposition_us']:.1f} | "
+            f"| {b['dt'] * 1e3:g} | {b['mode']} | {b['collision_us']:.1f} | {b['fwdposition_us']:.1f} | "
             f"{b['fwdvelocity_us']:.1f} | {b['fwdacceleration_us']:.1f} | "
             f"{b['fwdconstraint_us']:.1f} | {b['forward_us']:.1f} | {b['nefc']:.0f} |"
             for b in brk
         ],
     ]
-    p05, p1 = checks[("push", 5e-4)], checks[("push", 1e-3)]
-    same = (
-        f"End of the push episode, 0.5 ms vs 1 ms: probe force {p05['probe_force_uN']:.2f} vs "
-        f"{p1['probe_force_uN']:.2f} uN, robot y {p05['robot_y_um']:.1f} vs "
-        f"{p1['robot_y_um']:.1f} um, parts y "
-        f"{', '.join(f'{v:.1f}' for v in p05['parts_y_um'])} vs "
-        f"{', '.join(f'{v:.1f}' for v in p1['parts_y_um'])} um."
+    same = []
+    for dt in (5e-4, 1e-3):
+        a, b = checks[("push", dt, "per_step")], checks[("push", dt, "hold")]
+        same.append(
+            f"End of the push episode at {dt * 1e3:g} ms, before vs after: probe force "
+            f"{a['probe_force_uN']:.3f} vs {b['probe_force_uN']:.3f} uN, robot y "
+            f"{a['robot_y_um']:.2f} vs {b['robot_y_um']:.2f} um, parts y "
+            f"{', '.join(f'{v:.1f}' for v in a['parts_y_um'])} vs "
+            f"{', '.join(f'{v:.1f}' for v in b['parts_y_um'])} um."
+        )
+    p05, p1 = checks[("push", 5e-4, "hold")], checks[("push", 1e-3, "hold")]
+    same.append(
+        f"After (held), 0.5 ms vs 1 ms: probe force {p05['probe_force_uN']:.2f} vs "
+        f"{p1['probe_force_uN']:.2f} uN, robot y {p05['robot_y_um']:.1f} vs {p1['robot_y_um']:.1f} um."
     )
     text = "\n".join(
         [
@@ -310,21 +389,24 @@ def main() -> None:
             f"`taskset -c 0 env PYTHONPATH=. python benchmarks/bench_physics.py --seconds {secs:g} "
             f"--repeats {reps}`: simulated seconds per wall second, one process on one core, "
             f"medians (min-max) of {reps} episodes of {secs:g} s (robot {ROBOT}, +y coil at "
-            f"{CURRENTS[2]} A, 25 ms chunks).",
+            f"{CURRENTS[2]} A, 25 ms chunks). *Before*: the magnetics recomputed in Python every "
+            'physics step (`magnetics_mode = "per_step"`, the scheme up to issue 18); *after*: '
+            'held over sub-steps from the field map (`"hold"`, the default). Both in the same '
+            "process, their repeats interleaved.",
             "",
             f"Machine: {info}. The machine is shared and its load varies between runs.",
             "",
-            "Target (issue 2): >= 20x real time for the robot plus four parts in contact-rich "
-            "pushing.",
+            "Target (issue 18): >= 25x real time for the robot plus four parts in contact-rich "
+            "pushing at the 0.5 ms step.",
             "",
             *table,
             "",
             "## Where a push step's time goes",
             "",
-            "The loop of `SimBackend.step` with each call timed by `time.perf_counter` (the "
-            "timer calls add ~0.2 us per step). *mj_step alone* is the ceiling if the "
-            "magnetics were free. Penetration: deepest contact between movable bodies and the "
-            "wall, floor contacts excluded.",
+            "The loops of `SimBackend.step` with each call timed by `time.perf_counter` (the "
+            "timer calls add ~0.2 us per step before, ~0.1 us after). *mj_step alone* is the "
+            "ceiling if the magnetics were free. Penetration: deepest contact between movable "
+            "bodies and the wall, floor contacts excluded.",
             "",
             *table2,
             "",
@@ -334,7 +416,10 @@ def main() -> None:
             "",
             *table3,
             "",
-            same,
+            *[x + "\n" for x in same],
+            f"One exact field evaluation (8 sheets x 16 loops, 7-point gradient stencil): "
+            f"{costs['exact_us']:.0f} us; one field-map evaluation: {costs['map_us']:.1f} us "
+            f"({costs['blocks']} map blocks of 4 x 4 mm built in this process).",
             "",
         ]
     )

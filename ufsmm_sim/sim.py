@@ -413,22 +413,33 @@ class SimBackend:
         self._hold_last = None  # (x, y, heading, time) at the start of the previous hold
         self.hold_stats = {"holds": 0, "steps": 0, "rejected": 0}
         """Counters of the held magnetics: holds run, steps covered, holds undone."""
+        # plain floats and persistent array views: numpy attribute access and scalar
+        # indexing cost ~1 us each, which would dominate a hold's ~20 us
+        self._qpos_v, self._qvel_v = self.data.qpos, self.data.qvel
+        self._xfrc_v = self.data.xfrc_applied[self._body_robot]
+        self._stiff_v, self._spring_v = m.jnt_stiffness, m.qpos_spring
+        self._hinge_f = tuple(float(v) for v in self._hinge)
+        self._ni_f = tuple(float(v) for v in self._ni)
+        self._com_f = tuple(float(v) for v in self._com)
 
     def _pose_now(self) -> tuple[float, ...]:
         """Ni centre position and velocity (world, m and m/s), heading and yaw rate."""
-        d, qa, va = self.data, self._q_robot, self._v_robot
-        L = U.LENGTH
-        th = float(d.qpos[qa[3]])
-        w = float(d.qvel[va[3]])
+        q, v = self._qpos_v, self._qvel_v
+        a0, a1, a2, a3 = self._q_robot
+        b0, b1, _, b3 = self._v_robot
+        inv_l = 1.0 / U.LENGTH
+        th = q.item(a3)
+        w = v.item(b3)
         c, s = math.cos(th), math.sin(th)
-        hx, hy = self._hinge
-        # hinge (the footprint centroid, where the yaw joint sits) in the world
-        cx, cy = d.qpos[qa[0]] / L + hx, d.qpos[qa[1]] / L + hy
-        nx, ny, nz = self._ni
+        hx, hy = self._hinge_f
+        nx, ny, nz = self._ni_f
+        # hinge (the footprint centroid, where the yaw joint sits) in the world, then the Ni
         rx, ry = c * (nx - hx) - s * (ny - hy), s * (nx - hx) + c * (ny - hy)
-        px, py, pz = cx + rx, cy + ry, d.qpos[qa[2]] / L + nz
-        vx = d.qvel[va[0]] / L - w * ry
-        vy = d.qvel[va[1]] / L + w * rx
+        px = q.item(a0) * inv_l + hx + rx
+        py = q.item(a1) * inv_l + hy + ry
+        pz = q.item(a2) * inv_l + nz
+        vx = v.item(b0) * inv_l - w * ry
+        vy = v.item(b1) * inv_l + w * rx
         return px, py, pz, vx, vy, th, w
 
     def _hold_begin(self, max_steps: int) -> tuple[int, tuple[float, ...]]:
@@ -467,7 +478,7 @@ class SimBackend:
         half = 0.5 * k * dt
         pmx, pmy, thm = px + vx * half, py + vy * half, th + w * half
         fs, ts, e, et = U.FORCE, U.TORQUE, self._extra_force, self._extra_torque
-        xf = d.xfrc_applied[self._body_robot]
+        xf = self._xfrc_v
         if idle:
             F, tau, B, k_s, tz = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0
         else:
@@ -475,8 +486,8 @@ class SimBackend:
             F, tau, dtau = planar_wrench(self.magnet, thm, B, G, stiffness=True)
             # xfrc_applied acts at the centre of mass: add the lever arm of the Ni centre
             c, s = math.cos(thm), math.sin(thm)
-            nx, ny, _ = self._ni
-            cx, cy = self._com
+            nx, ny, _ = self._ni_f
+            cx, cy = self._com_f
             rx, ry = c * (nx - cx) - s * (ny - cy), s * (nx - cx) + c * (ny - cy)
             tz = rx * F[1] - ry * F[0]
             k_s = -dtau
@@ -493,11 +504,11 @@ class SimBackend:
         k0 = self._k0_yaw
         if k_s > 0.0:
             kt = k0 + k_s * ts
-            m.jnt_stiffness[self._j_yaw] = kt
-            m.qpos_spring[self._qs_yaw] = (k0 * self._r0_yaw + k_s * ts * ref) / kt
+            self._stiff_v[self._j_yaw] = kt
+            self._spring_v[self._qs_yaw] = (k0 * self._r0_yaw + k_s * ts * ref) / kt
         else:
-            m.jnt_stiffness[self._j_yaw] = k0
-            m.qpos_spring[self._qs_yaw] = self._r0_yaw
+            self._stiff_v[self._j_yaw] = k0
+            self._spring_v[self._qs_yaw] = self._r0_yaw
         if k > 1:
             self._mj.mj_getState(m, d, self._hold_state, self._mj.mjtState.mjSTATE_INTEGRATION)
         return k, (px, py, th, pmx, pmy, thm)
@@ -506,12 +517,15 @@ class SimBackend:
         """Check a finished hold: its end pose must lie within the bounds of the evaluation
         pose (its start does by construction; on the near-straight path of an overdamped body
         the steps in between then do too). On failure restore the state from before the hold
-        and return False."""
-        _, _, _, pmx, pmy, thm = pred
-        px, py, _, _, _, th, _ = self._pose_now()
-        ok = (px - pmx) ** 2 + (py - pmy) ** 2 <= HOLD_POSITION_M**2 and abs(
-            th - thm
-        ) <= HOLD_HEADING_RAD
+        and return False. A single step is accepted as it is (a per-step evaluation, at the
+        step's predicted mid-point)."""
+        ok = True
+        if k > 1:
+            _, _, _, pmx, pmy, thm = pred
+            px, py, _, _, _, th, _ = self._pose_now()
+            ok = (px - pmx) ** 2 + (py - pmy) ** 2 <= HOLD_POSITION_M**2 and abs(
+                th - thm
+            ) <= HOLD_HEADING_RAD
         st = self.hold_stats
         if ok:
             st["holds"] += 1
@@ -531,12 +545,6 @@ class SimBackend:
         while True:
             k, pred = self._hold_begin(max_steps)
             mj.mj_step(m, d, k)
-            if k == 1:
-                st = self.hold_stats
-                st["holds"] += 1
-                st["steps"] += 1
-                self._hold_grow = min(2 * self._hold_grow, HOLD_MAX_STEPS)
-                return 1
             if self._hold_end(k, pred):
                 return k
 
