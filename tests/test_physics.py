@@ -399,8 +399,8 @@ def test_held_magnetics_stay_within_their_error_bound():
     implicit yaw spring) against the exact per-step wrench at the body's true pose, with
     random currents (up to 1.8 A per coil, a new command every 100 ms) and four parts, every
     step recorded: (1) in holds
-    of 2 or more steps the evaluation pose lies within HOLD_POSITION_M = 10 um and
-    HOLD_HEADING_RAD = 1 mrad of the true pose at every step (single steps are evaluated at
+    of 2 or more steps the evaluation pose lies within HOLD_POSITION_M = 5 um and
+    HOLD_HEADING_RAD = 2 mrad of the true pose at every step (single steps are evaluated at
     the step's predicted mid-point, like a per-step scheme); (2) at 150 random steps the
     force error is within what the pose deviation allows, |dF/dp| dp + |dF/dtheta| dtheta +
     1e-5 |F| (field map) with dp, dtheta the bounds (holds) or 1.1 x the actual deviation

@@ -36,7 +36,7 @@ from ufsmm_sim.scene import SceneSpec
 FIELD_CACHE_RADIUS_M = 50e-6
 """``per_step`` mode: refresh radius of the per-coil unit-field cache, m."""
 
-HOLD_POSITION_M = 10e-6
+HOLD_POSITION_M = 5e-6
 """Largest distance between the pose the held wrench was evaluated at and the Ni centre's
 true position at any step of the hold, m."""
 

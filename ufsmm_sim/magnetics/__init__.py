@@ -24,40 +24,43 @@ from the dish frame about +z: body +x = ``(cos t, sin t)``, body +y = ``(-sin t,
 
 Speed of the per-step magnetics (issue 18)
 ------------------------------------------
-The exact field at one point costs ~0.3 ms (16 loops x 8 sheets x a 7-point stencil), the
-Python wrench ~5 us, while a 0.5 ms physics step of ``mj_step`` costs ~30 us. Options weighed:
+The exact field at one point costs ~0.15-0.45 ms (8 sheets of 16 loops, a 7-point gradient
+stencil), the Python wrench a few us, while a 0.5 ms physics step of ``mj_step`` costs
+~30 us; the Python update every step cost ~25-45 us per step (benchmarks/results/physics.md).
+Options weighed:
 
-* a MuJoCo engine plugin in C: the fastest, but it must be compiled on every user's machine
-  against the installed MuJoCo headers (a C toolchain at install time, a build per MuJoCo
-  version), and plugin registration is process-global; rejected for a pure-Python package;
-* MuJoCo's ``mjcb_*`` callbacks: process-global and explicit under implicit integrators;
+* a MuJoCo engine plugin in C: the fastest per step, but it must be compiled on every user's
+  machine against the installed MuJoCo's headers (a C toolchain at install time, one build
+  per MuJoCo version) and plugin registration is process-global: rejected for a pure-Python
+  package;
+* MuJoCo's ``mjcb_*`` callbacks: process-global, and explicit under implicit integrators:
   rejected;
-* what is done: two parts.
+* what is done, in two parts:
 
   1. **A precomputed field map** (:class:`~ufsmm_sim.magnetics.fieldmap.FieldMap`): per
-     sheet, ``B`` and the 5 independent components of the symmetric, traceless ``G`` on a
-     regular grid in the Ni body's plane, built lazily in blocks from the exact model and
-     shared between simulators of the same coil geometry (gains, limits and currents are not
-     part of it: they only set the sheets' amplitudes). Tensor-product cubic Lagrange
-     interpolation on the 4 x 4 nodes around the point; its error, ``O(h^4)``, is below
-     1e-4 of each sheet's ``|B|`` and ``|G|`` over the dish (tested against the exact model at
-     random points). Off-plane (the body rides a few um up or down on its contacts) the
-     first-order Taylor term in ``z`` is added from the map's own in-plane derivatives
-     (``dG_ij/dz = dG_iz/dx_j`` and ``dG_iz/dz = -(dG_ix/dx + dG_iy/dy)``: ``B`` is curl- and
-     divergence-free).
-  2. **Holding the wrench over sub-steps** (:class:`ufsmm_sim.sim.SimBackend`): the wrench is
-     evaluated at the predicted mid-point of a hold of ``k`` steps and MuJoCo advances ``k``
-     steps natively (``mj_step(m, d, nstep=k)``). The aligning torque goes into MuJoCo as a
-     yaw-joint stiffness and spring reference linearised at the hold's start heading, so the
-     ``discrete`` integrator treats it implicitly (the torque follows the heading within the
-     hold; no ~2 ms explicit torque time scale to resolve). ``k`` is chosen so that at every
-     step of the hold the pose the wrench was evaluated at lies within ``HOLD_POSITION_M``
-     (10 um) and ``HOLD_HEADING_RAD`` (1 mrad) of the body's true pose, judged from the
-     velocity at the hold's start and checked at its end (a hold that broke the bound is
-     undone and redone shorter). The force error this allows is bounded by the field's
-     derivatives: ``|dF| <= |dF/dp| 10 um + |dF/dtheta| 1 mrad``, about 1e-3 of ``|F|`` over
-     the camera view for the default rig (tests/test_physics.py measures it along random
-     runs against the exact model at the true pose).
+     sheet, ``B`` and the 5 independent components of the symmetric, traceless ``G`` (and
+     their height derivatives) on a 0.5 mm grid in the Ni body's plane, built lazily in
+     4 x 4 mm blocks from the exact model and shared between simulators of the same coil
+     geometry (gains, limits and currents only set the sheets' amplitudes). Tensor-product
+     cubic Lagrange interpolation on the 4 x 4 nodes around the point: error < 1e-4 of each
+     sheet's ``|B|`` and ``|G|`` over the dish (measured < 1e-5; tested against the exact
+     model at random points); ~5 us per evaluation.
+  2. **The wrench held over sub-steps** (:class:`ufsmm_sim.sim.SimBackend`): evaluated once
+     per hold of ``k <= 32`` steps at the predicted mid-point of the hold's path, while
+     MuJoCo advances ``k`` steps natively (``mj_step(m, d, nstep=k)``). The aligning torque
+     goes into MuJoCo as a yaw-joint stiffness and spring reference linearised at the
+     mid-point heading, so the ``discrete`` integrator treats it implicitly and it follows
+     the heading within the hold (the ~4 ms alignment needs no explicit resolution). ``k``
+     keeps the evaluation pose within ``HOLD_POSITION_M`` (5 um) and ``HOLD_HEADING_RAD``
+     (2 mrad) of the body's pose at every step of the hold, from the mean velocity of the
+     previous hold (soft contacts make the instantaneous one chatter) and checked at its
+     end: a hold that broke the bound is undone (``mj_setState``) and redone shorter.
+     Error bound: ``|dF| <= |dF/dp| 5 um + |dF/dtheta| 2 mrad`` (plus the map's 1e-5),
+     ~2e-3 of ``|F|`` for the median pull in the camera view (tests/test_physics.py
+     checks it against the exact model at the true pose, step by step). Where the robot
+     spends its time (pushing, holding, slow travel) a hold covers 10-32 steps and the
+     magnetics cost ~1-3 us per step; while it turns fast, holds shrink to single steps,
+     each evaluated at its mid-point.
 """
 
 from ufsmm_sim.magnetics.allocation import allocate_currents, force_at
