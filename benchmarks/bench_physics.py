@@ -91,6 +91,35 @@ def push_scene() -> SceneSpec:
     return SceneSpec(parts=parts, obstacles=(wall,))
 
 
+def grid_scene(n_parts: int) -> SceneSpec:
+    """``n_parts`` squares (1, or columns of 4 along the push axis side by side in x, 160 um
+    apart) in front of the wall: the scene-size scaling of issue 18."""
+    cols = 1 if n_parts == 1 else n_parts // 4
+    rows = 1 if n_parts == 1 else 4
+    parts = tuple(
+        PartSpec(
+            f"p{c}_{r}",
+            "square",
+            (PART,),
+            ((c - (cols - 1) / 2) * (PART + GAP), ROW_Y0 + r * (PART + GAP), 0.0),
+        )
+        for c in range(cols)
+        for r in range(rows)
+    )
+    wall = ObstacleSpec("wall", (1.2e-3, 100e-6), (0.0, WALL_Y, 0.0))
+    return SceneSpec(parts=parts, obstacles=(wall,))
+
+
+def scaling(n_parts: int, mode: str, seconds: float) -> dict:
+    """Real-time factor of SimBackend.step (0.5 ms) pushing ``grid_scene(n_parts)``."""
+    sim = SimBackend(robot=ROBOT, scene=grid_scene(n_parts))
+    sim.magnetics_mode = mode
+    episode(sim, "push", 0.1)
+    e = episode(sim, "push", seconds)
+    sim.close()
+    return e
+
+
 def contact_kinds(sim: SimBackend) -> set[str]:
     """Kinds of the active contacts: robot-floor, probe-part, part-part, part-floor, part-wall."""
     m, d = sim.model, sim.data
@@ -334,6 +363,23 @@ def main() -> None:
             for sim in sims.values():
                 sim.close()
 
+    scale_rows = []
+    for n_parts in (1, 4, 8, 16):
+        res = {mode: [] for mode in ("per_step", "hold")}
+        for _ in range(max(1, reps // 2 + 1)):
+            for mode in res:
+                res[mode].append(scaling(n_parts, mode, secs))
+        scale_rows.append(
+            f"| {n_parts} | {fmt_rtf([x['rtf'] for x in res['per_step']])} | "
+            f"{fmt_rtf([x['rtf'] for x in res['hold']])} | "
+            f"{np.mean([x['ncon'] for x in res['hold']]):.1f} |"
+        )
+    table_scale = [
+        "| parts | x real time, before (per-step) | x real time, after (held) | mean ncon |",
+        "|---|---|---|---|",
+        *scale_rows,
+    ]
+
     w0 = max(len(r[0]) for r in rows)
     table = [
         f"| {'scene, magnetics':<{w0}} | step (ms) | x real time, median (min-max) | mean ncon | "
@@ -417,6 +463,14 @@ def main() -> None:
             *table3,
             "",
             *[x + "\n" for x in same],
+            "## Cost against scene size",
+            "",
+            f"The push at 0.5 ms with 1 part, or 4, 8, 16 parts in columns of four side by "
+            f"side (`grid_scene`); medians (min-max) of {max(1, reps // 2 + 1)} episodes of "
+            f"{secs:g} s per cell, before and after interleaved.",
+            "",
+            *table_scale,
+            "",
             f"One exact field evaluation (8 sheets x 16 loops, 7-point gradient stencil): "
             f"{costs['exact_us']:.0f} us; one field-map evaluation: {costs['map_us']:.1f} us "
             f"({costs['blocks']} map blocks of 4 x 4 mm built in this process).",
@@ -435,27 +489,28 @@ the pipeline) is not broken down further here.
 
 ## What limits it
 
-- **At the rig step (0.5 ms) the push misses the 20x target** (about 10x here). A physics
-  step costs ~50 us whatever happens in it: ~35-40 us in `mj_step` (~28-31 contacts, ~96
-  constraint rows with elliptic cones; collision and constraint set-up are the largest
-  parts) and ~12 us in the Python `_apply_magnetics` (field extrapolation, wrench,
-  `xfrc_applied` writes: pure-Python arithmetic), ~22 % of the step. At 2000 steps per
-  simulated second that is ~0.1 s of wall time per simulated second. Even with free
-  magnetics `mj_step` alone reaches only ~13x: the step count, not the magnetics, is the
-  limit.
-- **At 1 ms the push reaches ~21-23x**, just at the target. The spring is stable there because its
-  stiffness and damping are implicit (`integrator="discrete"`): the probe's spring mode,
-  ~3e4 rad/s, would need a step < ~70 us with an explicit update. But the contacts change:
-  the model sets `solref = max(2 dt, 1 ms)`, so at 1 ms they are twice as soft; the deepest
-  penetration during the impact is ~9 um (vs ~2.4 um at 0.5 ms; issue 2 asks < 2 um), at rest
-  both are < 0.5 um, and the end-of-push probe force differs by ~5 %. 1 ms is usable for
-  quasi-static pushing, not as a silent default.
-- Ways further (not done): move `_apply_magnetics` into a compiled callback or update the
-  wrench every few steps once the heading has settled (~20 % back), fewer floor contacts per
-  body (the robot's frame, Ni body and spring geoms each touch the floor: box-plane gives up
-  to 4 contacts each), and a 1 ms step with `solref` kept at 1 ms if the contact tests pass.
-- The machine is a shared 2-core VM: the min-max spread is load from other jobs.
+- **The magnetics are no longer the limit.** Before, the Python update ran every physics step
+  (field extrapolated from a per-coil cache, wrench, `xfrc_applied` writes): ~12-18 us of a
+  ~50 us step on a quiet core, ~30-40 % of the step. After, the wrench is evaluated once per
+  hold (field map, energy-minimising moment, yaw-spring linearisation, state snapshot for the
+  end-of-hold check: ~20-40 us per hold on a quiet core) and MuJoCo steps natively
+  (`mj_step(m, d, nstep=k)`); in this push a hold covers ~18 steps (the robot approaches at
+  ~1 mm/s, then presses), so the magnetics cost a few us per step, ~7x less than before in the
+  same run. The error this allows (the wrench is that of a pose within 5 um and 2 mrad of the
+  true one at every step) is tested in tests/test_physics.py; the end states agree with the
+  per-step scheme to ~0.2 % in probe force and 0.03 um in position (above).
+- **mj_step is.** The *mj_step alone* column is the ceiling with free magnetics; with ~28
+  contacts (most of them floor contacts of the robot's and parts' boxes) and ~96 constraint
+  rows it sits below the 25x target at 0.5 ms even on a quiet core (~30-40 us per step):
+  fewer contacts (the planar pushing model of the manipulation issue) are the next step, and
+  the cost grows with the scene (the scene-size table).
+- **At 1 ms** the contacts change: the model sets `solref = max(2 dt, 1 ms)`, so they are
+  twice as soft; the deepest penetration during the impact rises, at rest both steps are
+  < 0.5 um. 1 ms is usable for quasi-static pushing, not as a silent default.
+- The machine is a shared 2-core VM: the min-max spread and the absolute numbers follow the
+  other jobs' load (see the load average above); compare the before/after ratios of one run.
 """
+
 
 if __name__ == "__main__":
     main()

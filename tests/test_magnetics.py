@@ -836,7 +836,7 @@ def test_allocation_infeasible_request_saturates(rig, ni):
 
 def test_allocation_is_deterministic_and_zero_for_zero(rig, ni):
     """Same inputs, same currents (no randomness); a zero request needs zero current."""
-    args = (rig, ni, np.array([0.002, 0.001, 0.0]), 0.3, np.array([-5e-6, 15e-6]))
+    args = (rig, ni, np.array([0.002, 0.001, 0.0]), 0.3, np.array([-10e-6, 30e-6]))
     np.testing.assert_array_equal(allocate_currents(*args), allocate_currents(*args))
     np.testing.assert_array_equal(allocate_currents(rig, ni, np.zeros(3), 0, [0, 0]), 0.0)
 

@@ -209,6 +209,10 @@ class SimBackend:
         n = round(dt_s / ts)
         if n < 1 or abs(n * ts - dt_s) > 1e-6 * ts:
             raise ValueError(f"dt_s = {dt_s} s is not a multiple of the time step {ts} s")
+        if self.magnetics_mode not in ("hold", "per_step"):
+            raise ValueError(
+                f"magnetics_mode = {self.magnetics_mode!r}; allowed: 'hold', 'per_step'"
+            )
         if self.magnetics_mode == "per_step":
             mj, m, d = self._mj, self.model, self.data
             for _ in range(n):

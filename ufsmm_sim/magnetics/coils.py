@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -101,6 +101,7 @@ class Coil:
     max_current_A: float
     gain: float = 1.0
     core: IronCore | None = None
+    _h_a: float = field(init=False, repr=False, default=0.0)
 
     def __post_init__(self) -> None:
         centre = np.array(self.centre_m, dtype=float).reshape(3)
@@ -136,15 +137,15 @@ class Coil:
     def core_field_per_A(self) -> float:
         """Winding field averaged over the core volume per ampere, ``h_a``, A/m/A (0 without
         a core): the core's applied field is ``h_a * I``."""
-        return float(self._h_a)  # type: ignore[attr-defined]
+        return float(self._h_a)
 
     def core_magnetisation(self, current_A: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Core magnetisation ``M(I)`` (A/m) and ``dM/dI`` (A/m/A); zeros without a core."""
         cur = np.asarray(current_A, dtype=float)
         if self.core is None:
             return np.zeros_like(cur), np.zeros_like(cur)
-        m, dm = self.core.magnetisation(self._h_a * cur)  # type: ignore[attr-defined]
-        return m, dm * self._h_a  # type: ignore[attr-defined]
+        m, dm = self.core.magnetisation(self._h_a * cur)
+        return m, dm * self._h_a
 
     def core_gain(self, current_A: float = 0.0) -> float:
         """Far-field dipole of winding plus core over that of the winding alone at a current
@@ -154,7 +155,7 @@ class Coil:
             return 1.0
         i = float(current_A)
         if i == 0.0:
-            per_a = self.core.chi_eff * self._h_a  # type: ignore[attr-defined]
+            per_a = self.core.chi_eff * self._h_a
         else:
             per_a = float(self.core_magnetisation(i)[0]) / i
         return 1.0 + per_a * self.core.volume_m3 / (self.turns * math.pi * self.radius_m**2)
