@@ -405,6 +405,7 @@ class SimBackend:
         """Field map, yaw-joint handles and counters of the held magnetics."""
         mj, m = self._mj, self.model
         self._fieldmap = shared_field_map(self.rig.coils, float(self._ni[2]))
+        self._field = self._fieldmap.cursor()  # this simulator's evaluator of the shared map
         self._amps = np.zeros(self.rig.coils.n_sheets)
         j = mj.mj_name2id(m, mj.mjtObj.mjOBJ_JOINT, "robot_yaw")
         self._j_yaw = j
@@ -486,7 +487,7 @@ class SimBackend:
         if idle:
             F, tau, B, k_s, tz = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0
         else:
-            B, G = self._fieldmap.field_gradient(pmx, pmy, pz, self._amps)
+            B, G = self._field.field_gradient(pmx, pmy, pz, self._amps)
             F, tau, dtau = planar_wrench(self.magnet, thm, B, G, stiffness=True)
             # xfrc_applied acts at the centre of mass: add the lever arm of the Ni centre
             c, s = math.cos(thm), math.sin(thm)

@@ -137,11 +137,7 @@ class FieldMap:
         self.exact_evaluations = 0
         self._lim = float(self.n - 3)  # cells i with nodes i-1 .. i+2 on the grid
         self._inv_h = 1.0 / self.h
-        # tile of the last cell, combined with the last amplitudes
-        self._cell: tuple[int, int] | None = None
-        self._amp: np.ndarray | None = None
-        self._amp_obj: object = None
-        self._tile: np.ndarray | None = None
+        self._cursor = FieldMapCursor(self)  # for callers of field_gradient on the map
 
     # ---------------------------------------------------------------------------- building
     def _build_block(self, bi: int, bj: int) -> None:
@@ -197,6 +193,32 @@ class FieldMap:
         self, x_m: float, y_m: float, z_m: float, amplitudes: np.ndarray
     ) -> tuple[list[float], list[list[float]]]:
         """Field (T) and gradient (T/m) at a point for per-sheet amplitudes, as Python lists
+        (see :meth:`FieldMapCursor.field_gradient`; this uses the map's own cursor, so one
+        thread at a time: give each simulator its own :meth:`cursor`)."""
+        return self._cursor.field_gradient(x_m, y_m, z_m, amplitudes)
+
+    def cursor(self) -> FieldMapCursor:
+        """A per-caller evaluator: it caches the last cell's nodes combined with the last
+        amplitudes, so simulators sharing a map (and threads) do not disturb each other."""
+        return FieldMapCursor(self)
+
+
+class FieldMapCursor:
+    """Evaluates a :class:`FieldMap` for one caller (one simulator), caching the 4 x 4 nodes
+    of the last cell combined with the last amplitudes (the robot stays in a 0.5 mm cell for
+    many evaluations; currents change at the camera rate)."""
+
+    def __init__(self, fieldmap: FieldMap) -> None:
+        self.map = fieldmap
+        self._cell: tuple[int, int] | None = None
+        self._amp: np.ndarray | None = None
+        self._amp_obj: object = None
+        self._tile: np.ndarray | None = None
+
+    def field_gradient(
+        self, x_m: float, y_m: float, z_m: float, amplitudes: np.ndarray
+    ) -> tuple[list[float], list[list[float]]]:
+        """Field (T) and gradient (T/m) at a point for per-sheet amplitudes, as Python lists
         (for the plain-float wrench of the physics step).
 
         Parameters
@@ -207,16 +229,13 @@ class FieldMap:
             :meth:`CoilSystem.amplitudes` of the currents. Passing the same array object
             again skips comparing it (the caller must not modify it in place).
         """
-        fi = (x_m - self.x0) * self._inv_h
-        fj = (y_m - self.x0) * self._inv_h
-        dz = z_m - self.z_m
-        if not (
-            1.0 <= fi < self._lim
-            and 1.0 <= fj < self._lim
-            and -self.max_dz_m <= dz <= self.max_dz_m
-        ):
-            self.exact_evaluations += 1
-            bs, gs = self.system.sheet_fields_and_gradients([x_m, y_m, z_m])
+        fm = self.map
+        fi = (x_m - fm.x0) * fm._inv_h
+        fj = (y_m - fm.x0) * fm._inv_h
+        dz = z_m - fm.z_m
+        if not (1.0 <= fi < fm._lim and 1.0 <= fj < fm._lim and -fm.max_dz_m <= dz <= fm.max_dz_m):
+            fm.exact_evaluations += 1
+            bs, gs = fm.system.sheet_fields_and_gradients([x_m, y_m, z_m])
             g = (amplitudes @ gs[0].reshape(-1, 9)).reshape(3, 3)
             return (amplitudes @ bs[0]).tolist(), g.tolist()
         i, j = int(fi), int(fj)
@@ -226,8 +245,8 @@ class FieldMap:
                 self._cell = None
             self._amp_obj = amplitudes
         if self._cell != (i, j):
-            self._ensure(i, j)
-            tile = self._data[i - 1 : i + 3, j - 1 : j + 3].reshape(16, self.n_sheets, 2 * _NC)
+            fm._ensure(i, j)
+            tile = fm._data[i - 1 : i + 3, j - 1 : j + 3].reshape(16, fm.n_sheets, 2 * _NC)
             self._tile = np.einsum("psc,s->pc", tile, self._amp)  # (16, 16)
             self._cell = (i, j)
         v = (np.array(_weights16(fi - i, fj - j)) @ self._tile).tolist()
