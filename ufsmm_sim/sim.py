@@ -49,6 +49,7 @@ HOLD_MAX_STEPS = 32
 velocity (a contact that starts or ends) can go unnoticed before the end-of-hold check."""
 
 _HOLD_IDLE_STEPS = 1000  # no current: nothing magnetic to hold, only the loop's granularity
+_HOLD_PLAN = 0.75  # plan holds for 75 % of the bounds: velocity drifts and chatters within one
 
 
 class SimBackend:
@@ -476,10 +477,11 @@ class SimBackend:
         k = min(max_steps, _HOLD_IDLE_STEPS if idle else HOLD_MAX_STEPS, self._hold_grow)
         # evaluate at the mid-point of the predicted path from the hold's start to its end:
         # both ends then lie v k dt / 2 from it, within the bounds if k <= 2 bound / (v dt)
+        # (planned with margin, _HOLD_PLAN)
         if k > 1 and speed > 0.0:
-            k = max(1, min(k, int(2.0 * HOLD_POSITION_M / (speed * dt))))
+            k = max(1, min(k, int(2.0 * _HOLD_PLAN * HOLD_POSITION_M / (speed * dt))))
         if k > 1 and rate > 0.0:
-            k = max(1, min(k, int(2.0 * HOLD_HEADING_RAD / (rate * dt))))
+            k = max(1, min(k, int(2.0 * _HOLD_PLAN * HOLD_HEADING_RAD / (rate * dt))))
         half = 0.5 * k * dt
         pmx, pmy, thm = px + vx * half, py + vy * half, th + w * half
         fs, ts, e, et = U.FORCE, U.TORQUE, self._extra_force, self._extra_torque

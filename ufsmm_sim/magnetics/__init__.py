@@ -41,7 +41,8 @@ Options weighed:
      sheet, ``B`` and the 5 independent components of the symmetric, traceless ``G`` (and
      their height derivatives) on a 0.5 mm grid in the Ni body's plane, built lazily in
      4 x 4 mm blocks from the exact model and shared between simulators of the same coil
-     geometry (gains, limits and currents only set the sheets' amplitudes). Tensor-product
+     geometry (gains, limits and currents only set the sheets' amplitudes), each simulator
+     reading it through its own cursor. Tensor-product
      cubic Lagrange interpolation on the 4 x 4 nodes around the point: error < 1e-4 of each
      sheet's ``|B|`` and ``|G|`` over the dish (measured < 1e-5; tested against the exact
      model at random points); ~5 us per evaluation.

@@ -25,7 +25,9 @@ mapped square or further off the plane are evaluated with the exact model (slow,
 Blocks of ``BLOCK x BLOCK`` nodes are computed from the exact model on first use, so a
 simulation pays only for the area its robot visits; maps are shared between simulators whose
 coil systems have the same geometry (:func:`shared_field_map`): gains, limits, core materials
-and currents only change the sheets' amplitudes.
+and currents only change the sheets' amplitudes. Each simulator evaluates the map through its
+own :class:`FieldMapCursor`, which caches the current cell's nodes combined with its
+amplitudes.
 """
 
 from __future__ import annotations
