@@ -24,9 +24,10 @@ from the dish frame about +z: body +x = ``(cos t, sin t)``, body +y = ``(-sin t,
 
 Speed of the per-step magnetics (issue 18)
 ------------------------------------------
-The exact field at one point costs ~0.15-0.45 ms (8 sheets of 16 loops, a 7-point gradient
-stencil), the Python wrench a few us, while a 0.5 ms physics step of ``mj_step`` costs
-~30 us; the Python update every step cost ~25-45 us per step (benchmarks/results/physics.md).
+The exact field at one point costs ~0.2-0.6 ms (8 sheets of 16 loops, a 7-point gradient
+stencil), the Python wrench a few us, while a 0.5 ms physics step of ``mj_step`` costs ~30 us
+on a quiet core; the Python update every step (cached unit fields, extrapolated) cost 12-18 us
+quiet, 30-50 us on the loaded machine (benchmarks/results/physics.md).
 Options weighed:
 
 * a MuJoCo engine plugin in C: the fastest per step, but it must be compiled on every user's
@@ -45,7 +46,7 @@ Options weighed:
      reading it through its own cursor. Tensor-product
      cubic Lagrange interpolation on the 4 x 4 nodes around the point: error < 1e-4 of each
      sheet's ``|B|`` and ``|G|`` over the dish (measured < 1e-5; tested against the exact
-     model at random points); ~5 us per evaluation.
+     model at random points); ~5 us per evaluation on a quiet core.
   2. **The wrench held over sub-steps** (:class:`ufsmm_sim.sim.SimBackend`): evaluated once
      per hold of ``k <= 32`` steps at the predicted mid-point of the hold's path, while
      MuJoCo advances ``k`` steps natively (``mj_step(m, d, nstep=k)``). The aligning torque

@@ -1,6 +1,6 @@
 """Precomputed per-sheet field map in the Ni body's plane, for the physics step.
 
-The exact field of the rig at one point costs ~0.3 ms (:class:`~.coils.CoilSystem`: 8 sheets
+The exact field of the rig at one point costs ~0.2-0.6 ms (:class:`~.coils.CoilSystem`: 8 sheets
 of 16 loops, a 7-point gradient stencil); the physics step needs it every few steps. This map
 stores, on a regular square grid of spacing ``h`` in the plane ``z = z0``, each sheet's field
 per unit amplitude and the five independent components of its gradient (``G`` is symmetric and
