@@ -222,12 +222,16 @@ class Actuator:
         at the centre and cancel their gradients there (likewise y); off centre the residual
         gradient pull is ~0.1 uN at 1.2 mm, below the robot's static friction."""
         cfg = self.config
-        bk, _ = self.coils.unit_fields(p)
         pattern = np.array([axis[0], -axis[0], axis[1], -axis[1]])
-        per_amp = float((pattern @ bk)[:2] @ axis)
-        if per_amp <= 0:
-            return np.zeros(self.coils.n)
-        currents = pattern * (cfg.turn_field_T / per_amp)
+        currents = np.zeros(self.coils.n)
+        # the iron cores are slightly nonlinear: scale by the secant field per ampere at the
+        # currents found so far (two passes bring the field within 1e-6 of the target)
+        for _ in range(3):
+            bk, _ = self.coils.unit_fields(p, currents if np.any(currents) else None)
+            per_amp = float((pattern @ bk)[:2] @ axis)
+            if per_amp <= 0:
+                return np.zeros(self.coils.n)
+            currents = pattern * (cfg.turn_field_T / per_amp)
         lim = self.coils.max_current_A * cfg.max_fraction
         over = np.max(np.abs(currents) / lim)
         if over > 1:
