@@ -11,6 +11,7 @@ Usage: python hardware/tools/gen_vectors.py > hardware/protocol_vectors.json
 from __future__ import annotations
 
 import json
+import struct
 import sys
 from pathlib import Path
 
@@ -61,6 +62,8 @@ def main() -> None:
         ("ack_ok", p.ACK, 4, p.Ack(p.SET_CURRENTS, p.ACK_OK, 1000).pack()),
         ("ack_clamped", p.ACK, 255, p.Ack(p.SET_CURRENTS, p.ACK_CLAMPED, 0x01020304).pack()),
         ("status", p.STATUS, 5, status),
+        # the longest frame: 32 payload bytes (zeros included) -> 36 raw, 37 encoded + 0x00
+        ("longest", 0x42, 200, bytes(range(32))),
     ]
     frames = [
         {
@@ -72,6 +75,10 @@ def main() -> None:
         }
         for n, t, s, pl in frames_spec
     ]
+    assert len(bytes.fromhex(frames[-1]["frame_hex"])) == p.MAX_ENCODED + 1 == 38
+    raw33 = bytes([0x42, 201]) + bytes(range(1, 34))
+    one_too_long = p.cobs_encode(raw33 + struct.pack("<H", p.crc16(raw33))) + b"\x00"
+    assert len(one_too_long) == 39
     good = bytes.fromhex(frames[4]["frame_hex"])
     bad_crc = bytearray(good)
     bad_crc[3] ^= 0x01
@@ -82,6 +89,9 @@ def main() -> None:
         {"name": "empty", "frame_hex": "00", "error": "empty"},
         {"name": "cobs_overrun", "frame_hex": "0a0102", "error": "cobs"},
         {"name": "too_long", "frame_hex": "ff" * 40 + "00", "error": "too_long"},
+        # one byte past the longest frame: a 33-byte payload with a valid CRC and valid COBS
+        # (38 encoded bytes) is still dropped, by length
+        {"name": "one_byte_too_long", "frame_hex": one_too_long.hex(), "error": "too_long"},
     ]
     doc = {
         "description": "Golden vectors of hardware/PROTOCOL.md. frame_hex includes the 0x00 "

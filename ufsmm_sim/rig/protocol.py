@@ -9,11 +9,17 @@ The C implementation shared by the firmware and its host unit test is
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 
 PROTOCOL_VERSION = 1
 MAX_PAYLOAD = 32
+MAX_RAW = 2 + MAX_PAYLOAD + 2
+"""Longest decoded frame, bytes: type, seq, 32 payload bytes, CRC."""
+MAX_ENCODED = MAX_RAW + 1
+"""Longest COBS-encoded frame without its 0x00 delimiter (37 bytes): COBS adds exactly one
+byte to a block of fewer than 255 bytes. On the wire, with the delimiter, 38 bytes."""
 
 # Message types (host -> board below 0x80, board -> host from 0x80).
 HELLO_REQ = 0x01
@@ -175,8 +181,11 @@ def decode_frame(encoded: bytes) -> Message:
         encoded = encoded[:-1]
     if not encoded:
         raise ProtocolError("empty frame", "empty")
-    if len(encoded) > MAX_PAYLOAD + 4 + 2:
-        raise ProtocolError(f"frame of {len(encoded)} encoded bytes is too long", "too_long")
+    if len(encoded) > MAX_ENCODED:
+        raise ProtocolError(
+            f"frame of {len(encoded)} encoded bytes is too long (at most {MAX_ENCODED})",
+            "too_long",
+        )
     raw = cobs_decode(encoded)
     if len(raw) < 4:
         raise ProtocolError(f"frame of {len(raw)} bytes is shorter than header + CRC", "short")
@@ -187,9 +196,13 @@ def decode_frame(encoded: bytes) -> Message:
 
 
 class FrameReader:
-    """Incremental decoder: feed bytes, get complete messages; bad frames are counted."""
+    """Incremental decoder: feed bytes, get complete messages; bad frames are counted.
 
-    def __init__(self, max_len: int = MAX_PAYLOAD + 8) -> None:
+    Like the firmware, it buffers at most ``MAX_ENCODED`` bytes of a frame; a longer run
+    before the next delimiter is one bad frame ("too_long").
+    """
+
+    def __init__(self, max_len: int = MAX_ENCODED) -> None:
         self._buf = bytearray()
         self._max_len = max_len
         self._overflow = False
@@ -315,6 +328,29 @@ class Status:
     @property
     def latched(self) -> int:
         return self.faults & FAULT_LATCH_MASK
+
+
+def round_half_away(x: float) -> int:
+    """Nearest integer, halves away from zero (2.5 -> 3, -0.5 -> -1), the host's rule for
+    every A -> integer conversion (PROTOCOL.md, "Host-side rounding").
+
+    Python's ``round`` and NumPy's ``round`` send halves to the even neighbour (0.5 -> 0,
+    1.5 -> 2), which makes equal steps of current unequal steps of command. Exact for every
+    float: ``a - floor(a)`` loses nothing (``floor(a + 0.5)`` would round 0.49999999999999994
+    up).
+    """
+    if not math.isfinite(x):
+        raise ValueError(f"cannot round {x} to an integer")
+    a = abs(x)
+    n = math.floor(a)
+    if a - n >= 0.5:
+        n += 1
+    return int(-n if x < 0 else n)
+
+
+def amps_to_mA(currents_A) -> tuple[int, ...]:
+    """Coil currents, A -> integer mA for SET_CURRENTS (nearest mA, halves away from zero)."""
+    return tuple(round_half_away(float(a) * 1000.0) for a in currents_A)
 
 
 def pack_currents(currents_mA) -> bytes:

@@ -6,7 +6,7 @@
 #include <stdint.h>
 
 #define FW_VERSION_MAJOR 1
-#define FW_VERSION_MINOR 0
+#define FW_VERSION_MINOR 1 /* 1.1: GET_STATUS with a payload answers BAD_LENGTH */
 #define FW_VERSION_PATCH 0
 
 #define N_COILS 4

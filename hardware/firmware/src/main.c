@@ -283,18 +283,40 @@ static uint8_t clamp_request(int16_t req[N_COILS])
     return clamped;
 }
 
+/* One valid frame. The reply rules of PROTOCOL.md ("Replies"), first match wins:
+ *   unknown type -> UNKNOWN_TYPE; HELLO_REQ -> HELLO (payload ignored);
+ *   wrong payload length -> BAD_LENGTH (nothing done: it wins over FAULT_LATCHED);
+ *   GET_STATUS -> STATUS; DISARM, CLEAR_FAULT -> OK;
+ *   ARM, SET_CURRENTS with a latched fault -> FAULT_LATCHED; SET_CURRENTS disarmed ->
+ *   NOT_ARMED; else OK, or CLAMPED for a clamped SET_CURRENTS. */
 static void handle(uint8_t type, uint8_t seq, const uint8_t *p, size_t len)
 {
-    uint8_t latched = (faults & FAULT_LATCH_MASK) != 0;
+    size_t want_len;
     switch (type) {
     case MSG_HELLO_REQ:
+        /* Answered whatever it carries: every firmware version must identify itself to
+         * every host, including a future host that appends data to its HELLO_REQ. */
         send_hello(seq);
         return;
+    case MSG_SET_CURRENTS: want_len = SET_CURRENTS_PAYLOAD_LEN; break;
+    case MSG_ARM:
+    case MSG_DISARM:
+    case MSG_GET_STATUS:
+    case MSG_CLEAR_FAULT: want_len = 0; break;
+    default:
+        send_ack(seq, type, ACK_UNKNOWN_TYPE);
+        return;
+    }
+    if (len != want_len) {
+        send_ack(seq, type, ACK_BAD_LENGTH);
+        return;
+    }
+    uint8_t latched = (faults & FAULT_LATCH_MASK) != 0;
+    switch (type) {
     case MSG_GET_STATUS:
         send_status(seq);
         return;
     case MSG_ARM:
-        if (len != 0) break;
         if (latched) { send_ack(seq, type, ACK_FAULT_LATCHED); return; }
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
         {
@@ -305,7 +327,6 @@ static void handle(uint8_t type, uint8_t seq, const uint8_t *p, size_t len)
         send_ack(seq, type, ACK_OK);
         return;
     case MSG_DISARM:
-        if (len != 0) break;
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
         {
             armed = 0;
@@ -314,12 +335,10 @@ static void handle(uint8_t type, uint8_t seq, const uint8_t *p, size_t len)
         send_ack(seq, type, ACK_OK);
         return;
     case MSG_CLEAR_FAULT:
-        if (len != 0) break;
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { faults = 0; }
         send_ack(seq, type, ACK_OK);
         return;
-    case MSG_SET_CURRENTS: {
-        if (len != SET_CURRENTS_PAYLOAD_LEN) break;
+    default: { /* MSG_SET_CURRENTS */
         if (latched) { send_ack(seq, type, ACK_FAULT_LATCHED); return; }
         if (!armed) { send_ack(seq, type, ACK_NOT_ARMED); return; }
         int16_t req[N_COILS];
@@ -334,11 +353,7 @@ static void handle(uint8_t type, uint8_t seq, const uint8_t *p, size_t len)
         send_ack(seq, type, c ? ACK_CLAMPED : ACK_OK);
         return;
     }
-    default:
-        send_ack(seq, type, ACK_UNKNOWN_TYPE);
-        return;
     }
-    send_ack(seq, type, ACK_BAD_LENGTH);
 }
 
 static void bad_frame(void)
@@ -359,7 +374,7 @@ int main(void)
     sei();
     send_hello(0); /* unsolicited: the host sees every (re)boot */
 
-    uint8_t frame[UFSMM_MAX_ENCODED];
+    uint8_t frame[UFSMM_MAX_BODY]; /* one more non-zero byte before a delimiter: bad frame */
     uint8_t n = 0, overflow = 0;
     for (;;) {
         wdt_reset();

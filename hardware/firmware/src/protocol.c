@@ -81,7 +81,7 @@ int ufsmm_frame_parse(const uint8_t *enc, size_t enc_len, uint8_t *type, uint8_t
     uint8_t raw[UFSMM_MAX_RAW];
     if (enc_len == 0)
         return PROTO_ERR_EMPTY;
-    if (enc_len > UFSMM_MAX_ENCODED - 1)
+    if (enc_len > UFSMM_MAX_BODY)
         return PROTO_ERR_TOO_LONG;
     int n = ufsmm_cobs_decode(enc, enc_len, raw, sizeof raw);
     if (n < 0)

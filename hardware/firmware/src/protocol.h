@@ -16,8 +16,11 @@
 /* Raw frame: type(1) seq(1) payload(0..UFSMM_MAX_PAYLOAD) crc16(2, little-endian). */
 #define UFSMM_MAX_PAYLOAD 32
 #define UFSMM_MAX_RAW (2 + UFSMM_MAX_PAYLOAD + 2)
-/* COBS adds at most one byte per 254 plus one; plus the 0x00 delimiter. */
-#define UFSMM_MAX_ENCODED (UFSMM_MAX_RAW + 2 + 1)
+/* COBS adds exactly one byte to a block of fewer than 255 bytes: the longest encoded frame is
+ * 37 bytes (UFSMM_MAX_BODY), 38 on the wire with its 0x00 delimiter (UFSMM_MAX_ENCODED). A
+ * receiver buffers at most UFSMM_MAX_BODY bytes; one more before a delimiter is a bad frame. */
+#define UFSMM_MAX_BODY (UFSMM_MAX_RAW + 1)
+#define UFSMM_MAX_ENCODED (UFSMM_MAX_BODY + 1)
 
 /* Message types. Host -> board: 0x01..0x7F; board -> host: 0x80..0xFF. */
 enum {
@@ -83,7 +86,8 @@ size_t ufsmm_frame_build(uint8_t type, uint8_t seq, const uint8_t *payload, size
                          uint8_t *out);
 
 /* Parse one frame given WITHOUT its 0x00 delimiter. On success fills type, seq, payload
- * (capacity UFSMM_MAX_PAYLOAD) and *payload_len and returns PROTO_OK; else a PROTO_ERR_*. */
+ * (capacity UFSMM_MAX_PAYLOAD) and *payload_len and returns PROTO_OK; else a PROTO_ERR_*
+ * (checked in this order: EMPTY, TOO_LONG (enc_len > UFSMM_MAX_BODY), COBS, SHORT, CRC). */
 int ufsmm_frame_parse(const uint8_t *enc, size_t enc_len, uint8_t *type, uint8_t *seq,
                       uint8_t *payload, size_t *payload_len);
 
