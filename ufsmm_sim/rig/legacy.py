@@ -19,7 +19,9 @@ coil       legacy command  count
 +y (2)     ``y < 0``       ``y = -round(4095 * I2 / I_fs)`` ("up" in the image)
 =========  ==============  ===========================
 
-``I_fs`` (``fullscale_A``) is the coil current at PWM 4095, by default the rig file's
+``round`` is to the nearest count with halves away from zero (``protocol.round_half_away``:
+a count of exactly 0.5 is 1, not 0 as Python's banker's ``round`` would give; PROTOCOL.md,
+"Legacy board"). ``I_fs`` (``fullscale_A``) is the coil current at PWM 4095, by default the rig file's
 per-coil limit. Limits of this board, said plainly: it can drive **only one coil per axis**
 (a command with both coils of an axis nonzero is a ValueError), **only one polarity** (a
 negative current is a ValueError: the frame has no sign per coil), it reports nothing back
@@ -30,9 +32,11 @@ Desynchronisation: with no framing, one lost or extra byte shifts every later fr
 driver writes each frame with a single ``write`` so the OS never splits it, streams from its
 own thread at 50 Hz (the board's watchdog needs >= 5 Hz; 20 Hz is the minimum we allow), and
 re-synchronises by re-opening the port, which resets the Due (its programming port resets on
-open) and so realigns the stream: on every ``reset()`` of the backend, after any write error,
-and every ``resync_every_s`` seconds if set. While the board boots the driver sends nothing.
-All-zero frames are safe under any misalignment, so zeros are sent first after each open.
+open) and so realigns the stream: on every ``reset()`` of the backend (``arm()``; the one
+exception is the first arm right after ``open()``, whose open has just realigned it), after
+any write error, and every ``resync_every_s`` seconds if set. While the board boots the driver
+sends nothing. All-zero frames are safe under any misalignment, so zeros are sent first after
+each open.
 """
 
 from __future__ import annotations
@@ -48,6 +52,7 @@ import tty
 import numpy as np
 
 from ufsmm_sim.rig.driver import LinkError
+from ufsmm_sim.rig.protocol import round_half_away
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +76,7 @@ def currents_to_xy(currents_A, fullscale_A: float) -> tuple[int, int]:
             f"the legacy board cannot reverse a coil's polarity; currents {c.tolist()} A must "
             "be >= 0 (driver='legacy')"
         )
-    counts = [int(round(PWM_MAX * v / fullscale_A)) for v in c]
+    counts = [round_half_away(PWM_MAX * v / fullscale_A) for v in c]
     if max(counts) > PWM_MAX:
         raise ValueError(f"current {c.max():.4g} A exceeds the legacy full scale {fullscale_A} A")
     for a, b, axis in ((0, 1, "x (+x/-x)"), (3, 2, "y (-y 'down' / +y 'up')")):
@@ -145,6 +150,9 @@ class LegacyDriver:
         self._thread: threading.Thread | None = None
         self._error: LinkError | None = None
         self._opened_at = 0.0
+        # True from an open until the next command or arm: only then is the stream known
+        # to be aligned without re-opening
+        self._fresh_open = False
 
     @property
     def armed(self) -> bool:
@@ -172,6 +180,11 @@ class LegacyDriver:
         self._opened_at = time.monotonic()
         time.sleep(self.boot_wait_s)
         self._write_frame(0, 0)
+        self._fresh_open = True
+
+    RESYNC_HOLD_S = 0.1
+    """Time the port stays closed in :meth:`resync`: the USB bridge must see the close (DTR
+    low) before the next open raises DTR and resets the Due."""
 
     def resync(self) -> None:
         """Re-open the port: resets the Due and realigns the 4-byte stream."""
@@ -180,14 +193,24 @@ class LegacyDriver:
             port, self._port = self._port, None
             if port is not None:
                 port.close()
+                time.sleep(self.RESYNC_HOLD_S)
             self._open_port()
             self.resyncs += 1
         log.info("legacy board %s: re-opened to resynchronise", self.url)
 
     def arm(self, clear_faults: bool = True) -> None:
+        """Re-open the port (resets the Due, realigns the stream), then stream the commands.
+
+        ``RigBackend.reset()`` calls this. A lost or extra byte shifts every later frame and
+        nothing on this board can tell; re-opening is the only resynchronisation it has.
+        """
         del clear_faults
         self.check()
+        self._armed = False
         self.frame_xy = (0, 0)
+        if not self._fresh_open:
+            self.resync()
+        self._fresh_open = False
         self._armed = True
 
     def disarm(self) -> None:
@@ -197,6 +220,7 @@ class LegacyDriver:
     def set_currents_A(self, currents_A) -> tuple[int, int]:
         self.check()
         x, y = currents_to_xy(currents_A, self.fullscale_A)
+        self._fresh_open = False
         self.frame_xy = (x, y) if self._armed else (0, 0)
         self._write_frame(*self.frame_xy)
         return self.frame_xy
@@ -207,6 +231,8 @@ class LegacyDriver:
     def check(self) -> None:
         if self._error is not None:
             raise self._error
+
+    check_link = check  # the legacy board has no faults of its own, only the link
 
     def close(self) -> None:
         self.frame_xy = (0, 0)
@@ -293,52 +319,76 @@ class LegacyDriver:
 class LegacyBoardEmulator:
     """The original board's serial behaviour, on a pty (for tests and ``rig emulate``).
 
+    Like the Due, the board restarts whenever the host opens the port (its programming
+    port's DTR line resets it): the partial frame it held is dropped, the coils are off
+    (standby) and ``boots`` goes up. The emulator sees the open because it does not keep the
+    pty's slave side open itself (the master then reports a hang-up while nobody has it).
+
     Attributes (read under ``lock``): ``pwm`` dict of right/left/down/up counts, ``standby``,
-    ``frames`` (every 4-byte frame received, bytes), ``rx`` (all bytes received).
+    ``boots`` (resets by an open), ``frames`` (every 4-byte frame received, bytes), ``rx``
+    (all bytes received).
     """
 
     STANDBY_S = 0.2
 
     def __init__(self) -> None:
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        self.port = os.ttyname(self._slave)
+        self._master, slave = os.openpty()
+        tty.setraw(slave)
+        self.port = os.ttyname(slave)
+        os.close(slave)
         self.lock = threading.Lock()
         self.pwm = {"right": 0, "left": 0, "down": 0, "up": 0}
         self.standby = True
         self.standby_events = 0
+        self.boots = 0
         self.frames: list[bytes] = []
         self.rx = bytearray()
         self.last_frame_t = 0.0
+        self._host_open = False
         self._buf = bytearray()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="legacy-emulator", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
+        poller = select.poll()
+        poller.register(self._master, select.POLLIN | select.POLLHUP)
         while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], 0.005)
+            events = dict(poller.poll(5))
             now = time.monotonic()
-            if ready:
+            ev = events.get(self._master, 0)
+            data = b""
+            if ev & select.POLLIN:
                 try:
                     data = os.read(self._master, 4096)
-                except OSError:
+                except OSError:  # EIO: the host closed the port and everything was read
                     data = b""
-                with self.lock:
-                    self.rx += data
-                    self._buf += data
-                    while len(self._buf) >= 4:
-                        frame = bytes(self._buf[:4])
-                        del self._buf[:4]
-                        self.frames.append(frame)
-                        self._apply(*FRAME.unpack(frame))
-                        self.last_frame_t = now
-                        self.standby = False
+            hung_up = bool(ev & select.POLLHUP) and not data
             with self.lock:
+                if not self._host_open and not hung_up:
+                    self._boot()  # the host opened the port: the Due resets
+                self._host_open = not hung_up
+                self.rx += data
+                self._buf += data
+                while len(self._buf) >= 4:
+                    frame = bytes(self._buf[:4])
+                    del self._buf[:4]
+                    self.frames.append(frame)
+                    self._apply(*FRAME.unpack(frame))
+                    self.last_frame_t = now
+                    self.standby = False
                 if not self.standby and now - self.last_frame_t > self.STANDBY_S:
                     self.standby = True
                     self.standby_events += 1
                     self.pwm = dict.fromkeys(self.pwm, 0)
+            if hung_up:
+                time.sleep(0.005)  # poll() returns at once while nobody has the port open
+
+    def _boot(self) -> None:
+        self.boots += 1
+        self._buf.clear()
+        self.standby = True
+        self.pwm = dict.fromkeys(self.pwm, 0)
 
     def _apply(self, x: int, y: int) -> None:
         clip = lambda v: min(max(v, 0), PWM_MAX)  # noqa: E731 (the board's PCA9685 range)
@@ -348,7 +398,6 @@ class LegacyBoardEmulator:
         self._stop.set()
         self._thread.join(timeout=2)
         os.close(self._master)
-        os.close(self._slave)
 
     def __enter__(self) -> LegacyBoardEmulator:
         return self
