@@ -31,6 +31,7 @@ import numpy as np
 
 from ufsmm_sim.backend import N_COILS, Frame, State, validate_currents
 from ufsmm_sim.errors import ConfigError, SafetyError
+from ufsmm_sim.rig.protocol import amps_to_mA
 from ufsmm_sim.rig.safety import Supervisor
 
 log = logging.getLogger(__name__)
@@ -150,15 +151,25 @@ class RigBackend:
         self._t_next = self._t0
 
     def set_currents(self, currents_A) -> None:
-        """Command coil currents (4,), A. ValueError if out of limits (never clamps)."""
+        """Command coil currents (4,), A. ValueError if out of limits (never clamps).
+
+        Currents go to the board as integer mA, nearest with halves away from zero
+        (PROTOCOL.md, "Host-side rounding"). All-zero currents are always accepted while
+        the driver is disarmed (after a trip, a board fault, a reconnect): the board is then
+        at zero already, or gets there within its watchdog period, so zeroing a tripped rig
+        is not an error; on a link that is gone for good it raises the LinkError.
+        """
         self._check_open()
         arr = validate_currents(currents_A, self.max_A, self.total_max_A)
+        if not np.any(arr) and not self.driver.armed:
+            self.driver.check_link()
+            return
         self.supervisor.check()
         try:
             if self.driver_name == "legacy":
                 self.driver.set_currents_A(arr)
             else:
-                self.driver.set_currents_mA(np.round(arr * 1000.0).astype(int))
+                self.driver.set_currents_mA(amps_to_mA(arr))
         except SafetyError:
             self._zero_quietly()
             raise

@@ -7,17 +7,31 @@ port supports one, waits for the board's HELLO, and runs two threads:
 - a **reader** that decodes every incoming frame and hands replies to the request waiting on
   their ``seq``;
 - a **heartbeat** that resends the last setpoint as SET_CURRENTS at ``heartbeat_hz``
-  (default 50 Hz; the board's watchdog trips after 200 ms without one).
+  (default 50 Hz; the board's watchdog trips after 200 ms without one). Heartbeats are
+  pipelined: the next one goes out on time whether or not the last ACK is back, and a late
+  ACK still counts as a sign of life.
+
+Timing (PROTOCOL.md, "Host timing"): a request waits ``request_timeout_s`` (0.25 s) for its
+reply before it is resent with the same ``seq``, ``retries`` (3) times; the link counts as
+lost only when nothing at all has come back for ``link_timeout_s`` (1 s) while heartbeats
+were outstanding. These are set for a real USB-serial link (a few ms on the wire, up to
+~16-32 ms of USB-serial adapter latency) on a loaded host (tens of ms of scheduling delay),
+not for an idle machine: a false "link lost" aborts an experiment, while coil safety does
+not depend on the host noticing quickly (the board's own 200 ms watchdog zeroes the coils).
+
+Ordering guarantee: nothing is written after DISARM until the next ARM. The heartbeat checks
+the armed flag and writes its frame under one lock (``_cmd_lock``), and ``disarm()``,
+``close()`` and every trip clear the flag under the same lock before DISARM goes out.
 
 Every frame sent and received is logged (``logging`` at DEBUG, logger
 ``ufsmm_sim.rig.driver``) and, if ``csv_log`` is given, written to a CSV file.
 
-A lost link (the port raises, or ``max_missed_acks`` heartbeats in a row go unanswered) is
-followed by a close / rescan / reopen loop of ``reconnect_tries`` attempts. A link that comes
-back is **not** re-armed: the board has zeroed its coils (watchdog) and the driver records a
-fault, so the next command raises :class:`ufsmm_sim.errors.SafetyError` until the caller
-re-arms with :meth:`CoilDriver.arm` (``RigBackend.reset``). A link that does not come back
-raises :class:`LinkError` from every later call.
+A lost link (the port raises, or ``link_timeout_s`` of silence) is followed by a close /
+rescan / reopen loop of ``reconnect_tries`` attempts. A link that comes back is **not**
+re-armed: the board has zeroed its coils (watchdog) and the driver records a fault, so the
+next command raises :class:`ufsmm_sim.errors.SafetyError` until the caller re-arms with
+:meth:`CoilDriver.arm` (``RigBackend.reset``). A link that does not come back raises
+:class:`LinkError` from every later call.
 """
 
 from __future__ import annotations
@@ -44,7 +58,13 @@ class LinkError(SafetyError):
 
 @dataclass
 class _Pending:
+    """A request waiting for its reply (matched by ``seq``)."""
+
     event: threading.Event
+    frame: bytes
+    msg_type: int
+    t_sent: float
+    epoch: int
     reply: p.Message | None = None
 
 
@@ -65,11 +85,13 @@ class CoilDriver:
         (the Mega resets when its port opens and boots in about 1.5 s with a bootloader).
         Default: 0.3 s for ptys and URLs, 2 s for device paths.
     request_timeout_s, retries : float, int
-        Per-try reply timeout and number of resends (same ``seq``) of a request.
+        Per-try reply timeout, s, and number of resends (same ``seq``) of a request: a
+        request fails after ``(retries + 1) * request_timeout_s`` without a reply.
     heartbeat_hz : float
         SET_CURRENTS resend rate; must be >= 50 (four per watchdog period of 200 ms).
-    max_missed_acks : int
-        Consecutive unanswered heartbeats that count as a lost link.
+    link_timeout_s : float
+        Silence from the board, s, while heartbeats are outstanding, that counts as a lost
+        link. At least 2 heartbeat periods; at least the board's watchdog period is sensible.
     reconnect_tries, reconnect_wait_s : int, float
         Reopen attempts after a lost link, and the pause before each.
     exclusive : bool
@@ -85,18 +107,28 @@ class CoilDriver:
         baudrate: int = 115200,
         hello_timeout_s: float = 2.5,
         hello_grace_s: float | None = None,
-        request_timeout_s: float = 0.1,
+        request_timeout_s: float = 0.25,
         retries: int = 3,
         heartbeat_hz: float = 50.0,
-        max_missed_acks: int = 5,
+        link_timeout_s: float = 1.0,
         reconnect_tries: int = 3,
         reconnect_wait_s: float = 0.5,
         exclusive: bool = True,
         csv_log: str | Path | None = None,
     ) -> None:
-        if heartbeat_hz < 50.0:
+        if not heartbeat_hz >= 50.0:
             raise ValueError(
                 f"heartbeat_hz must be >= 50 (board watchdog 200 ms), got {heartbeat_hz}"
+            )
+        if not request_timeout_s > 0 or retries < 0:
+            raise ValueError(
+                f"request_timeout_s must be > 0 and retries >= 0, got {request_timeout_s}, "
+                f"{retries}"
+            )
+        if not link_timeout_s >= 2.0 / heartbeat_hz:
+            raise ValueError(
+                f"link_timeout_s must be at least two heartbeat periods "
+                f"({2.0 / heartbeat_hz:.3f} s), got {link_timeout_s}"
             )
         self.url = url
         self.baudrate = baudrate
@@ -105,21 +137,27 @@ class CoilDriver:
         self.request_timeout_s = request_timeout_s
         self.retries = retries
         self.heartbeat_period_s = 1.0 / heartbeat_hz
-        self.max_missed_acks = max_missed_acks
+        self.link_timeout_s = link_timeout_s
         self.reconnect_tries = reconnect_tries
         self.reconnect_wait_s = reconnect_wait_s
         self.exclusive = exclusive
         self.hello: p.Hello | None = None
         self.last_status: p.Status | None = None
         self.setpoint_mA: tuple[int, int, int, int] = (0, 0, 0, 0)
+        # statistics (read by tests and `rig check`)
         self.heartbeats_sent = 0
         self.heartbeat_acks = 0
+        self.heartbeats_unanswered = 0
+        self.max_heartbeat_gap_s = 0.0
         self.reconnects = 0
         self._port = None
         self._usb_serial: str | None = None
         self._reader = p.FrameReader()
         self._pending: dict[int, _Pending] = {}
-        self._lock = threading.RLock()  # pending table, seq, port writes
+        self._lock = threading.RLock()  # pending table, seq, port writes, CSV
+        # armed flag + setpoint + "may a SET_CURRENTS be written now": see the module doc
+        self._cmd_lock = threading.Lock()
+        self._epoch = 0  # +1 on every arm/disarm: replies to older heartbeats are stale
         self._seq = 0
         self._armed = False
         self._fault: str | None = None  # set by threads; raised by the next command
@@ -127,6 +165,7 @@ class CoilDriver:
         self._stop = threading.Event()
         self._reconnect_lock = threading.Lock()
         self._unsolicited_hello: p.Message | None = None
+        self._last_rx_t = 0.0
         self._hb_wake = threading.Event()
         self._rx_thread: threading.Thread | None = None
         self._hb_thread: threading.Thread | None = None
@@ -155,26 +194,31 @@ class CoilDriver:
         return hello
 
     def close(self) -> None:
-        """Zero the coils (SET_CURRENTS 0, DISARM), stop the threads, close the port."""
-        if self._port is not None and self._error is None:
-            try:
-                self.setpoint_mA = (0, 0, 0, 0)
-                if self._armed:
-                    self._request(p.SET_CURRENTS, p.pack_currents((0, 0, 0, 0)))
-                self._request(p.DISARM)
-            except (LinkError, OSError) as exc:
-                log.warning("could not zero the coils on close (%s); board watchdog will", exc)
-        self._armed = False
+        """Stop the heartbeat, zero the coils (SET_CURRENTS 0, DISARM), close the port.
+
+        The heartbeat is stopped first, so DISARM is the last frame this driver writes.
+        """
+        with self._cmd_lock:
+            was_armed = self._armed
+            self._disarm_locked()
         self._stop.set()
         self._hb_wake.set()
         if self._hb_thread is not None and self._hb_thread is not threading.current_thread():
             self._hb_thread.join(timeout=2)
         self._hb_thread = None
+        if self._port is not None and self._error is None:
+            try:
+                if was_armed:
+                    self._request(p.SET_CURRENTS, p.pack_currents((0, 0, 0, 0)))
+                self._request(p.DISARM)
+            except (LinkError, OSError) as exc:
+                log.warning("could not zero the coils on close (%s); board watchdog will", exc)
         self._close_port()
         if self._csv_file is not None:
-            self._csv_file.close()
-            self._csv_file = None
-            self._csv = None
+            with self._lock:
+                self._csv_file.close()
+                self._csv_file = None
+                self._csv = None
 
     def __enter__(self) -> CoilDriver:
         if self._port is None:
@@ -197,30 +241,38 @@ class CoilDriver:
 
     def arm(self, clear_faults: bool = True) -> p.Status:
         """(Optionally CLEAR_FAULT, logging what it clears, then) ARM with a zero setpoint."""
+        self.check_link()
         st = self.get_status()
         if clear_faults and st.faults:
             log.info("clearing board faults before arming: %s", p.fault_names(st.faults))
             self.clear_fault()
-        self.setpoint_mA = (0, 0, 0, 0)
+        with self._cmd_lock:
+            self.setpoint_mA = (0, 0, 0, 0)
         self._expect_ok(self._request(p.ARM), "ARM")
-        self._armed = True
-        self._fault = None
+        with self._cmd_lock:
+            self._armed = True
+            self._epoch += 1
+            self._fault = None
         return self.get_status()
 
     def disarm(self) -> None:
-        self.setpoint_mA = (0, 0, 0, 0)
-        self._armed = False
+        """Zero the setpoint and DISARM; no heartbeat follows the DISARM."""
+        with self._cmd_lock:
+            self._disarm_locked()
         self._expect_ok(self._request(p.DISARM), "DISARM")
 
     def set_currents_mA(self, currents_mA) -> p.Ack:
         """Send a setpoint now (the heartbeat keeps resending it). Raises SafetyError if the
         board refuses (fault latched, not armed) or clamps it."""
         self.check()
-        if not self._armed:
-            raise SafetyError("coil driver is not armed (call arm() / RigBackend.reset())")
         payload = p.pack_currents(currents_mA)
-        self.setpoint_mA = tuple(int(v) for v in currents_mA)
-        ack = p.Ack.unpack(self._request(p.SET_CURRENTS, payload, expect=p.ACK).payload)
+        with self._cmd_lock:
+            if not self._armed:
+                raise SafetyError("coil driver is not armed (call arm() / RigBackend.reset())")
+            self.setpoint_mA = tuple(int(v) for v in currents_mA)
+            seq, pend = self._send_new(p.SET_CURRENTS, payload)
+        reply = self._await(seq, pend, p.ACK, self.retries, self.request_timeout_s)
+        ack = p.Ack.unpack(reply.payload)
         if ack.code == p.ACK_CLAMPED:
             self._trip(
                 f"board clamped the request {list(self.setpoint_mA)} mA (host/board limit mismatch)"
@@ -231,19 +283,29 @@ class CoilDriver:
 
     def check(self) -> None:
         """Raise the error or fault that the background threads recorded, if any."""
-        if self._error is not None:
-            raise self._error
+        self.check_link()
         if self._fault is not None:
             raise SafetyError(self._fault)
+
+    def check_link(self) -> None:
+        """Raise the LinkError of a link that is gone for good, if any."""
+        if self._error is not None:
+            raise self._error
 
     @property
     def armed(self) -> bool:
         return self._armed
 
     # ---- internals --------------------------------------------------------------------------
-    def _trip(self, why: str) -> None:
-        self.setpoint_mA = (0, 0, 0, 0)
+    def _disarm_locked(self) -> None:
+        """Clear the armed flag (caller holds ``_cmd_lock``): no SET_CURRENTS follows."""
         self._armed = False
+        self._epoch += 1
+        self.setpoint_mA = (0, 0, 0, 0)
+
+    def _trip(self, why: str) -> None:
+        with self._cmd_lock:
+            self._disarm_locked()
         self._fault = f"coil driver fault: {why}; coils zeroed, re-arm to continue"
         log.error(self._fault)
         try:
@@ -317,6 +379,10 @@ class CoilDriver:
                 port.close()
             except Exception:  # noqa: BLE001
                 pass
+            # pyserial 3.5's spy:// opens its trace file and never closes it
+            trace = getattr(getattr(port, "formatter", None), "output", None)
+            if trace is not None and hasattr(trace, "name") and trace.name not in ("<stderr>",):
+                trace.close()
         if self._rx_thread is not None and self._rx_thread is not threading.current_thread():
             self._rx_thread.join(timeout=2)
         self._rx_thread = None
@@ -366,9 +432,14 @@ class CoilDriver:
         return hello
 
     def _next_seq(self) -> int:
-        # seq 0 is the board's unsolicited HELLO; requests use 1..255.
-        self._seq = self._seq % 255 + 1
-        return self._seq
+        """Next free sequence number (caller holds ``_lock``). Requests use 1..255: seq 0 is
+        reserved for the board's boot HELLO (PROTOCOL.md), and a seq still waiting for its
+        reply is skipped so that a late reply can never be matched to a newer request."""
+        for _ in range(255):
+            self._seq = self._seq % 255 + 1
+            if self._seq not in self._pending:
+                return self._seq
+        raise LinkError(f"coil driver {self.url!r}: 255 requests are waiting for replies")
 
     def _write(self, data: bytes) -> None:
         import serial
@@ -382,6 +453,52 @@ class CoilDriver:
         except (serial.SerialException, OSError) as exc:
             raise LinkError(f"write to coil driver {self.url!r} failed: {exc}") from exc
 
+    def _send_new(self, msg_type: int, payload: bytes = b"") -> tuple[int, _Pending]:
+        """Register a request under a fresh ``seq`` and write its frame once."""
+        with self._lock:
+            seq = self._next_seq()
+            frame = p.encode_frame(msg_type, seq, payload)
+            pend = _Pending(threading.Event(), frame, msg_type, time.monotonic(), self._epoch)
+            self._pending[seq] = pend
+        try:
+            self._log("tx", msg_type, seq, payload)
+            self._write(frame)
+        except BaseException:
+            self._forget(seq)
+            raise
+        return seq, pend
+
+    def _forget(self, seq: int) -> None:
+        with self._lock:
+            self._pending.pop(seq, None)
+
+    def _await(
+        self, seq: int, pend: _Pending, expect: int, retries: int, timeout_s: float
+    ) -> p.Message:
+        """Wait for the reply to ``seq``, resending the same frame ``retries`` times."""
+        try:
+            for attempt in range(retries + 1):
+                if attempt:
+                    self._log("tx", pend.msg_type, seq, b"", f"try {attempt + 1}")
+                    self._write(pend.frame)
+                if pend.event.wait(timeout_s) and pend.reply is not None:
+                    reply = pend.reply
+                    if reply.type != expect:
+                        raise LinkError(
+                            f"{p.MSG_NAMES.get(pend.msg_type)} seq {seq}: expected "
+                            f"{p.MSG_NAMES.get(expect)}, got {reply.name}"
+                        )
+                    return reply
+                if self._port is None:
+                    break
+            raise LinkError(
+                f"no reply from the coil driver at {self.url!r} to "
+                f"{p.MSG_NAMES.get(pend.msg_type)} (seq {seq}) after {retries + 1} tries "
+                f"of {timeout_s * 1000:.0f} ms"
+            )
+        finally:
+            self._forget(seq)
+
     def _request(
         self,
         msg_type: int,
@@ -392,33 +509,8 @@ class CoilDriver:
     ) -> p.Message:
         retries = self.retries if retries is None else retries
         timeout_s = self.request_timeout_s if timeout_s is None else timeout_s
-        with self._lock:
-            seq = self._next_seq()
-            pend = _Pending(threading.Event())
-            self._pending[seq] = pend
-        frame = p.encode_frame(msg_type, seq, payload)
-        try:
-            for attempt in range(retries + 1):
-                self._log("tx", msg_type, seq, payload, f"try {attempt + 1}" if attempt else "")
-                self._write(frame)
-                if pend.event.wait(timeout_s) and pend.reply is not None:
-                    reply = pend.reply
-                    if reply.type != expect:
-                        raise LinkError(
-                            f"{p.MSG_NAMES.get(msg_type)} seq {seq}: expected "
-                            f"{p.MSG_NAMES.get(expect)}, got {reply.name}"
-                        )
-                    return reply
-                if self._port is None:
-                    break
-            raise LinkError(
-                f"no reply from the coil driver at {self.url!r} to "
-                f"{p.MSG_NAMES.get(msg_type)} (seq {seq}) after {retries + 1} tries "
-                f"of {timeout_s * 1000:.0f} ms"
-            )
-        finally:
-            with self._lock:
-                self._pending.pop(seq, None)
+        seq, pend = self._send_new(msg_type, payload)
+        return self._await(seq, pend, expect, retries, timeout_s)
 
     def _rx_loop(self, port) -> None:
         import serial
@@ -444,6 +536,7 @@ class CoilDriver:
                 )
 
     def _dispatch(self, msg: p.Message) -> None:
+        self._last_rx_t = time.monotonic()
         info = ""
         if msg.type == p.ACK:
             try:
@@ -488,41 +581,109 @@ class CoilDriver:
                     )
 
     def _heartbeat_loop(self) -> None:
-        missed = 0
+        outstanding: dict[int, _Pending] = {}
+        last_sent: float | None = None
         next_t = time.monotonic()
-        while not self._stop.is_set():
-            next_t += self.heartbeat_period_s
-            delay = next_t - time.monotonic()
-            if delay < -self.heartbeat_period_s:  # fell behind (GC, load): don't burst
-                next_t = time.monotonic()
-            elif delay > 0:
-                self._hb_wake.wait(delay)
-            if self._stop.is_set():
-                return
-            if not self._armed or self._error is not None:
-                continue
-            try:
-                reply = self._request(
-                    p.SET_CURRENTS,
-                    p.pack_currents(self.setpoint_mA),
-                    retries=0,
-                    timeout_s=self.heartbeat_period_s * 2,
-                )
-                self.heartbeats_sent += 1
-                missed = 0
+        try:
+            while not self._stop.is_set():
+                next_t += self.heartbeat_period_s
+                delay = next_t - time.monotonic()
+                if delay < -self.heartbeat_period_s:  # fell behind (GC, load): don't burst
+                    next_t = time.monotonic()
+                elif delay > 0:
+                    self._hb_wake.wait(delay)
+                if self._stop.is_set():
+                    return
+                lost = self._collect_heartbeats(outstanding)
+                if lost is not None:
+                    self._drop(outstanding)
+                    self._link_lost(lost)
+                    last_sent = None
+                    continue
+                with self._cmd_lock:
+                    if not self._armed or self._error is not None or self._stop.is_set():
+                        last_sent = None
+                        continue
+                    try:
+                        seq, pend = self._send_new(
+                            p.SET_CURRENTS, p.pack_currents(self.setpoint_mA)
+                        )
+                    except LinkError as exc:
+                        lost = str(exc)
+                    else:
+                        outstanding[seq] = pend
+                        now = pend.t_sent
+                        self.heartbeats_sent += 1
+                        if last_sent is not None:
+                            self.max_heartbeat_gap_s = max(
+                                self.max_heartbeat_gap_s, now - last_sent
+                            )
+                        last_sent = now
+                if lost is not None:
+                    self._drop(outstanding)
+                    self._link_lost(lost)
+                    last_sent = None
+        finally:
+            self._drop(outstanding)
+
+    def _collect_heartbeats(self, outstanding: dict[int, _Pending]) -> str | None:
+        """Take the answered heartbeats out of ``outstanding``; act on refusals. Returns why
+        the link counts as lost, or None."""
+        now = time.monotonic()
+        for seq, pend in list(outstanding.items()):
+            if pend.reply is not None:
+                del outstanding[seq]
+                self._forget(seq)
                 self.heartbeat_acks += 1
-                ack = p.Ack.unpack(reply.payload)
-                if ack.code not in (p.ACK_OK, p.ACK_CLAMPED) and self._armed:
-                    self._armed = False
-                    self.setpoint_mA = (0, 0, 0, 0)
-                    self._fault = f"coil driver refused the heartbeat: {ack.code_name}"
-                    log.error(self._fault)
-            except LinkError as exc:
-                self.heartbeats_sent += 1
-                missed += 1
-                if self._port is None or missed >= self.max_missed_acks:
-                    self._link_lost(str(exc))
-                    missed = 0
+                self._heartbeat_reply(pend)
+            elif self._port is None:  # closed or reconnecting: these will never be answered
+                del outstanding[seq]
+                self._forget(seq)
+            elif now - pend.t_sent > self.link_timeout_s:
+                if self._last_rx_t < pend.t_sent:
+                    return (
+                        f"no reply from the coil driver at {self.url!r} for "
+                        f"{now - pend.t_sent:.2f} s (link timeout {self.link_timeout_s:.2f} s) "
+                        f"while {len(outstanding)} heartbeats were outstanding"
+                    )
+                # the board answered later frames: this one was lost on the way, not the link
+                del outstanding[seq]
+                self._forget(seq)
+                self.heartbeats_unanswered += 1
+        return None
+
+    def _heartbeat_reply(self, pend: _Pending) -> None:
+        try:
+            ack = p.Ack.unpack(pend.reply.payload)
+        except p.ProtocolError as exc:
+            log.warning("coil driver %s: bad heartbeat reply: %s", self.url, exc)
+            return
+        if ack.code in (p.ACK_OK, p.ACK_CLAMPED):
+            return
+        with self._cmd_lock:
+            if pend.epoch != self._epoch or not self._armed:
+                return  # a heartbeat of an earlier arming: its refusal says nothing now
+            self._disarm_locked()
+        why = f"coil driver refused the heartbeat: {ack.code_name}"
+        try:
+            st = self.get_status()
+            why += f" (board faults {p.fault_names(st.faults)}"
+            if st.faults & p.FAULT_WATCHDOG:
+                why += (
+                    f": no SET_CURRENTS reached it for {self.hello.watchdog_ms} ms; the largest "
+                    f"gap between heartbeats this host sent was "
+                    f"{self.max_heartbeat_gap_s * 1000:.0f} ms"
+                )
+            why += ")"
+        except (LinkError, p.ProtocolError) as exc:
+            why += f" (status unavailable: {exc})"
+        self._fault = why
+        log.error(self._fault)
+
+    def _drop(self, outstanding: dict[int, _Pending]) -> None:
+        for seq in list(outstanding):
+            self._forget(seq)
+        outstanding.clear()
 
     def _link_lost(self, why: str) -> None:
         """Close, rescan, reopen. Runs on whichever thread noticed; one at a time."""
@@ -531,9 +692,9 @@ class CoilDriver:
         if not self._reconnect_lock.acquire(blocking=False):
             return
         try:
-            was_armed = self._armed
-            self._armed = False
-            self.setpoint_mA = (0, 0, 0, 0)
+            with self._cmd_lock:
+                was_armed = self._armed
+                self._disarm_locked()
             log.error("coil driver %s: link lost (%s); reconnecting", self.url, why)
             port = self._port
             self._port = None
@@ -556,7 +717,7 @@ class CoilDriver:
                     self._handshake()
                     self.reconnects += 1
                     self._fault = (
-                        "coil driver link was lost and re-established; the board "
+                        f"coil driver link was lost ({why}) and re-established; the board "
                         "zeroed its coils"
                         + (" while armed" if was_armed else "")
                         + "; re-arm (RigBackend.reset()) to continue"
