@@ -9,10 +9,12 @@ protocol-mandated watchdog (200 ms) with generous margins.
 from __future__ import annotations
 
 import os
+import select
 import subprocess
 import sys
 import textwrap
 import time
+import tty
 from pathlib import Path
 
 import numpy as np
@@ -109,9 +111,13 @@ def test_firmware_clamps_per_coil_and_total(raw):
 
 def test_slew_limit_in_board_time(raw):
     raw.clear_and_arm()
+    # start from full reverse, so the ramp to full forward spans 6000 mA = 300 ms of board
+    # time: enough STATUS samples inside it even when a loaded host polls slowly
+    while raw.status().measured_mA[0] != -3000:
+        raw.set([-3000, 3000, 0, 0])
     ack = raw.set([3000, -3000, 0, 0])
     samples = []
-    for _ in range(40):
+    for _ in range(200):
         st = raw.status()
         samples.append((st.uptime_ms, st.measured_mA[0], st.measured_mA[1]))
         raw.set([3000, -3000, 0, 0])
@@ -119,13 +125,13 @@ def test_slew_limit_in_board_time(raw):
             break
     # STATUS reads uptime and currents atomically; the ramp is exactly 20 mA per 1 ms tick,
     # starting at the tick after the command (ack uptime is that ms or 1 ms later).
-    ramp = [(t, a, b) for t, a, b in samples if 0 < a < 3000]
+    ramp = [(t, a, b) for t, a, b in samples if -3000 < a < 3000]
     assert len(ramp) >= 3, samples
     for t, a, b in ramp:
         assert b == -a
-        assert abs(a - 20 * (t - ack.uptime_ms)) <= 20, (t, a, ack.uptime_ms)
+        assert abs(a - (-3000 + 20 * (t - ack.uptime_ms))) <= 20, (t, a, ack.uptime_ms)
     t_full = next(t for t, a, _ in samples if a == 3000)
-    assert t_full >= ack.uptime_ms + 149  # 3000 mA / 20 mA/ms = 150 ms
+    assert t_full >= ack.uptime_ms + 299  # 6000 mA / 20 mA/ms = 300 ms
 
 
 def test_watchdog_trips_after_200ms_and_stays_latched(raw):
@@ -176,6 +182,163 @@ def test_corrupted_and_truncated_frames_rejected(raw):
     assert st.faults & p.FLAG_BAD_FRAME and st.measured_mA == (0, 0, 0, 0)
     assert raw.ack(0x42).code == p.ACK_UNKNOWN_TYPE
     assert raw.ack(p.SET_CURRENTS, b"\x00\x01").code == p.ACK_BAD_LENGTH
+
+
+def test_payload_is_ignored_by_hello_req_and_refused_by_get_status(raw):
+    # HELLO_REQ is answered whatever it carries (every firmware must identify itself to
+    # every host); every other request with the wrong payload length answers BAD_LENGTH.
+    m = raw.request(p.HELLO_REQ, bytes(range(1, 33)))
+    assert m is not None and m.type == p.HELLO and m.seq == raw.seq
+    assert p.Hello.unpack(m.payload).n_coils == 4
+    m = raw.request(p.GET_STATUS, b"\x00")
+    assert m is not None and m.type == p.ACK
+    ack = p.Ack.unpack(m.payload)
+    assert (ack.acked_type, ack.code) == (p.GET_STATUS, p.ACK_BAD_LENGTH)
+
+
+def test_longest_frame_is_parsed_and_one_byte_more_is_dropped(raw):
+    base = raw.status().bad_frames
+    longest = p.encode_frame(p.SET_CURRENTS, 90, bytes(range(1, 33)))  # 32-byte payload
+    assert len(longest) == p.MAX_ENCODED + 1 == 38
+    raw.write(longest)
+    m = raw.wait(90, 0.5)  # parsed (then refused: SET_CURRENTS carries 8 bytes)
+    assert m is not None and p.Ack.unpack(m.payload).code == p.ACK_BAD_LENGTH
+    # 33 payload bytes, valid COBS and CRC: 38 encoded bytes, dropped without a reply
+    body = bytes([p.SET_CURRENTS, 91]) + bytes(range(1, 34))
+    too_long = p.cobs_encode(body + p.crc16(body).to_bytes(2, "little")) + b"\x00"
+    assert len(too_long) == 39
+    raw.write(too_long)
+    assert raw.wait(91, 0.3) is None
+    st = raw.status()  # back in step at the next delimiter
+    assert st.bad_frames - base == 1 and st.faults & p.FLAG_BAD_FRAME
+    # the Python codec draws the same line
+    assert p.decode_frame(longest).payload == bytes(range(1, 33))
+    with pytest.raises(p.ProtocolError) as info:
+        p.decode_frame(too_long)
+    assert info.value.kind == "too_long"
+
+
+def test_boot_hello_has_seq_0_which_hosts_never_use():
+    e = FirmwareEmulator()
+    port = e.start()
+    fd = os.open(port, os.O_RDWR | os.O_NOCTTY)
+    try:
+        tty.setraw(fd)
+        reader = p.FrameReader()
+
+        def collect(timeout_s):
+            out, end = [], time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                if select.select([fd], [], [], 0.01)[0]:
+                    out += reader.feed(os.read(fd, 256))
+            return out
+
+        boot = collect(0.5)  # sent at reset, before anyone opened the port: still buffered
+        assert [(m.type, m.seq) for m in boot] == [(p.HELLO, 0)]
+        assert p.Hello.unpack(boot[0].payload).firmware_version == (1, 1, 0)
+        # the board does not check seq: a request with seq 0 gets a HELLO with seq 0, which
+        # a host could not tell from a reboot. Hence hosts number requests 1..255.
+        os.write(fd, p.encode_frame(p.HELLO_REQ, 0) + p.encode_frame(p.HELLO_REQ, 7))
+        assert [(m.type, m.seq) for m in collect(0.3)] == [(p.HELLO, 0), (p.HELLO, 7)]
+    finally:
+        os.close(fd)
+        e.stop()
+
+
+REQUEST_TYPES = [0x00, p.HELLO_REQ, p.ARM, p.DISARM, p.SET_CURRENTS, p.GET_STATUS]
+REQUEST_TYPES += [p.CLEAR_FAULT, 0x07, 0x42, 0x7F, p.HELLO, p.ACK, p.STATUS, 0xFF]
+PAYLOAD_LENGTHS = [0, 1, 7, 8, 9, 32]
+
+
+def _enter(raw, state: str) -> None:
+    """Put the board in ``state``: a latched fault (its watchdog), disarmed, or armed."""
+    raw.clear_and_arm()
+    if state == "latched":
+        t0 = time.monotonic()
+        while not raw.status().faults & p.FAULT_WATCHDOG:  # GET_STATUS does not feed it
+            assert time.monotonic() - t0 < 10
+            time.sleep(0.01)
+    elif state == "disarmed":
+        assert raw.ack(p.DISARM).code == p.ACK_OK
+
+
+@pytest.mark.parametrize("state", ["latched", "disarmed", "armed"])
+def test_replies_follow_the_documented_rules(raw, state):
+    """Every request type (known, unknown, board -> host) with payloads of 0-32 bytes, in
+    each board state, against tests/rig/board_model.py (PROTOCOL.md's rules, first match
+    wins: BAD_LENGTH before FAULT_LATCHED before NOT_ARMED). A refused request changes
+    nothing; a valid frame never counts as a bad one."""
+    from tests.rig.board_model import expected_reply
+
+    rng = np.random.default_rng(3)
+    _enter(raw, state)
+    before = raw.status()
+    latched, armed = bool(before.latched), before.armed
+    acting = []  # requests that change the state: checked one by one below
+    for t in REQUEST_TYPES:
+        for n in PAYLOAD_LENGTHS:
+            want = expected_reply(t, n, latched=latched, armed=armed)
+            if want[1] == p.ACK_OK:
+                acting.append((t, n, want))
+                continue
+            if state == "armed":
+                raw.set([0, 0, 0, 0])  # feed the watchdog (a refused request does not)
+            payload = bytes(rng.integers(0, 256, n, dtype=np.uint8))
+            m = raw.request(t, payload)
+            assert m is not None, (hex(t), n)
+            got = (m.type, p.Ack.unpack(m.payload).code if m.type == p.ACK else None)
+            assert got == want, (hex(t), n, got, want)
+            if m.type == p.ACK:
+                assert p.Ack.unpack(m.payload).acked_type == t
+            st = raw.status()
+            assert (st.latched, st.armed) == (before.latched, before.armed), (hex(t), n)
+    assert raw.status().bad_frames == before.bad_frames
+    for t, n, want in acting:
+        _enter(raw, state)
+        payload = bytes(n)  # SET_CURRENTS of zeros: OK, not CLAMPED
+        m = raw.request(t, payload)
+        assert m is not None and (m.type, p.Ack.unpack(m.payload).code) == want, (hex(t), n)
+        st = raw.status()
+        if t == p.ARM:
+            assert st.armed
+        elif t == p.DISARM:
+            assert not st.armed
+        elif t == p.CLEAR_FAULT:
+            assert st.faults == 0
+    # what the oracle let through as OK, per state (a check on the oracle itself)
+    accepted = {
+        "latched": {p.DISARM, p.CLEAR_FAULT},
+        "disarmed": {p.DISARM, p.CLEAR_FAULT, p.ARM},
+        "armed": {p.DISARM, p.CLEAR_FAULT, p.ARM, p.SET_CURRENTS},
+    }
+    assert {t for t, _, _ in acting} == accepted[state]
+
+
+def test_watchdog_trips_when_more_than_200ms_of_board_time_pass(raw):
+    """STATUS reads the command age and the fault bits in one atomic block, so every sample
+    must satisfy: WATCHDOG latched <=> cmd_age_ms > 200 (the board tolerates 200 ms and
+    trips at the first tick past it). Polled until samples on both sides of the line were
+    seen close to it (a loaded host polls slowly: up to 5 rounds)."""
+    near_ok = near_trip = False
+    samples = []
+    for _ in range(5):
+        raw.clear_and_arm()
+        raw.set([400, 0, 0, 0])
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 3:
+            st = raw.status()
+            samples.append(st)
+            if st.cmd_age_ms > 260:
+                break
+        near_ok |= any(180 <= s.cmd_age_ms <= 200 for s in samples)
+        near_trip |= any(201 <= s.cmd_age_ms <= 220 for s in samples)
+        if near_ok and near_trip:
+            break
+    for st in samples:
+        tripped = bool(st.faults & p.FAULT_WATCHDOG)
+        assert tripped == (st.cmd_age_ms > 200), (st.cmd_age_ms, p.fault_names(st.faults))
+        assert st.armed == (not tripped)
+    assert near_ok and near_trip, sorted({s.cmd_age_ms for s in samples})
 
 
 def test_second_exclusive_open_refused(emu):
@@ -239,10 +402,14 @@ def test_host_exit_leaves_currents_zero(emu, mode):
         env=env,
     )
     assert "SET" in out.stdout, out.stderr
-    time.sleep(0.4)  # > watchdog 200 ms + ramp 50 ms: covers the SIGKILL case
     link = RawLink(emu.port)
     try:
-        st = link.status()
+        # The host is gone by now. Wait 260 ms of BOARD time (watchdog 200 ms + 1 A ramp
+        # 50 ms, with margin): on a loaded machine the emulator can lag the wall clock.
+        st = t0 = link.status()
+        while st.uptime_ms < t0.uptime_ms + 260:
+            time.sleep(0.01)
+            st = link.status()
     finally:
         link.close()
     assert st.measured_mA == (0, 0, 0, 0) and not st.armed

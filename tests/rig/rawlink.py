@@ -44,6 +44,14 @@ class RawLink:
                 self.unsolicited.append(m)
         return None
 
+    def collect(self, timeout_s: float) -> list[p.Message]:
+        """Every message that arrives within ``timeout_s`` (none is matched or dropped)."""
+        out: list[p.Message] = []
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            out += self.reader.feed(self.ser.read(max(1, self.ser.in_waiting)))
+        return out
+
     def ack(self, msg_type: int, payload: bytes = b"") -> p.Ack:
         m = self.request(msg_type, payload)
         assert m is not None and m.type == p.ACK, f"no ACK to {p.MSG_NAMES[msg_type]}"
