@@ -319,6 +319,7 @@ def run_scenario(
         shadow_writer.writerow(
             ["t_s", "twin_fx_uN", "twin_fy_uN", "discrepancy_uN", "rmse_uN", "alarm"]
         )
+    stopped_by: BaseException | None = None  # why the loop ended early, if it did
     try:
         for i in range(n_max):
             # Full frames while the tracker acquires (baseline, after a loss) and for the
@@ -413,15 +414,34 @@ def run_scenario(
             if getattr(ctrl, "done", False) and i >= BASELINE_FRAMES:
                 break
             be.step(period)
+    except BaseException as exc:
+        stopped_by = exc
+        raise
     finally:
-        be.set_currents(np.zeros(4))
-        log_fh.close()
-        if video is not None:
-            video.release()
-        if session is not None:
-            session.close()
-        if shadow_log is not None:
-            shadow_log.close()
+        # Zero the coils and close the outputs. After an error a clean-up failure (a tripped
+        # rig refusing the command, a lost link) rides on that error as a note and never
+        # replaces it; without one it is the error.
+        try:
+            be.set_currents(np.zeros(4))
+        except Exception as cleanup:
+            if stopped_by is None:
+                raise
+            stopped_by.add_note(f"then, zeroing the coils: {type(cleanup).__name__}: {cleanup}")
+        finally:
+            log_fh.close()
+            if video is not None:
+                video.release()
+            if session is not None:
+                session.close()
+            if shadow_log is not None:
+                shadow_log.close()
+            if stopped_by is not None:
+                try:
+                    be.close()
+                except Exception as cleanup:
+                    stopped_by.add_note(
+                        f"then, closing the backend: {type(cleanup).__name__}: {cleanup}"
+                    )
     wall = time.perf_counter() - wall0
     st = be.state()
     # placement is scored on the twin's truth; on the rig (no truth) on the detector's view
