@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ufsmm_sim.errors import SafetyError
 from ufsmm_sim.rig import protocol as p
 from ufsmm_sim.rig.emulator import FirmwareEmulator, missing_tools
 
@@ -449,31 +450,84 @@ def test_cli_rig_check_against_emulated_firmware(emu, capsys):
     assert main(["rig", "check", "--port", "/dev/nonexistent-ufsmm"]) == 1
 
 
-def test_cli_rig_emulate_prints_port():
-    import signal
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids += [int(k) for k in (task / "children").read_text().split()]
+    return kids
 
+
+def _exited(pid: int) -> bool:
+    """Gone, or a zombie (exited, waiting for whoever adopted it to reap it)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def _start_cli_emulator(*args: str) -> tuple[subprocess.Popen, str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
-        [sys.executable, "-c", RIG_MAIN, "rig", "emulate"],
+        [sys.executable, "-c", RIG_MAIN, "rig", "emulate", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=env,
     )
-    try:
-        line = proc.stdout.readline()
-        assert line.startswith("PORT /dev/pts/"), line + proc.stderr.read()
-        from tests.rig.rawlink import RawLink
+    line = proc.stdout.readline()
+    assert line.startswith("PORT /dev/pts/"), line + proc.stderr.read()
+    return proc, line.split()[1]
 
-        link = RawLink(line.split()[1])
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
+def test_cli_rig_emulate_stops_its_simavr_process_on_a_signal(tmp_path, sig):
+    import signal
+
+    from tests.rig.rawlink import RawLink
+
+    link_path = tmp_path / "coil"
+    proc, port = _start_cli_emulator("--link", str(link_path))
+    try:
+        (harness,) = _children(proc.pid)
+        assert "ufsmm_emu" in Path(f"/proc/{harness}/cmdline").read_text()
+        link = RawLink(str(link_path))  # the stable name points at the pty
         try:
             assert link.status().faults & p.FAULT_RESET
         finally:
             link.close()
     finally:
-        proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=10)
-    assert proc.returncode == 0
+        proc.send_signal(getattr(signal, sig))
+        out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert f"stopped ({sig})" in out
+    assert not Path(f"/proc/{harness}").exists()  # exited and reaped, not orphaned
+    assert not os.path.lexists(link_path)
+
+
+def test_killed_cli_leaves_no_simavr_process():
+    """SIGKILL cannot be handled: the harness notices that its parent is gone and exits."""
+    import signal
+
+    proc, port = _start_cli_emulator()
+    (harness,) = _children(proc.pid)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=10)
+    deadline = time.monotonic() + 5
+    while not _exited(harness) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert _exited(harness)
+
+
+def test_cli_rig_emulate_legacy_stops_on_sigterm(tmp_path):
+    import signal
+
+    link_path = tmp_path / "legacy"
+    proc, port = _start_cli_emulator("--driver", "legacy", "--link", str(link_path))
+    assert os.path.realpath(link_path) == port
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and "stopped (SIGTERM)" in out, err
+    assert not os.path.lexists(link_path)
 
 
 def test_supervisor_trip_zeroes_board(emu):
@@ -492,3 +546,53 @@ def test_supervisor_trip_zeroes_board(emu):
             rig.set_currents([0.1, 0, 0, 0])
         rig.reset()  # re-arms
         rig.set_currents([0.1, 0, 0, 0])
+
+
+@pytest.mark.slow
+def test_i2t_fault_trips_at_the_rating_and_zeroes_the_coil(emu):
+    """3 A held on one coil (rating 2 A continuous): the board's I^2 mean follows a first-order
+    filter, avg += (I^2 - avg) / 2^13 per 1 ms tick (time constant 8.2 s), and the fault
+    latches when avg exceeds (2 A)^2: for a step to 3 A, ln(5/9) / ln(1 - 2^-13) = 4815 ms;
+    the 150 ms ramp (20 A/s) delivers a third of the I^2 of 150 ms at 3 A, so ~100 ms later.
+    The expectation is that recurrence in floating point;
+    the firmware's integer shift only lags it (by < 2^13 mA^2 in avg: < 1 permille, < 7 ms in
+    the trip time), never leads it. Sampled in board time."""
+    from ufsmm_sim.rig.backend import RigBackend
+
+    n = 6000
+    current = np.minimum(20.0 * np.arange(1, n + 1), 3000.0)  # ramp: 20 mA per tick
+    avg = np.empty(n)
+    a = 0.0
+    for k in range(n):
+        a += (current[k] ** 2 - a) / 8192.0
+        avg[k] = a
+    k_trip = int(np.argmax(avg > 2000.0**2))
+    assert abs(k_trip - (4815 + 100)) <= 2  # the closed form above
+    with RigBackend(emu.port) as rig:
+        drv = rig.driver
+        t_cmd = drv.set_currents_mA((3000, 0, 0, 0)).uptime_ms
+        samples = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            st = drv.get_status()
+            samples.append(st)
+            if st.faults & p.FAULT_I2T:
+                break
+            if st.uptime_ms < t_cmd + k_trip - 150:
+                time.sleep(0.05)  # poll fast only near the expected trip
+        with pytest.raises(SafetyError):  # the driver noticed: its heartbeat was refused
+            for _ in range(100):
+                rig.step(0.01)
+        end = drv.get_status()
+        while end.measured_mA[0] != 0 and time.monotonic() < deadline:
+            end = drv.get_status()
+    trip, last_ok = samples[-1], samples[-2]
+    assert trip.faults & p.FAULT_I2T and not trip.armed
+    assert end.measured_mA == (0, 0, 0, 0)
+    for st in samples[:-1]:
+        k = st.uptime_ms - t_cmd - 1  # tick 1 after the command applies 20 mA
+        if k >= 0:
+            assert -3 <= st.i2t_permille[0] - avg[k] / 4000.0 <= 1, (st.uptime_ms, st)
+    t_trip = t_cmd + 1 + k_trip
+    assert trip.uptime_ms >= t_trip - 2  # never early
+    assert last_ok.uptime_ms <= t_trip + 8  # at most the integer filter's lag late

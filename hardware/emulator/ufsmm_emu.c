@@ -6,7 +6,9 @@
  * Prints "PTY /dev/pts/N" on stdout (then flushes) once the pty exists; pyserial opens that
  * path like any serial port. -l also makes a symlink LINK -> pty. Simulated time is paced to
  * wall-clock time (the firmware's 200 ms watchdog must mean 200 ms to a real-time host);
- * -x runs flat out instead. Exits on SIGTERM/SIGINT, or when the firmware crashes/finishes.
+ * -x runs flat out instead. Exits on SIGTERM/SIGINT/SIGHUP, when the firmware crashes/finishes,
+ * and when the process that started it dies (it is reparented: getppid() changes), so a host
+ * killed with SIGKILL never leaves an emulator running.
  *
  * Written against libsimavr's public headers only; it does not use simavr's uart_pty part
  * (which always symlinks /tmp/simavr-uart0, so parallel emulators would collide, and which
@@ -134,6 +136,8 @@ int main(int argc, char **argv)
 
     signal(SIGTERM, on_signal);
     signal(SIGINT, on_signal);
+    signal(SIGHUP, on_signal);
+    const pid_t parent = getppid();
     signal(SIGPIPE, SIG_IGN);
     /* elf_read_firmware may have printed a line without a newline: start a fresh one. */
     printf("\nPTY %s\n", name);
@@ -143,7 +147,12 @@ int main(int argc, char **argv)
     uint8_t pending[256];
     int npend = 0, ipend = 0;
     int state = cpu_Running;
+    int orphaned = 0;
     while (!stop && state != cpu_Done && state != cpu_Crashed) {
+        if (getppid() != parent) { /* our parent died: nobody will ever stop us */
+            orphaned = 1;
+            break;
+        }
         for (int i = 0; i < 2000 && state != cpu_Done && state != cpu_Crashed; i++)
             state = avr_run(avr);
         /* Host -> firmware bytes, only while the UART's receive fifo has room. */
@@ -167,7 +176,10 @@ int main(int argc, char **argv)
     }
     double sim = (double)avr->cycle / (double)freq, wall = now_s() - t0;
     fprintf(stderr, "ufsmm_emu: exit (%s): sim %.3f s, wall %.3f s, tx %lu B (%lu dropped), rx %lu B\n",
-            state == cpu_Crashed ? "firmware crashed" : state == cpu_Done ? "firmware done" : "signal",
+            state == cpu_Crashed ? "firmware crashed"
+            : state == cpu_Done  ? "firmware done"
+            : orphaned           ? "parent process gone"
+                                 : "signal",
             sim, wall, tx_bytes, tx_dropped, rx_bytes);
     if (link)
         unlink(link);

@@ -3,7 +3,9 @@
 - ``rig check --port URL``: HELLO, limits, STATUS, then a short safe pulse on each coil
   (default 200 mA for 0.2 s) read back through STATUS; exit 0 if all is as expected, else 1.
 - ``rig emulate [--driver legacy]``: start the emulated board (the real firmware in simavr,
-  or the Python emulator of the legacy board), print its port, run until Ctrl-C.
+  or the Python emulator of the legacy board), print its port, run until Ctrl-C / SIGTERM,
+  then stop it cleanly (no simavr process is left behind). From an installed package the
+  firmware is built on first use into a user cache (``ufsmm_sim.rig.emulator``).
 """
 
 from __future__ import annotations
@@ -80,7 +82,11 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _emulate(args: argparse.Namespace) -> int:
+    """Run the emulated board until SIGINT (Ctrl-C), SIGTERM or SIGHUP, then stop it (and
+    its simavr process) and remove the link; exit 0. Exit 1 if the emulator dies by
+    itself, 2 (ConfigError) if it cannot be built (the message names what to install)."""
     import os
+    import signal
     import time
 
     if args.driver == "legacy":
@@ -101,18 +107,32 @@ def _emulate(args: argparse.Namespace) -> int:
             port = board.start()
         except EmulatorError as exc:  # missing toolchain or sources: a clear message, exit 2
             raise ConfigError(str(exc)) from exc
-    print(f"PORT {port}", flush=True)
-    print(f"emulated {args.driver} board running; Ctrl-C to stop", flush=True)
+    received: list[int] = []
+
+    def on_signal(signum, frame) -> None:
+        del frame
+        received.append(signum)
+
+    stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    previous = {s: signal.signal(s, on_signal) for s in stops}
+    status = 0
     try:
-        while True:
-            time.sleep(0.2)
-            if args.driver == "ufsmm" and not board.running:
-                print("emulator exited")
-                return 1
-    except KeyboardInterrupt:
-        pass
+        print(f"PORT {port}", flush=True)
+        print(f"emulated {args.driver} board running; Ctrl-C (or SIGTERM) stops it", flush=True)
+        while not received:
+            time.sleep(0.1)
+            if args.driver == "ufsmm" and not board.running and not received:
+                print("emulator exited by itself", flush=True)
+                status = 1
+                break
     finally:
         board.stop() if args.driver == "ufsmm" else board.close()
         if args.driver == "legacy" and args.link and os.path.islink(args.link):
             os.unlink(args.link)
-    return 0
+        for s, h in previous.items():
+            signal.signal(s, h)
+    if args.driver == "ufsmm" and status:
+        print(board.exit_message, flush=True)
+    if received:
+        print(f"stopped ({signal.Signals(received[0]).name})", flush=True)
+    return status

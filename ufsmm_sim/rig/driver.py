@@ -88,7 +88,8 @@ class CoilDriver:
         Per-try reply timeout, s, and number of resends (same ``seq``) of a request: a
         request fails after ``(retries + 1) * request_timeout_s`` without a reply.
     heartbeat_hz : float
-        SET_CURRENTS resend rate; must be >= 50 (four per watchdog period of 200 ms).
+        SET_CURRENTS resend rate; must be >= 50 (ten per watchdog period of 200 ms, so a
+        stall of up to ~180 ms is survived).
     link_timeout_s : float
         Silence from the board, s, while heartbeats are outstanding, that counts as a lost
         link. At least 2 heartbeat periods; at least the board's watchdog period is sensible.

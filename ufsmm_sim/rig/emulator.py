@@ -1,46 +1,94 @@
 """Run the real coil-driver firmware in simavr, its UART on a pty that pyserial can open.
 
-:class:`FirmwareEmulator` builds (``make``) the firmware ELF and the harness
-``hardware/emulator/ufsmm_emu`` if needed, starts the harness as a subprocess, reads the pty
-path it prints and stops it on :meth:`~FirmwareEmulator.stop` (or ``with``). Tools needed:
-``avr-gcc`` + ``avr-libc`` (firmware), ``gcc`` + ``make`` + ``libsimavr-dev`` (harness);
-:func:`missing_tools` names what is absent so tests can skip with a clear message.
+:class:`FirmwareEmulator` builds the firmware ELF and the harness ``ufsmm_emu`` if needed,
+starts the harness as a subprocess, reads the pty path it prints and stops it on
+:meth:`~FirmwareEmulator.stop` (or ``with``). The harness also exits by itself when its
+parent process dies, so a killed host never leaves a simavr process behind.
+
+Where it builds (:func:`build`):
+
+- in a source checkout (``hardware/`` beside ``ufsmm_sim/``), in place with ``make``
+  (``hardware/firmware/build``, ``hardware/emulator/build``), as ``make -C hardware/firmware``
+  would;
+- from an installed package, whose sources ship as package data ``ufsmm_sim/hardware``,
+  once into a user cache, ``$UFSMM_SIM_CACHE`` or ``$XDG_CACHE_HOME/ufsmm-sim`` or
+  ``~/.cache/ufsmm-sim``, in a folder named by a hash of the sources and of the simavr
+  library's name, so an upgrade builds anew and later runs reuse the build (and no longer
+  need the compilers).
+
+Tools needed to build: ``avr-gcc`` + ``avr-libc`` (firmware), ``gcc`` + ``make`` +
+``libsimavr-dev`` (harness); :func:`missing_tools` names what is absent (with the Debian
+packages), so tests can skip and ``rig emulate`` can say what to install.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes.util
+import fcntl
+import hashlib
 import os
 import select
 import shutil
 import signal
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
-FIRMWARE_DIR = ROOT / "hardware" / "firmware"
-HARNESS_DIR = ROOT / "hardware" / "emulator"
-FIRMWARE_ELF = FIRMWARE_DIR / "build" / "ufsmm_coil.elf"
-HARNESS_BIN = HARNESS_DIR / "build" / "ufsmm_emu"
+# what a build needs from the hardware/ folder (shipped as package data, see pyproject)
+BUILD_FILES = ("firmware/Makefile", "firmware/src/*.c", "firmware/src/*.h")
+BUILD_FILES += ("emulator/Makefile", "emulator/*.c")
+APT_PACKAGES = "gcc-avr avr-libc gcc make libsimavr-dev"
 
 
 class EmulatorError(RuntimeError):
     """The emulator could not be built or started."""
 
 
+def hardware_dir() -> Path:
+    """The firmware and emulator sources: ``hardware/`` of a checkout, or the installed
+    package data ``ufsmm_sim/hardware``."""
+    from ufsmm_sim.catalog import shipped_dir
+
+    return shipped_dir("hardware")
+
+
+def is_checkout(src: Path) -> bool:
+    """A source checkout builds in place; an installed copy is never written to."""
+    return (src / ".shipped").exists()
+
+
+def cache_dir() -> Path:
+    """The user cache the installed package builds into."""
+    if os.environ.get("UFSMM_SIM_CACHE"):
+        return Path(os.environ["UFSMM_SIM_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "ufsmm-sim"
+
+
 def missing_tools() -> list[str]:
-    """Names (with their Debian packages) of the tools the firmware emulator needs and lacks."""
+    """Names (with their Debian packages) of the tools the firmware emulator needs to build
+    and lacks."""
     missing = []
     for exe, pkg in (("avr-gcc", "gcc-avr"), ("gcc", "gcc"), ("make", "make")):
         if shutil.which(exe) is None:
             missing.append(f"{exe} (apt: {pkg})")
-    if not (
-        Path("/usr/lib/avr/include/avr/io.h").exists() or Path("/usr/include/avr/io.h").exists()
-    ):
+    include = [Path("/usr/lib/avr/include"), Path("/usr/avr/include"), Path("/usr/include")]
+    if not any((d / "avr" / "io.h").exists() for d in include):
         missing.append("avr-libc headers (apt: avr-libc)")
-    if not Path("/usr/include/simavr/sim_avr.h").exists():
+    include = [Path("/usr/include"), Path("/usr/local/include")]
+    if not any((d / "simavr" / "sim_avr.h").exists() for d in include):
         missing.append("simavr headers and library (apt: libsimavr-dev)")
     return missing
+
+
+def _missing_message(missing: list[str]) -> str:
+    return (
+        "cannot build the firmware emulator; missing: "
+        + ", ".join(missing)
+        + f". On Debian/Ubuntu: sudo apt-get install {APT_PACKAGES}"
+    )
 
 
 def _make(directory: Path) -> None:
@@ -51,20 +99,75 @@ def _make(directory: Path) -> None:
         raise EmulatorError(f"make -C {directory} failed:\n{out.stdout}{out.stderr}")
 
 
-def build() -> tuple[Path, Path]:
-    """Build (incrementally) the firmware ELF and the harness; return their paths."""
+def _sources(src: Path) -> list[Path]:
+    files = sorted({f for pattern in BUILD_FILES for f in src.glob(pattern)})
+    if not (src / "firmware" / "Makefile").exists() or not (src / "emulator" / "Makefile").exists():
+        raise EmulatorError(
+            f"the firmware and emulator sources are missing from {src} (expected "
+            "firmware/Makefile, firmware/src/*.c, emulator/ufsmm_emu.c): reinstall ufsmm-sim "
+            "from a wheel or checkout that ships them"
+        )
+    return files
+
+
+def build_key(src: Path) -> str:
+    """Hash of what a build depends on: the source files and the simavr library's soname
+    (a new libsimavr ABI needs a new harness)."""
+    h = hashlib.sha256()
+    for f in _sources(src):
+        h.update(f.relative_to(src).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    h.update(str(ctypes.util.find_library("simavr")).encode())
+    return h.hexdigest()[:16]
+
+
+def build(src: Path | None = None, cache: Path | None = None) -> tuple[Path, Path]:
+    """Build (if needed) the firmware ELF and the harness; return their paths.
+
+    Parameters
+    ----------
+    src : Path, optional
+        The hardware sources (default :func:`hardware_dir`).
+    cache : Path, optional
+        Cache root for builds of installed sources (default :func:`cache_dir`).
+    """
+    src = hardware_dir() if src is None else Path(src)
+    files = _sources(src)
+    if is_checkout(src):
+        missing = missing_tools()
+        if missing:
+            raise EmulatorError(_missing_message(missing))
+        _make(src / "firmware")
+        _make(src / "emulator")
+        return src / "firmware/build/ufsmm_coil.elf", src / "emulator/build/ufsmm_emu"
+    root = cache_dir() if cache is None else Path(cache)
+    dest = root / f"emulator-{build_key(src)}"
+    elf, harness = dest / "firmware/build/ufsmm_coil.elf", dest / "emulator/build/ufsmm_emu"
+    if (dest / "complete").exists():
+        return elf, harness
     missing = missing_tools()
     if missing:
-        raise EmulatorError("cannot build the firmware emulator; missing: " + ", ".join(missing))
-    if not (FIRMWARE_DIR / "Makefile").exists():
-        # the firmware sources are not part of the wheel
-        raise EmulatorError(
-            f"the firmware sources are not at {FIRMWARE_DIR}: run the emulator from a source "
-            "checkout of ufsmm-sim (hardware/ is not installed with the package)"
-        )
-    _make(FIRMWARE_DIR)
-    _make(HARNESS_DIR)
-    return FIRMWARE_ELF, HARNESS_BIN
+        raise EmulatorError(_missing_message(missing))
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / "build.lock", "w") as lock:  # one build at a time per cache
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if (dest / "complete").exists():  # another process built it meanwhile
+            return elf, harness
+        tmp = Path(tempfile.mkdtemp(prefix="build-", dir=root))
+        try:
+            for f in files:
+                target = tmp / f.relative_to(src)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(f, target)
+            _make(tmp / "firmware")
+            _make(tmp / "emulator")
+            (tmp / "complete").write_text(f"built from {src}\n")
+            if dest.exists():  # an interrupted earlier build
+                shutil.rmtree(dest)
+            tmp.rename(dest)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+    return elf, harness
 
 
 class FirmwareEmulator:
@@ -73,7 +176,7 @@ class FirmwareEmulator:
     Parameters
     ----------
     elf, harness : Path, optional
-        Default: build ``hardware/firmware`` and ``hardware/emulator`` with make.
+        Default: :func:`build` them.
     link : str, optional
         Also create this symlink to the pty (a stable name, e.g. ``/tmp/ufsmm-coil``).
     realtime : bool
@@ -136,6 +239,10 @@ class FirmwareEmulator:
     def running(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
     def kill(self) -> None:
         """SIGKILL the emulator (simulates an unplugged board); resources are freed by stop()."""
         if self.running:
@@ -144,7 +251,8 @@ class FirmwareEmulator:
             self.proc.wait(timeout=5)
 
     def stop(self) -> None:
-        """Terminate the emulator and close its pipes. Safe to call twice."""
+        """Terminate the emulator (SIGTERM, then SIGKILL after 5 s), reap it and close its
+        pipes. Safe to call twice."""
         if self.proc is None:
             return
         if self.proc.poll() is None:
@@ -155,7 +263,8 @@ class FirmwareEmulator:
                 self.proc.kill()
                 self.proc.wait(timeout=5)
         if self.proc.stderr is not None:
-            self.exit_message = self.proc.stderr.read().decode(errors="replace").strip()
+            with contextlib.suppress(OSError, ValueError):
+                self.exit_message = self.proc.stderr.read().decode(errors="replace").strip()
             self.proc.stderr.close()
         if self.proc.stdout is not None:
             self.proc.stdout.close()
