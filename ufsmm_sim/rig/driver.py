@@ -56,6 +56,22 @@ class LinkError(SafetyError):
     """
 
 
+def _close_serial(port) -> None:
+    """Close a pyserial port and what pyserial 3.5 forgets to close: the socket of a
+    ``socket://`` port whose peer already hung up (its close() skips ``socket.close()`` when
+    ``shutdown()`` fails) and the trace file of a ``spy://`` port (never closed)."""
+    sock = getattr(port, "_socket", None)
+    trace = getattr(getattr(port, "formatter", None), "output", None)
+    try:
+        port.close()
+    except Exception:  # noqa: BLE001 (closing a failed port: nothing more to do)
+        pass
+    if sock is not None:
+        sock.close()
+    if trace is not None and getattr(trace, "name", "<stderr>") != "<stderr>":
+        trace.close()
+
+
 @dataclass
 class _Pending:
     """A request waiting for its reply (matched by ``seq``)."""
@@ -279,7 +295,7 @@ class CoilDriver:
                 f"board clamped the request {list(self.setpoint_mA)} mA (host/board limit mismatch)"
             )
         elif ack.code != p.ACK_OK:
-            self._trip(f"board refused SET_CURRENTS: {ack.code_name}")
+            self._trip(f"board refused SET_CURRENTS: {ack.code_name}{self._board_faults()}")
         return ack
 
     def check(self) -> None:
@@ -376,14 +392,7 @@ class CoilDriver:
     def _close_port(self) -> None:
         port, self._port = self._port, None
         if port is not None:
-            try:
-                port.close()
-            except Exception:  # noqa: BLE001
-                pass
-            # pyserial 3.5's spy:// opens its trace file and never closes it
-            trace = getattr(getattr(port, "formatter", None), "output", None)
-            if trace is not None and hasattr(trace, "name") and trace.name not in ("<stderr>",):
-                trace.close()
+            _close_serial(port)
         if self._rx_thread is not None and self._rx_thread is not threading.current_thread():
             self._rx_thread.join(timeout=2)
         self._rx_thread = None
@@ -665,21 +674,24 @@ class CoilDriver:
             if pend.epoch != self._epoch or not self._armed:
                 return  # a heartbeat of an earlier arming: its refusal says nothing now
             self._disarm_locked()
-        why = f"coil driver refused the heartbeat: {ack.code_name}"
+        self._fault = f"coil driver refused the heartbeat: {ack.code_name}{self._board_faults()}"
+        log.error(self._fault)
+
+    def _board_faults(self) -> str:
+        """`` (board faults [...]...)`` for an error message: what the board latched and, for
+        its watchdog, how long this host's heartbeat went silent."""
         try:
             st = self.get_status()
-            why += f" (board faults {p.fault_names(st.faults)}"
-            if st.faults & p.FAULT_WATCHDOG:
-                why += (
-                    f": no SET_CURRENTS reached it for {self.hello.watchdog_ms} ms; the largest "
-                    f"gap between heartbeats this host sent was "
-                    f"{self.max_heartbeat_gap_s * 1000:.0f} ms"
-                )
-            why += ")"
         except (LinkError, p.ProtocolError) as exc:
-            why += f" (status unavailable: {exc})"
-        self._fault = why
-        log.error(self._fault)
+            return f" (status unavailable: {exc})"
+        why = f" (board faults {p.fault_names(st.faults)}"
+        if st.faults & p.FAULT_WATCHDOG:
+            why += (
+                f": no SET_CURRENTS reached it for more than {self.hello.watchdog_ms} ms; the "
+                f"largest gap between heartbeats this host sent was "
+                f"{self.max_heartbeat_gap_s * 1000:.0f} ms"
+            )
+        return why + ")"
 
     def _drop(self, outstanding: dict[int, _Pending]) -> None:
         for seq in list(outstanding):
@@ -700,10 +712,7 @@ class CoilDriver:
             port = self._port
             self._port = None
             if port is not None:
-                try:
-                    port.close()
-                except Exception:  # noqa: BLE001
-                    pass
+                _close_serial(port)
             last = why
             for attempt in range(1, self.reconnect_tries + 1):
                 if self._stop.wait(self.reconnect_wait_s):
@@ -736,10 +745,7 @@ class CoilDriver:
                     )
                     port, self._port = self._port, None
                     if port is not None:
-                        try:
-                            port.close()
-                        except Exception:  # noqa: BLE001
-                            pass
+                        _close_serial(port)
             self._error = LinkError(
                 f"lost the coil driver at {self.url!r} ({why}) and could not reopen it after "
                 f"{self.reconnect_tries} tries (last: {last}); its watchdog zeroes the coils "
