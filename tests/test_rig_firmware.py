@@ -292,6 +292,12 @@ def test_replies_follow_the_documented_rules(raw, state):
             if m.type == p.ACK:
                 assert p.Ack.unpack(m.payload).acked_type == t
             st = raw.status()
+            if state == "armed" and st.faults & p.FAULT_WATCHDOG and st.cmd_age_ms > 200:
+                # this host went silent for longer than the watchdog (a loaded machine): the
+                # trip is the watchdog's, not the request's doing (that would leave the age
+                # below 200); start the state again
+                _enter(raw, state)
+                continue
             assert (st.latched, st.armed) == (before.latched, before.armed), (hex(t), n)
     assert raw.status().bad_frames == before.bad_frames
     for t, n, want in acting:
