@@ -270,6 +270,7 @@ class CoilDriver:
             self._armed = True
             self._epoch += 1
             self._fault = None
+            self.max_heartbeat_gap_s = 0.0  # per arming: what a watchdog trip message reports
         return self.get_status()
 
     def disarm(self) -> None:
