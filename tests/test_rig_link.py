@@ -99,31 +99,46 @@ def test_nothing_is_sent_after_disarm(emu, tmp_path, how, delay_s):
     """While DISARM waits for its ACK (16 or 120 ms on these links) the first driver's
     heartbeat kept sending SET_CURRENTS: close() cleared the armed flag only after the reply,
     and a heartbeat past its armed check could follow disarm()'s DISARM. Now DISARM is the
-    last frame until the next ARM."""
+    last frame until the next ARM, in every attempt.
+
+    The bridge is a thread of this test process: on an overloaded machine it can stall for
+    more than the board's 200 ms watchdog, which then trips although the driver kept its
+    heartbeat (the driver's message says so). Such an attempt is checked for the order all the
+    same and repeated (at most 3 attempts) for a run that completes."""
     from ufsmm_sim.rig.driver import CoilDriver
 
-    log_path = tmp_path / "frames.csv"
-    with PtyBridge(emu.port, delay_s=delay_s) as bridge:
-        drv = CoilDriver(bridge.url, csv_log=log_path)
-        drv.open()
-        try:
-            drv.arm()
-            drv.set_currents_mA((500, 0, 0, 0))
-            time.sleep(0.3)
-            if how == "disarm":
-                drv.disarm()
+    completed = False
+    for attempt in range(3):
+        log_path = tmp_path / f"frames{attempt}.csv"
+        with PtyBridge(emu.port, delay_s=delay_s) as bridge:
+            drv = CoilDriver(bridge.url, csv_log=log_path)
+            drv.open()
+            try:
+                drv.arm()
+                drv.set_currents_mA((500, 0, 0, 0))
                 time.sleep(0.3)
-                drv.check()  # no heartbeat refused as NOT_ARMED: none was sent
-                assert not drv.get_status().armed
-        finally:
-            drv.close()
-    rows = tx_rows(log_path)
-    first_disarm = next(i for i, r in enumerate(rows) if r["type"] == "DISARM")
-    after = [r["type"] for r in rows[first_disarm:]]
-    assert rows[first_disarm - 1]["type"] == "SET_CURRENTS"  # heartbeats ran until then
-    assert "SET_CURRENTS" not in after and "ARM" not in after, after
-    if how == "close":  # the zero setpoint went out before DISARM
-        assert rows[first_disarm - 1]["payload_hex"] == p.pack_currents((0, 0, 0, 0)).hex()
+                if how == "disarm":
+                    drv.disarm()
+                    time.sleep(0.3)
+                    drv.check()  # no heartbeat refused as NOT_ARMED: none was sent
+                    assert not drv.get_status().armed
+                completed = True
+            except SafetyError as exc:
+                assert "NOT_ARMED" not in str(exc), exc  # the first driver's symptom
+                assert "WATCHDOG" in str(exc), exc  # only the link stalling is excused
+            finally:
+                drv.close()
+        rows = tx_rows(log_path)
+        first_disarm = next(i for i, r in enumerate(rows) if r["type"] == "DISARM")
+        after = [r["type"] for r in rows[first_disarm:]]
+        assert "SET_CURRENTS" not in after and "ARM" not in after, after
+        if completed:
+            assert rows[first_disarm - 1]["type"] == "SET_CURRENTS"  # heartbeats ran until then
+            if how == "close":  # the zero setpoint went out before DISARM
+                zero = p.pack_currents((0, 0, 0, 0)).hex()
+                assert rows[first_disarm - 1]["payload_hex"] == zero
+            break
+    assert completed
 
 
 def test_reconnect_after_the_connection_drops(emu):
