@@ -313,14 +313,14 @@ class ClosedLoop:
                 break
         return rec
 
-    def close(self) -> None:
-        """Zero the coils and close the sinks (each is closed even if another fails)."""
+    def zero(self) -> None:
+        """Command zero currents (under the lock)."""
+        with self.lock:
+            self.backend.set_currents(np.zeros(self.backend.n_coils))
+
+    def close_sinks(self) -> None:
+        """Close every sink (each even if another fails; the first failure is raised)."""
         errors = []
-        try:
-            with self.lock:
-                self.backend.set_currents(np.zeros(self.backend.n_coils))
-        except Exception as exc:  # the link itself may be gone; still close the files
-            errors.append(exc)
         for sink in self.sinks:
             try:
                 sink.close()
@@ -328,3 +328,11 @@ class ClosedLoop:
                 errors.append(exc)
         if errors:
             raise errors[0]
+
+    def close(self) -> None:
+        """Zero the coils and close the sinks (the sinks are closed even if zeroing fails:
+        the link itself may be gone)."""
+        try:
+            self.zero()
+        finally:
+            self.close_sinks()
