@@ -44,3 +44,20 @@ RIG_FIG6_HSV: dict[str, list[HSVBox]] = {
 """Classes for the real rig's frames as printed in the paper (Fig. 6c: JPEG, downscaled,
 one spring meander ~5 px wide), tuned on that figure's raw panel by reading the HSV of each
 region; ``tests/test_tracking_rig_frame.py`` checks they find the paper's three masks."""
+
+PROBE_FIDUCIAL_COLOUR = "red"
+"""Colour class of the probe fiducial (the twin's choice, :data:`ufsmm_sim.model.PROBE_FIDUCIAL`)."""
+BODY_FIDUCIAL_COLOUR = "green"
+"""Colour class of the body fiducial (:data:`ufsmm_sim.model.BODY_FIDUCIAL`)."""
+
+
+def tracker_classes(spring_colour: str) -> dict[str, list[HSVBox]]:
+    """The colour tracker's default classes ``{"spring", "probe", "body"}`` for a robot whose
+    spring has ``spring_colour`` (one of :data:`SPRING_HSV`'s keys)."""
+    if spring_colour not in SPRING_HSV:
+        raise ValueError(f"spring colour {spring_colour!r} is not one of {sorted(SPRING_HSV)}")
+    return {
+        "spring": SPRING_HSV[spring_colour],
+        "probe": FIDUCIAL_HSV[PROBE_FIDUCIAL_COLOUR],
+        "body": FIDUCIAL_HSV[BODY_FIDUCIAL_COLOUR],
+    }

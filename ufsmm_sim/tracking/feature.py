@@ -14,7 +14,11 @@ SURF is non-free, so SIFT keypoints stand in for it (PITFALLS, "OpenCV 5"). Per 
    inliers, or a scale off by more than :data:`SCALE_TOL`, is an honest failure.
 2. **Rectification.** ``warpPerspective`` of the frame by the homography into the
    template's robot-aligned frame (1 px = 1 sensor px; template columns = robot +x, rows =
-   robot -y, robot origin at the template centre).
+   robot -y, robot origin at the template centre), then a dense refinement: ECC alignment
+   (``findTransformECC``, Euclidean) of the rectified rigid region to the start-up
+   template, and the rectification redone. The keypoint similarity alone left up to ~7 mrad
+   of rotation on some frames (1 px over the 150 px between the SSD patches), and which
+   frames depended chaotically on the template's sub-pixel placement.
 3. **SSD template matching** (``TM_SQDIFF``) of two grey patches cut from the first
    rectified start-up frame: the *probe* patch around the end-effector (the T-bar and the
    top of the stem, which move rigidly with the probe and lie on the bare backlight) and the
@@ -110,6 +114,7 @@ class FeatureTracker:
     def reset(self) -> None:
         """Forget the template, baseline and track."""
         self._tpl = None  # rectified grey template (float32)
+        self._tpl_mask = None  # its rigid region (uint8), for the dense refinement
         self._kp_xy = None  # template keypoints (N, 2)
         self._desc = None
         self._patches = None
@@ -150,6 +155,7 @@ class FeatureTracker:
         )
         if np.any(rect < 0):
             return failed(idx, t, "robot partly outside the image", **self._pose(H))
+        H, rect = self._refine(grey, shift, H, rect)
         if self._patches is None:
             self._patches = {
                 "probe": self._cut(rect, self._probe_box),
@@ -208,10 +214,41 @@ class FeatureTracker:
         # keep the outer edges' keypoints (their support reaches into the backlight)
         mask = cv2.dilate(mask, np.ones((9, 9), np.uint8))
         kp, desc = self._sift.detectAndCompute(_smooth(tpl), mask)
-        self._tpl = tpl
+        self._tpl = tpl.astype(np.float32)
+        self._tpl_mask = mask
         self._kp_xy = np.array([k.pt for k in kp], np.float32).reshape(-1, 2)
         self._desc = desc
         self._H = A
+
+    def _refine(self, grey, shift, H, rect):
+        """Dense refinement of the keypoint similarity: ECC alignment (Euclidean) of the
+        rectified frame's rigid region to the start-up template, then the rectification
+        redone. The keypoint fit leaves up to ~7 mrad of rotation (SIFT points scattered
+        over a plain frame), 1 px over the 150 px between the SSD patches; the grey levels
+        of the whole rigid region pin it down to a fraction of that. Keeps the keypoint
+        result if ECC does not converge."""
+        if self._tpl_mask is None:
+            return H, rect
+        warp = np.eye(2, 3, dtype=np.float32)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
+        try:
+            _, warp = cv2.findTransformECC(
+                self._tpl, rect, warp, cv2.MOTION_EUCLIDEAN, crit, self._tpl_mask, 1
+            )
+        except cv2.error:
+            return H, rect
+        H2 = H @ np.vstack([warp.astype(float), [0.0, 0.0, 1.0]])
+        rect2 = cv2.warpPerspective(
+            grey.astype(np.float32),
+            shift @ H2,
+            (self._tw, self._th),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=-1.0,
+        )
+        if np.any(rect2 < 0):
+            return H, rect
+        return H2, rect2
 
     def _homography(self, grey, origin):
         """Template -> full-sensor homography from SIFT matches, or (None, reason)."""
