@@ -52,6 +52,10 @@ class CameraEffects:
         Electrons at 255 DN for shot noise (0 = no shot noise).
     read_noise_dn : float
         Gaussian read noise, DN (0 = none).
+    antialias_samples : int
+        Multisamples per pixel of the render (0 = one sample at the pixel centre). A sensor
+        integrates light over each pixel's area; a point-sampled render aliases edges, which
+        moves a 13 px fiducial's centroid by ~0.05 px with its sub-pixel position.
     """
 
     motion_blur: bool = True
@@ -61,6 +65,7 @@ class CameraEffects:
     bayer: bool = False
     full_well_e: float = 8000.0
     read_noise_dn: float = 1.0
+    antialias_samples: int = 0
 
     @classmethod
     def clean(cls) -> CameraEffects:
@@ -85,6 +90,8 @@ class CameraEffects:
             )
         if self.max_blur_samples < 1:
             raise ValueError("CameraEffects.max_blur_samples must be >= 1")
+        if self.antialias_samples < 0:
+            raise ValueError("CameraEffects.antialias_samples must be >= 0")
 
 
 class CameraTwin:
@@ -185,9 +192,17 @@ class CameraTwin:
 
     # ----------------------------------------------------------------------------- rendering
     def _renderer(self, w: int, h: int):
-        key = (w, h)
+        samples = int(self.effects.antialias_samples)
+        key = (w, h, samples)
         if key not in self._renderers:
-            self._renderers[key] = self._mj.Renderer(self.sim.model, height=h, width=w)
+            # the offscreen buffer's multisampling is read from the model when the context is
+            # made; set it for this renderer only
+            q = self.sim.model.vis.quality
+            saved, q.offsamples = q.offsamples, samples
+            try:
+                self._renderers[key] = self._mj.Renderer(self.sim.model, height=h, width=w)
+            finally:
+                q.offsamples = saved
         return self._renderers[key]
 
     def _render_exposure(self, c0: int, r0: int, w: int, h: int) -> np.ndarray:

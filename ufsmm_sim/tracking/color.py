@@ -101,6 +101,7 @@ COARSE_FACTOR = 4
 NEIGHBOURHOOD_PX = 12.0
 """Colours found this far beyond a fiducial's edge at rest are taken into its mixture: the
 reach of the blur at top speed (12 mm/s x 4 ms ~ 8 px) plus defocus and margin."""
+AT_BORDER = "fiducial at the search window / image border"
 NOT_FOUND = ("body fiducial not found", "probe fiducial not found (lost or occluded)")
 
 
@@ -179,12 +180,16 @@ class ColorTracker:
         pred = self._track.predict(frame.t_s) if self.calibrated else None
         win = None
         if pred is not None:
+            poses = [self._track.last, pred]
             win = footprint_window(
-                pred, self.layout.half_extent, self.roi_scale, frame.origin_px, (w, h)
+                poses, self.layout.half_extent, self.roi_scale, frame.origin_px, (w, h)
             )
+        reading = None
         if win is not None:
             reading = self._measure(frame, win, pred)
-        else:
+            if reading.reason in (*NOT_FOUND, AT_BORDER):
+                reading = None  # not (wholly) in the window: search this same frame
+        if reading is None:
             reading = self._search(frame)
         if not reading.ok and not reading.reason.startswith("baseline"):
             self._track.clear()
@@ -250,7 +255,7 @@ class ColorTracker:
         b, p = body.xy, probe.xy
         pose_fields = {"probe_px": tuple(p + full), "body_px": tuple(b + full)}
         if body.at_border or probe.at_border:
-            return failed(idx, t, "fiducial at the search window / image border", **pose_fields)
+            return failed(idx, t, AT_BORDER, **pose_fields)
 
         # heading from the outer edges, started from the fiducials and the last deflection
         d = p - b

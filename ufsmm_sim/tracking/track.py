@@ -114,22 +114,27 @@ class PoseTrack:
 
 
 def footprint_window(
-    pose: Pose,
+    poses: list[Pose],
     half_extent: np.ndarray,
     scale: float,
     origin_px: tuple[int, int],
     size: tuple[int, int],
 ) -> tuple[int, int, int, int] | None:
-    """Axis-aligned search window around a predicted pose, frame-local pixels.
+    """Axis-aligned search window around one or more poses, frame-local pixels.
+
+    The tracker passes the last measured pose and the constant-velocity prediction: the
+    window around their union holds the robot whether it went on, stopped, or reversed (a
+    drag-dominated robot reverses as fast as the coils switch; at 12 mm/s the prediction is
+    then 2 x 48 px off, the last pose 48 px).
 
     Parameters
     ----------
-    pose : Pose
-        Predicted pose (full-sensor pixels).
+    poses : list of Pose
+        Poses (full-sensor pixels).
     half_extent : ndarray, shape (2,)
         Half width and height of the robot's footprint, px.
     scale : float
-        Window size relative to the footprint rotated to ``pose.theta``.
+        Window size relative to the footprint rotated to each pose's heading.
     origin_px : (int, int)
         Full-sensor pixel of the frame's top-left corner.
     size : (int, int)
@@ -140,12 +145,15 @@ def footprint_window(
     (c0, r0, c1, r1) or None
         The window clipped to the frame, or None if less than 16 px remain on a side.
     """
-    c, s = abs(math.cos(pose.theta)), abs(math.sin(pose.theta))
     hx, hy = half_extent
-    bw = (hx * c + hy * s) * scale
-    bh = (hx * s + hy * c) * scale
-    cx, cy = pose.origin[0] - origin_px[0], pose.origin[1] - origin_px[1]
-    return clipped_window(cx, cy, bw, bh, size)
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+    for pose in poses:
+        c, s = abs(math.cos(pose.theta)), abs(math.sin(pose.theta))
+        half = np.array([hx * c + hy * s, hx * s + hy * c]) * scale
+        centre = pose.origin - origin_px
+        lo, hi = np.minimum(lo, centre - half), np.maximum(hi, centre + half)
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    return clipped_window(centre[0], centre[1], half[0], half[1], size)
 
 
 def clipped_window(
