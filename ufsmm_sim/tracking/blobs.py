@@ -4,9 +4,9 @@ Finding
 -------
 ``inRange`` of the class's HSV boxes, a 3 x 3 opening (drops noise specks), connected
 components; the caller picks the component (plausible area, plausible distance from the body
-fiducial). For a search of a whole frame, :func:`coarse_centres` does the same on a frame
-shrunk by area averaging first (a fiducial 13 px across still has whole pixels of its pure
-colour at 1/4 scale), so that the full-resolution work stays in a window around the robot.
+fiducial). For a search of a whole frame, :func:`coarse_pairs` does the same on every 4th
+pixel of it and pairs body and probe candidates by their distance, so that the
+full-resolution work stays in small patches around the candidates.
 
 Measuring (blur-invariant)
 --------------------------
@@ -133,15 +133,15 @@ class FiducialColours:
                 break
             others.pop()
         self.others = others
-        self.n = n.astype(np.float32)
+        self.n = n
         self._nd = float(n @ self.dark)
 
     def fraction(self, rgb: np.ndarray, gain: float = 1.0) -> np.ndarray:
         """Fiducial fraction of each pixel of ``rgb`` (h, w, 3), float32 (h, w), unclipped.
 
         ``gain`` is the illumination relative to the baseline (vignetting, lamp drift)."""
-        f = rgb.reshape(-1, 3).astype(np.float32) @ self.n
-        return (f * np.float32(1.0 / gain) - np.float32(self._nd)).reshape(rgb.shape[:2])
+        m = np.array([[*(self.n / gain), -self._nd]], np.float32)  # affine: n . p / g - n . D
+        return cv2.transform(rgb.astype(np.float32), m)
 
 
 def learn_colours(rgb: np.ndarray, comp: np.ndarray, others=()) -> FiducialColours:
@@ -241,8 +241,8 @@ def measure(
     if ker is not None:
         sup = cv2.dilate(sup, ker)
     sup = cv2.dilate(sup, KERNEL_3, iterations=grow)
-    w = np.clip(colours.fraction(rgb, gain), 0.0, 1.0) * sup
-    m = cv2.moments(w)
+    w = cv2.min(cv2.max(colours.fraction(rgb, gain), 0.0), 1.0)
+    m = cv2.moments(cv2.multiply(w, sup, dtype=cv2.CV_32F))
     if m["m00"] <= 1e-6:
         return None
     at_border = bool(sup[0].any() or sup[-1].any() or sup[:, 0].any() or sup[:, -1].any())
@@ -310,22 +310,45 @@ def learn_fiducial_colours(
     return out
 
 
-def coarse_centres(
-    rgb: np.ndarray, boxes: list[HSVBox], factor: int = 4, max_n: int = 3
-) -> list[tuple[float, float]]:
-    """Candidate centres (column, row) of a class in a whole frame, from a copy shrunk by
-    ``factor`` (area averaging); the largest ``max_n`` components first, full-resolution
-    pixel coordinates. Specks of one coarse pixel are kept: the fiducial itself may cover
-    only one or two coarse pixels fully."""
+def coarse_pairs(
+    rgb: np.ndarray,
+    body_boxes: list[HSVBox],
+    probe_boxes: list[HSVBox],
+    dist_range: tuple[float, float],
+    factor: int = 4,
+    max_n: int = 3,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Candidate (body, probe) fiducial centres in a whole frame, from every ``factor``-th
+    pixel of it, full-resolution (column, row).
+
+    A fiducial 13 px across holds about ``(13 / factor)^2`` samples of its own colour, so the
+    class thresholds find it as they do at full resolution (sampling, unlike averaging,
+    keeps the colour pure, and costs ~1/50 of an area-averaged resize). The largest
+    ``max_n`` body components are each paired with the largest probe component at a
+    distance within ``dist_range`` (px, full resolution); body candidates first by size.
+    """
     h, w = rgb.shape[:2]
-    small = cv2.resize(rgb, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
-    mask = in_boxes(cv2.cvtColor(small, cv2.COLOR_RGB2HSV), boxes)
-    n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if n <= 1:
-        return []
-    order = np.argsort(-stats[1:, cv2.CC_STAT_AREA])[:max_n] + 1
-    # a coarse pixel i covers full-resolution pixels factor*i .. factor*i + factor - 1
-    return [
-        (float((cents[k, 0] + 0.5) * factor - 0.5), float((cents[k, 1] + 0.5) * factor - 0.5))
-        for k in order
-    ]
+    # nearest-neighbour resize: sample i is pixel floor(i * w / (w // factor)) (a strided
+    # copy of the same pixels costs ~10x more)
+    small = cv2.resize(rgb, (w // factor, h // factor), interpolation=cv2.INTER_NEAREST)
+    scale = np.array([w / (w // factor), h / (h // factor)])
+    hsv = cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
+    found = []
+    for boxes in (body_boxes, probe_boxes):
+        blobs = []
+        mask = in_boxes(hsv, boxes)
+        # contours cost ~10 us on a sparse mask, connected components ~0.5 ms
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        for cnt in contours:
+            x, y, bw, bh = cv2.boundingRect(cnt)
+            m = cv2.moments(mask[y : y + bh, x : x + bw], binaryImage=True)
+            c = np.array([x + m["m10"] / m["m00"], y + m["m01"] / m["m00"]])
+            blobs.append((m["m00"], c * scale))
+        blobs.sort(key=lambda a: -a[0])
+        found.append(blobs[: 4 * max_n])
+    pairs = []
+    for _, b in found[0][:max_n]:
+        near = [(a, p) for a, p in found[1] if dist_range[0] < np.hypot(*(p - b)) < dist_range[1]]
+        if near:
+            pairs.append((b, max(near, key=lambda ap: ap[0])[1]))
+    return pairs

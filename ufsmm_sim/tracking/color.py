@@ -5,10 +5,12 @@ Per frame, composing the modules of this package:
 1. **Search window** (:mod:`~ufsmm_sim.tracking.track`). While tracking, an axis-aligned
    window of ``roi_scale`` x the robot's rotated footprint around the constant-velocity
    prediction of its pose. Otherwise (the first ``n_baseline`` frames, and every frame after
-   a loss) the body fiducial's class is searched on a 1/4-scale copy of the frame
-   (:func:`~ufsmm_sim.tracking.blobs.coarse_centres`) and each candidate gets a window that
-   holds the robot at any heading; if the coarse search finds nothing, the whole frame is
-   searched at full resolution.
+   a loss) both fiducial classes are searched on every 4th pixel of the frame
+   (:func:`~ufsmm_sim.tracking.blobs.coarse_pairs`), each (body, probe) pair at a plausible
+   distance gets a window that holds the robot at any heading, and the fiducials are looked
+   for near the candidates; if that finds nothing, the whole frame is searched at full
+   resolution. While tracking, a fiducial not found in the window (the robot reversed or
+   jumped) sends the same frame to this search.
 2. **Fiducials** (:mod:`~ufsmm_sim.tracking.blobs`). HSV class components (near the
    predicted fiducials while tracking, else anywhere in the window): the body fiducial is
    the largest component of plausible area, the probe fiducial the largest one at a
@@ -51,7 +53,7 @@ from ufsmm_sim.tracking.blobs import (
     SUPPORT_GROW_PX,
     Blob,
     FiducialColours,
-    coarse_centres,
+    coarse_pairs,
     components,
     learn_fiducial_colours,
     measure,
@@ -197,22 +199,34 @@ class ColorTracker:
 
     # --------------------------------------------------------------------------- internals
     def _search(self, frame) -> ForceReading:
-        """Measure without a predicted pose: windows around the body fiducial's coarse
-        candidates, or the whole frame if there are none (or the frame is small)."""
+        """Measure without a predicted pose: a window around each coarse (body, probe)
+        candidate pair (:func:`~ufsmm_sim.tracking.blobs.coarse_pairs`), the fiducials
+        looked for near the candidates first; the whole frame at full resolution if no pair
+        is found, or none leads to the fiducials."""
         h, w = frame.rgb.shape[:2]
         half = self.layout.reach_from_body + 2 * NEAR_GATE_PX
-        reading = None
-        if w * h > 4 * (2 * half) ** 2:
-            for cx, cy in coarse_centres(frame.rgb, self.hsv["body"], COARSE_FACTOR):
-                win = clipped_window(cx, cy, half, half, (w, h))
-                if win is None:
-                    continue
-                reading = self._measure(frame, win, None)
-                if reading.reason not in NOT_FOUND:
-                    return reading
-        return self._measure(frame, (0, 0, w, h), None) if reading is None else reading
+        for b, p in coarse_pairs(
+            frame.rgb, self.hsv["body"], self.hsv["probe"], self._probe_distance(), COARSE_FACTOR
+        ):
+            win = clipped_window(b[0], b[1], half, half, (w, h))
+            if win is None:
+                continue
+            at = np.array(win[:2], dtype=float)
+            reading = self._measure(frame, win, None, seeds=(b - at, p - at))
+            if reading.reason not in NOT_FOUND:
+                return reading
+        return self._measure(frame, (0, 0, w, h), None)
 
-    def _measure(self, frame, win, pred: Pose | None) -> ForceReading:
+    def _probe_distance(self) -> tuple[float, float]:
+        """Plausible distances (px) of the probe fiducial from the body fiducial."""
+        lay = self.layout
+        nominal = float(np.hypot(*lay.u_nominal))
+        tol = float(np.hypot(*(lay.deflection_limit + DEFLECTION_MARGIN_PX))) + 0.3 * nominal
+        return (nominal - tol, nominal + tol)
+
+    def _measure(self, frame, win, pred: Pose | None, seeds=None) -> ForceReading:
+        """Measure one frame in window ``win`` (frame pixels ``(c0, r0, c1, r1)``), with
+        the predicted pose while tracking, or with coarse fiducial ``seeds`` (window px)."""
         idx, t = frame.index, frame.t_s
         ox, oy = frame.origin_px
         c0, r0, c1, r1 = win
@@ -220,11 +234,14 @@ class ColorTracker:
         sub = frame.rgb[r0:r1, c0:c1]
         full = np.array([c0 + ox, r0 + oy], dtype=float)
         lay = self.layout
-        # background level: the backlight fills most of a window (every 4th pixel suffices)
-        sparse = cv2.cvtColor(np.ascontiguousarray(sub[::4, ::4]), cv2.COLOR_RGB2GRAY)
-        level = quantile(sparse, 0.75)
+        # grey levels of the robot's neighbourhood while tracking, else of the window; the
+        # backlight fills most of either, so its level is their 75th percentile
+        ctx = _Window(sub)
+        box = self._robot_box(pred, full, sub.shape) if pred is not None else None
+        grey, off = ctx.grey(box)
+        level = quantile(grey[::2, ::2], 0.75)
         gain = level / self._bg0 if self._bg0 else 1.0
-        ctx = _Window(sub, level, gain)
+        ctx.level, ctx.gain = level, gain
         if self._colours is None:
             self._learn_colours(ctx)
             self._bg0 = level
@@ -243,7 +260,11 @@ class ColorTracker:
             body = self._find(ctx, "body", near=b_pred, blur=blur_b)
             if body is not None:
                 probe = self._find(ctx, "probe", near=p_pred, anchor=body, blur=blur_p)
-        tracking = probe is not None
+        elif seeds is not None:
+            body = self._find(ctx, "body", near=seeds[0])
+            if body is not None:
+                probe = self._find(ctx, "probe", near=seeds[1], anchor=body)
+        tracking = pred is not None and probe is not None
         if body is None:
             body = self._find(ctx, "body", blur=blur_b)
         if body is None:
@@ -264,12 +285,9 @@ class ColorTracker:
         theta_c = phi - math.atan2(u_ref[1], u_ref[0])
         u_grid = self.u0 if self.u0 is not None else lay.u_nominal
         theta_p = pred.theta if (pred is not None and tracking) else None
-        # grey levels of the robot's neighbourhood only while tracking; the whole window if
-        # the edges are not found there (a search over every heading reaches further)
-        box = self._robot_box(pred, full, sub.shape) if theta_p is not None else None
-        grey, off = ctx.grey(box)
         theta_e, edge_q = self._edges.estimate(grey, b - off, phi, theta_c, u_grid, theta_p)
         if theta_e is None and box is not None:
+            # the whole window (a search over every heading reaches beyond the box)
             grey, off = ctx.grey(None)
             theta_e, edge_q = self._edges.estimate(grey, b, phi, theta_c, u_grid, theta_p)
         theta = theta_c if theta_e is None else theta_e
@@ -387,9 +405,7 @@ class ColorTracker:
         anchor_xy = dist = None
         if anchor is not None:
             anchor_xy = anchor.xy - (xa, ya)
-            nominal = float(np.hypot(*lay.u_nominal))
-            tol = float(np.hypot(*(lay.deflection_limit + DEFLECTION_MARGIN_PX))) + 0.3 * nominal
-            dist = (nominal - tol, nominal + tol)
+            dist = self._probe_distance()
         k = pick(stats, cents, (0.25 * area, 6.0 * area), anchor_xy, dist)
         if k is None:
             return None
@@ -425,13 +441,13 @@ class ColorTracker:
 
 
 class _Window:
-    """One frame's search window: its RGB, background level, illumination gain, and grey
-    levels and HSV computed on first use."""
+    """One frame's search window: its RGB, background level and illumination gain (set by
+    the tracker), and its grey levels and HSV, computed on first use."""
 
-    def __init__(self, rgb: np.ndarray, level: float, gain: float) -> None:
+    def __init__(self, rgb: np.ndarray) -> None:
         self.rgb = rgb
-        self.level = level
-        self.gain = gain
+        self.level = 255.0  # background grey level
+        self.gain = 1.0  # illumination relative to the baseline
         self._hsv: np.ndarray | None = None
         self._grey: np.ndarray | None = None
 

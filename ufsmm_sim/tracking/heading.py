@@ -79,9 +79,11 @@ class EdgeHeading:
             jd = np.array([-e.direction[1], e.direction[0]])
             signs.append(float(e.normal @ jd))
         self._fit_rel = np.concatenate(rel)  # (m, len(ss), 2)
-        self._along = along
+        self._along = np.concatenate(along)  # (m,) position along its edge, px
         self._spans = spans
-        self._signs = signs
+        self._eid = np.concatenate([np.full(len(a), j) for j, a in enumerate(along)])
+        self._need = np.array([0.5 * len(a) for a in along])  # half of an edge's profiles
+        self._signs = np.array(signs)
         self._grid_key: tuple[float, ...] | None = None
         self._grid = np.zeros(0)
 
@@ -200,7 +202,6 @@ class EdgeHeading:
         heading error, so a pass leaves ~1 % of its correction: passes stop once the
         correction is below :data:`CONVERGED_RAD`."""
         H, W = v.shape
-        ss, n_out = self._ss, self._n_out
         rx, ry = self._fit_rel[..., 0], self._fit_rel[..., 1]
         frac = 0.0
         for _ in range(passes):
@@ -214,70 +215,79 @@ class EdgeHeading:
                 & (np.maximum(mx[:, 0], mx[:, -1]) <= W - 1)
                 & (np.maximum(my[:, 0], my[:, -1]) <= H - 1)
             )
-            prof_all = cv2.remap(v, mx, my, cv2.INTER_LINEAR).astype(np.float32)
-            deltas, wts = [], []
-            n_all = n_kept = 0
-            for sl, along, sign in zip(self._spans, self._along, self._signs, strict=True):
-                n_all += along.size
-                fit = _fit_edge(prof_all[sl], inb[sl], along, ss, n_out)
-                if fit is None:
-                    continue
-                slope, weight, kept = fit
-                deltas.append(slope * sign)
-                wts.append(weight)
-                n_kept += kept
-            if len(deltas) < 2:
+            prof = cv2.remap(v, mx, my, cv2.INTER_LINEAR).astype(np.float32)
+            fit = self._fit_edges(prof, inb)
+            if fit is None:
                 return None, 0.0
-            delta = float(np.average(deltas, weights=wts))
+            delta, frac = fit
             theta += delta
-            frac = n_kept / n_all
             if abs(delta) < CONVERGED_RAD:
                 break
         return theta, frac
 
+    def _fit_edges(self, prof: np.ndarray, inb: np.ndarray) -> tuple[float, float] | None:
+        """Heading correction (rad) from one pass's profiles (m, len(ss)) of all edges, and
+        the fraction of profiles kept; None if fewer than two edges are usable.
 
-def _fit_edge(prof, inb, along, ss, n_out):
-    """Slope of the outward edge offset along one edge, its weight and the number of
-    profiles kept, or None (fewer than half the profiles usable).
-
-    ``prof`` (n, len(ss)) are grey levels on profiles from outside (s < 0) to inside."""
-    need = 0.5 * along.size
-    if inb.sum() < need:
-        return None
-    bg = quantile(prof[inb, :n_out], 0.75)
-    dark = quantile(prof[inb, -3:], 0.5)
-    if bg - dark < MIN_EDGE_CONTRAST:
-        return None
-    lev = 0.5 * (bg + dark)
-    below = prof < lev
-    k = np.argmax(below, axis=1)  # first sample inside going inward
-    r = np.arange(len(k))
-    good = (
-        inb
-        & below[r, k]  # it does go dark
-        & (k >= n_out)
-        & np.all(prof[:, :n_out] > lev + 0.25 * (bg - dark), axis=1)
-        & (below.sum(axis=1) == len(ss) - k)  # and stays dark once inside
-    )
-    if good.sum() < need:
-        return None
-    r, k = r[good], k[good]
-    a, c = prof[r, k - 1], prof[r, k]  # k >= n_out >= 1; a >= lev > c
-    x = along[good]
-    y = -(ss[k - 1] + (a - lev) / (a - c) * (ss[1] - ss[0]))  # outward offset of the edge
-    keep = np.abs(y - quantile(y, 0.5)) < 2.0
-    x, y = x[keep], y[keep]
-    slope = 0.0
-    for _ in range(4):  # robust line fit: drop points > 0.75 px off
-        if x.size < need:
+        Per edge: background and silicon levels (75th percentile of the outer samples,
+        median of the inner three), the mid level; per profile the sub-pixel crossing of
+        it (see the module docstring for which profiles count); per edge a robust line fit
+        of the outward offset against the position along the edge. All edges' profiles are
+        handled in one set of array operations."""
+        ss, n_out, eid, need = self._ss, self._n_out, self._eid, self._need
+        n_e = len(self._spans)
+        lev_e = np.full(n_e, np.nan)
+        hi_e = np.full(n_e, np.nan)
+        for e, sl in enumerate(self._spans):
+            ok = inb[sl]
+            if ok.sum() < need[e]:
+                continue
+            p = prof[sl][ok]
+            bg, dark = quantile(p[:, :n_out], 0.75), quantile(p[:, -3:], 0.5)
+            if bg - dark >= MIN_EDGE_CONTRAST:
+                lev_e[e], hi_e[e] = 0.5 * (bg + dark), 0.5 * (bg + dark) + 0.25 * (bg - dark)
+        lev, hi = lev_e[eid], hi_e[eid]  # NaN for unusable edges: every test below fails
+        below = prof < lev[:, None]
+        k = np.argmax(below, axis=1)  # first sample inside going inward
+        r = np.arange(len(k))
+        good = (
+            inb
+            & below[r, k]  # it does go dark
+            & (k >= n_out)
+            & np.all(prof[:, :n_out] > hi[:, None], axis=1)
+            & (below.sum(axis=1) == len(ss) - k)  # and stays dark once inside
+        )
+        r, k, e = r[good], k[good], eid[good]
+        a, c = prof[r, k - 1], prof[r, k]  # k >= n_out >= 1; a >= lev > c
+        x = self._along[good]
+        y = -(ss[k - 1] + (a - lev[good]) / (a - c) * (ss[1] - ss[0]))  # outward offset
+        # start each edge's line at its median offset
+        med = np.zeros(n_e)
+        for j in range(n_e):
+            yj = y[e == j]
+            if yj.size:
+                med[j] = quantile(yj, 0.5)
+        keep = np.abs(y - med[e]) < 2.0
+        slope = np.zeros(n_e)
+        for _ in range(4):  # robust line fits, all edges at once: drop points > 0.75 px off
+            x, y, e = x[keep], y[keep], e[keep]
+            n = np.bincount(e, minlength=n_e).astype(float)
+            sx, sy = np.bincount(e, x, n_e), np.bincount(e, y, n_e)
+            sxx, sxy = np.bincount(e, x * x, n_e), np.bincount(e, x * y, n_e)
+            nn = np.maximum(n, 1.0)
+            var = sxx - sx * sx / nn
+            slope = np.where(var > 0, (sxy - sx * sy / nn) / np.where(var > 0, var, 1.0), 0.0)
+            icpt = (sy - slope * sx) / nn
+            keep = np.abs(y - icpt[e] - slope[e] * x) < 0.75
+            if keep.all():
+                break
+        # as in a sequential fit: the points dropped by the last fit do not count
+        x, e = x[keep], e[keep]
+        n = np.bincount(e, minlength=n_e).astype(float)
+        sx, sxx = np.bincount(e, x, n_e), np.bincount(e, x * x, n_e)
+        wts = sxx - sx * sx / np.maximum(n, 1.0)
+        used = (n >= need) & (wts > 0)
+        if used.sum() < 2:
             return None
-        dx = x - x.mean()
-        slope = float(dx @ (y - y.mean()) / (dx @ dx))
-        keep = np.abs(y - y.mean() - slope * dx) < 0.75
-        if keep.all():
-            break
-        x, y = x[keep], y[keep]
-    if x.size < need:
-        return None
-    dx = x - x.mean()
-    return slope, float(dx @ dx), int(x.size)
+        delta = float(np.sum((slope * self._signs * wts)[used]) / np.sum(wts[used]))
+        return delta, float(n[used].sum() / len(eid))
