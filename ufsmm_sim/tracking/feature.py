@@ -145,14 +145,8 @@ class FeatureTracker:
         self._H = H
         # template -> frame-local, for the rectification
         shift = np.array([[1, 0, -ox], [0, 1, -oy], [0, 0, 1]], float)
-        rect = cv2.warpPerspective(
-            grey.astype(np.float32),
-            shift @ H,
-            (self._tw, self._th),
-            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=-1.0,
-        )
+        grey = grey.astype(np.float32)
+        rect = self._rectify(grey, shift @ H)
         if np.any(rect < 0):
             return failed(idx, t, "robot partly outside the image", **self._pose(H))
         H, rect = self._refine(grey, shift, H, rect)
@@ -238,17 +232,22 @@ class FeatureTracker:
         except cv2.error:
             return H, rect
         H2 = H @ np.vstack([warp.astype(float), [0.0, 0.0, 1.0]])
-        rect2 = cv2.warpPerspective(
-            grey.astype(np.float32),
-            shift @ H2,
+        rect2 = self._rectify(grey, shift @ H2)
+        if np.any(rect2 < 0):
+            return H, rect
+        return H2, rect2
+
+    def _rectify(self, grey: np.ndarray, H: np.ndarray) -> np.ndarray:
+        """The template-sized, robot-aligned view of ``grey`` (float32) through the
+        template -> frame homography ``H``; -1 where it falls outside the frame."""
+        return cv2.warpPerspective(
+            grey,
+            H,
             (self._tw, self._th),
             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=-1.0,
         )
-        if np.any(rect2 < 0):
-            return H, rect
-        return H2, rect2
 
     def _homography(self, grey, origin):
         """Template -> full-sensor homography from SIFT matches, or (None, reason)."""
