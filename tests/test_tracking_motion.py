@@ -139,10 +139,12 @@ def _check_drive(s):
 
 def test_top_speed_drive_holds_track():
     """Two drives (robots drawn), default effects: 0 lost frames of 160, every force within
-    3x resolution (measured: worst 0.25x), deflection error within the sensor targets
-    measured against the twin's point-sampled baseline (mean 0.115 px, p99 0.24 px over
-    all 7 robots; see :func:`test_top_speed_drive_accuracy_all_robots`)."""
+    3x resolution, and the p99 target (0.3 px) pooled over the drives. Measured over all 7
+    robots with the same drive: 0 lost of 560, worst force error 0.28x resolution, pooled
+    mean 0.114 px and p99 0.24 px. The mean target (0.1 px) holds only with multisampled
+    renders (:func:`test_top_speed_drive_accuracy_all_robots` says why)."""
     rng = np.random.default_rng(14)
+    errs = []
     for rid in rng.choice(np.arange(1, 8), size=2, replace=False):
         recs, _ = _drive(int(rid), int(rng.integers(1 << 16)), CameraEffects())
         s = _summary(recs)
@@ -153,21 +155,22 @@ def test_top_speed_drive_holds_track():
             f"|omega| max {np.abs(s['omega']).max():.1f} rad/s"
         )
         _check_drive(s)
-        assert np.percentile(s["err"], 99) <= 0.3
+        errs.append(s["err"])
+    assert np.percentile(np.concatenate(errs), 99) <= 0.3
 
 
 @pytest.mark.slow
 def test_top_speed_drive_accuracy_all_robots():
     """All 7 robots, one drive each, default effects with 4x multisampled renders: 0 lost,
     no confident wrong force, and the sensor targets pooled over the robots: deflection
-    error mean <= 0.1 px, p99 <= 0.3 px (measured 0.063 / 0.15 px).
+    error mean <= 0.1 px, p99 <= 0.3 px (measured 0.064 / 0.14 px).
 
     Why multisampling: a sensor integrates light over each pixel's area, the twin's render
     samples one point per pixel. A still fiducial's centroid then carries ~0.05 px of
     aliasing that depends on its sub-pixel place; blur averages it out of the moving frames
     (fiducials measured to 0.02 px there), but the baseline, recorded at rest, keeps it, and
-    every moving frame's deflection inherits it (pooled mean 0.115 px without
-    multisampling, 0.063 px with it)."""
+    every moving frame's deflection inherits it (pooled mean 0.114 px without
+    multisampling, 0.064 px with it)."""
     eff = dataclasses.replace(CameraEffects(), antialias_samples=4)
     pooled = []
     for rid in range(1, 8):

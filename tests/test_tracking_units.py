@@ -140,8 +140,9 @@ def test_fiducial_mass_and_centroid_blur_invariant(length):
             blob = measure(img, comp, col, 1.0, pred, grow)
             assert abs(blob.mass / area - 1) < 0.02, (length, blob.mass / area)
             assert np.hypot(*(blob.xy - c)) < 0.03, (length, blob.xy - c)
-        # the moments show the blur: var along it grows by L^2 / 12
-        assert abs(np.hypot(*blob.blur) - length) < 1.5
+        # the moments show the blur beyond the still disc's: var along it grows by L^2 / 12
+        still_cov = measure(still, comp0, col, 1.0, None, 1).cov
+        assert abs(np.hypot(*blob.blur(still_cov)) - length) < 1.0
 
 
 def test_pose_track_and_image_velocity():

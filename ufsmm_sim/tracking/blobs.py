@@ -89,16 +89,20 @@ class Blob:
         """The same blob in an array whose origin is ``(-dc, -dr)`` from this one's."""
         return Blob(self.c + dc, self.r + dr, self.mass, self.cov, self.at_border)
 
-    @property
-    def blur(self) -> np.ndarray:
-        """Measured blur vector (2,) px: length ``sqrt(12 (l1 - l2))`` from the moments'
-        eigenvalues ``l1 >= l2``, along the major axis (sign arbitrary)."""
-        (a, b), (_, c) = self.cov
-        # eigenvalues of [[a, b], [b, c]]: (a + c) / 2 +/- r; major axis at angle t
-        r = math.hypot(0.5 * (a - c), b)
+    def blur(self, still: np.ndarray | None = None) -> np.ndarray:
+        """Blur vector (2,) px that the moments show beyond those of the still blob.
+
+        A line blur of length ``L`` adds ``L^2 / 12`` to the second moment along it and
+        nothing across, so ``L = sqrt(12 l)`` with ``l`` the largest eigenvalue of
+        ``cov - still`` (``still``: the blob's moments at rest, in this image orientation;
+        zeros if None), along its eigenvector (sign arbitrary). A rendered or real disc is
+        not perfectly round: without ``still`` a resting blob shows a few px."""
+        d = self.cov if still is None else self.cov - still
+        (a, b), (_, c) = d
+        # largest eigenvalue of [[a, b], [b, c]] and the angle of its eigenvector
+        lam = 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)
         t = 0.5 * math.atan2(2 * b, a - c)
-        length = math.sqrt(12.0 * 2 * r)
-        return length * np.array([math.cos(t), math.sin(t)])
+        return math.sqrt(12.0 * max(0.0, lam)) * np.array([math.cos(t), math.sin(t)])
 
 
 class FiducialColours:

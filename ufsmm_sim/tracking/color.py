@@ -3,8 +3,9 @@
 Per frame, composing the modules of this package:
 
 1. **Search window** (:mod:`~ufsmm_sim.tracking.track`). While tracking, an axis-aligned
-   window of ``roi_scale`` x the robot's rotated footprint around the constant-velocity
-   prediction of its pose. Otherwise (the first ``n_baseline`` frames, and every frame after
+   window of ``roi_scale`` x the robot's rotated footprint around both the last pose and
+   its constant-velocity prediction (so it holds the robot whether it went on, stopped or
+   reversed). Otherwise (the first ``n_baseline`` frames, and every frame after
    a loss) both fiducial classes are searched on every 4th pixel of the frame
    (:func:`~ufsmm_sim.tracking.blobs.coarse_pairs`), each (body, probe) pair at a plausible
    distance gets a window that holds the robot at any heading, and the fiducials are looked
@@ -12,15 +13,17 @@ Per frame, composing the modules of this package:
    resolution. While tracking, a fiducial not found in the window (the robot reversed or
    jumped) sends the same frame to this search.
 2. **Fiducials** (:mod:`~ufsmm_sim.tracking.blobs`). HSV class components (near the
-   predicted fiducials while tracking, else anywhere in the window): the body fiducial is
+   predicted fiducials while tracking or the coarse candidates after a search, else
+   anywhere in the window): the body fiducial is
    the largest component of plausible area, the probe fiducial the largest one at a
    plausible distance from it. Each is measured by linear colour unmixing against the
    colours found around it at baseline, which gives a blur-invariant mass (visible area) and
    the mid-exposure centroid, on a support widened along the motion blur expected from the
    tracked motion (camera ``exposure_s`` x image velocity).
 3. **Heading** (:mod:`~ufsmm_sim.tracking.heading`), from the robot's long outer edges, which
-   nothing the probe touches reaches: coarse from the body -> probe vector corrected by the
-   last deflection, a search over headings, then a robust sub-pixel line fit per edge.
+   nothing the probe touches reaches: while tracking, a robust sub-pixel line fit per edge
+   started from the predicted heading; otherwise (or if that fails) a search over headings
+   around the one the fiducial vector gives with the last deflection, then the fit.
 4. **Deformation.** ``u = R(theta)^T (probe - body)`` in the robot frame (pixels, image rows
    flipped to the dish's +y); the baseline ``u0`` is the mean over the first ``n_baseline``
    frames; deflection ``d = u - u0``; force ``f = -K * d * pixel_size`` per axis (sign of
@@ -162,6 +165,8 @@ class ColorTracker:
         self._base_mass: list[tuple[float, float, float]] = []
         self.u0: np.ndarray | None = None
         self.mass0: tuple[float, float, float] | None = None
+        self._base_cov: list[list[np.ndarray]] = []
+        self._cov0: np.ndarray | None = None  # (2, 2, 2): body, probe moments at rest
         self._colours: dict[str, FiducialColours] | None = None
         self._bg0: float | None = None
         self._track = PoseTrack()
@@ -308,7 +313,7 @@ class ColorTracker:
         if not inside:
             return failed(idx, t, "robot partly outside the image", **pose_fields)
 
-        blur, turn = self._footprint_blur(motion, body, probe)
+        blur, turn = self._footprint_blur(motion, body, probe, theta)
         darkness = rigid_darkness(
             grey, lay, origin - off, theta, b - off, p - off, ctx.level, blur, turn
         )
@@ -316,11 +321,15 @@ class ColorTracker:
         if self.u0 is None:
             self._base_u.append(u)
             self._base_mass.append(masses)
+            # the blobs' moments at rest, robot frame (a disc is not quite round)
+            m = _image_axes(theta)
+            self._base_cov.append([m.T @ body.cov @ m, m.T @ probe.cov @ m])
             self._track.push(t, origin_full, theta)
             k = len(self._base_u)
             if k >= self.n_baseline:
                 self.u0 = np.mean(self._base_u, axis=0)
                 self.mass0 = tuple(float(m) for m in np.mean(self._base_mass, axis=0))
+                self._cov0 = np.mean(self._base_cov, axis=0)
             return failed(idx, t, f"baseline {k}/{self.n_baseline}", **pose_fields)
 
         q_terms = [edge_q]
@@ -358,13 +367,20 @@ class ColorTracker:
         h, w = shape[:2]
         return (max(0, lo[0]), max(0, lo[1]), min(w, hi[0]), min(h, hi[1]))
 
-    def _footprint_blur(self, motion: Motion | None, body: Blob, probe: Blob):
+    def _footprint_blur(self, motion: Motion | None, body: Blob, probe: Blob, theta: float):
         """Expected blur over the rigid footprint: ``(translation vector px, turn px)``.
 
         From the tracked motion (exposure x origin velocity; the turn as |omega| x the
-        footprint's reach), or, where the body fiducial itself shows more, from its moments;
-        without a track, from the fiducials' own moments (the longer of the two)."""
-        seen = max((body.blur, probe.blur), key=lambda v: float(np.hypot(*v)))
+        footprint's reach), or, where a fiducial shows more, from its moments beyond its
+        moments at rest (the longer of the two fiducials'); without a track, from the
+        fiducials' moments alone; during the baseline none (the robot is at rest)."""
+        if self._cov0 is None:
+            return None, 0.0
+        m = _image_axes(theta)
+        seen = max(
+            (blob.blur(m @ c0 @ m.T) for blob, c0 in zip((body, probe), self._cov0, strict=True)),
+            key=lambda v: float(np.hypot(*v)),
+        )
         if motion is None:
             return seen, 0.0
         exp = self.cam.exposure_s
@@ -438,6 +454,18 @@ class ColorTracker:
             (0.25 * area, 6.0 * area),
             NEIGHBOURHOOD_PX,
         )
+
+
+def _image_axes(theta: float) -> np.ndarray:
+    """2 x 2 matrix whose columns are the robot's x and y axes in the image at ``theta``
+    (orthogonal: image rows run along dish -y)."""
+    return np.stack(
+        [
+            robot_vec_to_px(np.array([1.0, 0.0]), theta),
+            robot_vec_to_px(np.array([0.0, 1.0]), theta),
+        ],
+        axis=1,
+    )
 
 
 class _Window:
