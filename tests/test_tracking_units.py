@@ -141,8 +141,8 @@ def test_fiducial_mass_and_centroid_blur_invariant(length):
             assert abs(blob.mass / area - 1) < 0.02, (length, blob.mass / area)
             assert np.hypot(*(blob.xy - c)) < 0.03, (length, blob.xy - c)
         # the moments show the blur beyond the still disc's: var along it grows by L^2 / 12
-        still_cov = measure(still, comp0, col, 1.0, None, 1).cov
-        assert abs(np.hypot(*blob.blur(still_cov)) - length) < 1.0
+        still_spread = measure(still, comp0, col, 1.0, None, 3).spread
+        assert abs(np.hypot(*blob.blur(still_spread)) - length) < 1.0
 
 
 def test_pose_track_and_image_velocity():

@@ -20,10 +20,17 @@ relative to the baseline, from the background level), whatever the blur. Summed 
 blob it is the fiducial's area in pixels (its *mass*), which blur does not change; its
 centroid is the fiducial's position at mid-exposure; its second moments grow by ``L^2 / 12``
 along the motion only (``L``: blur length) and stay those of the still disc across it.
-The support of the sum is the class component (where the fraction exceeds ~0.5) dilated by
-2 px and by ``L / 2`` along the blur, ``L`` predicted from the tracked motion (exposure x
-image velocity); without a prediction it is dilated by 4 px in every direction, which holds
-the blur tails up to 8 px (12 mm/s over a 4 ms exposure) at the cost of more noise.
+The support of the sum is the class component (the pixels more than ~30 % covered) dilated
+by 1 px and by ``L / 2`` along the blur, ``L`` predicted from the tracked motion (exposure x
+image velocity); without a prediction it is dilated by 3 px in every direction, which holds
+the blur tails up to 8 px (12 mm/s over a 4 ms exposure) at the cost of more noise, and the
+tracker measures again on the tight support if the blob's spread shows no blur.
+
+Every colour in the mixture costs noise (the four-colour unmixing of the probe fiducial is
+~3x noisier per pixel than fiducial-against-silicon). A fiducial sits on a rim of dark
+silicon that moves with it (the probe's disc: 4 px), so a support that stays within the rim
+(:data:`MIX_MARGIN_PX` inside it) is unmixed against the silicon alone, exactly and with
+the least noise; blurred supports that reach beyond it are unmixed against all colours.
 
 The earlier weighting (a projection on the axis from the blob's surrounding colour to its
 mean colour) assumed a uniform surround: under blur the surround mixes dark disc, spring and
@@ -89,20 +96,29 @@ class Blob:
         """The same blob in an array whose origin is ``(-dc, -dr)`` from this one's."""
         return Blob(self.c + dc, self.r + dr, self.mass, self.cov, self.at_border)
 
-    def blur(self, still: np.ndarray | None = None) -> np.ndarray:
+    def blur(self, still_spread: float = 0.0) -> np.ndarray:
         """Blur vector (2,) px that the moments show beyond those of the still blob.
 
         A line blur of length ``L`` adds ``L^2 / 12`` to the second moment along it and
-        nothing across, so ``L = sqrt(12 l)`` with ``l`` the largest eigenvalue of
-        ``cov - still`` (``still``: the blob's moments at rest, in this image orientation;
-        zeros if None), along its eigenvector (sign arbitrary). A rendered or real disc is
-        not perfectly round: without ``still`` a resting blob shows a few px."""
-        d = self.cov if still is None else self.cov - still
-        (a, b), (_, c) = d
-        # largest eigenvalue of [[a, b], [b, c]] and the angle of its eigenvector
-        lam = 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)
+        nothing across, so the spread (trace of the moments, which no rotation changes)
+        grows by ``L^2 / 12``: ``L = sqrt(12 (spread - still_spread))``, along the moments'
+        major axis (sign arbitrary). ``still_spread``: the blob's spread at rest (px^2); a
+        disc's own is ``r^2 / 2`` plus defocus."""
+        (a, b), (_, c) = self.cov
         t = 0.5 * math.atan2(2 * b, a - c)
-        return math.sqrt(12.0 * max(0.0, lam)) * np.array([math.cos(t), math.sin(t)])
+        length = math.sqrt(12.0 * max(0.0, a + c - still_spread))
+        return length * np.array([math.cos(t), math.sin(t)])
+
+    @property
+    def spread(self) -> float:
+        """Trace of the second moments, px^2 (``r^2 / 2`` for a sharp disc of radius r)."""
+        return float(self.cov[0, 0] + self.cov[1, 1])
+
+
+MIX_MARGIN_PX = 2.5
+"""Margin between a support's reach and the fiducial's dark rim for the two-colour unmixing:
+the class component ends ~0.5 px outside the fiducial's edge (at ~30 % cover), and defocus
+(2 sigma of the twin's 0.6 px) and edge aliasing bring the rim's outer colours ~1.7 px in."""
 
 
 class FiducialColours:
@@ -121,9 +137,12 @@ class FiducialColours:
         one that is present biases the fraction (pink projects almost fully onto orange).
     """
 
-    def __init__(self, fiducial, dark, others=()) -> None:
+    def __init__(self, fiducial, dark, others=(), rim_px: float = 0.0) -> None:
         self.fiducial = np.asarray(fiducial, dtype=float)
         self.dark = np.asarray(dark, dtype=float)
+        self.rim_px = float(rim_px)
+        fd = self.fiducial - self.dark
+        self._n2 = fd / (fd @ fd)  # fiducial and silicon only: the least noisy unmixing
         if np.linalg.norm(self.fiducial - self.dark) < 10.0:
             raise ValueError(
                 f"fiducial colour {self.fiducial.round(1)} is within 10 DN of its surround "
@@ -140,15 +159,26 @@ class FiducialColours:
         self.n = n
         self._nd = float(n @ self.dark)
 
-    def fraction(self, rgb: np.ndarray, gain: float = 1.0) -> np.ndarray:
+    def fraction(self, rgb: np.ndarray, gain: float = 1.0, reach: float = math.inf) -> np.ndarray:
         """Fiducial fraction of each pixel of ``rgb`` (h, w, 3), float32 (h, w), unclipped.
 
-        ``gain`` is the illumination relative to the baseline (vignetting, lamp drift)."""
-        m = np.array([[*(self.n / gain), -self._nd]], np.float32)  # affine: n . p / g - n . D
+        ``gain`` is the illumination relative to the baseline (vignetting, lamp drift).
+        ``reach`` is how far (px) the measured support extends beyond the fiducial's edge:
+        within the dark rim that surrounds the fiducial on the robot itself (``rim_px``, from
+        the geometry: it moves with the fiducial whatever the deflection) a pixel can only
+        mix the fiducial with silicon, and the two-colour unmixing, about 3x less noisy
+        than the full one, is exact."""
+        if reach + MIX_MARGIN_PX <= self.rim_px:
+            n, nd = self._n2, float(self._n2 @ self.dark)
+        else:
+            n, nd = self.n, self._nd
+        m = np.array([[*(n / gain), -nd]], np.float32)  # affine: n . p / g - n . D
         return cv2.transform(rgb.astype(np.float32), m)
 
 
-def learn_colours(rgb: np.ndarray, comp: np.ndarray, others=()) -> FiducialColours:
+def learn_colours(
+    rgb: np.ndarray, comp: np.ndarray, others=(), rim_px: float = 0.0
+) -> FiducialColours:
     """The :class:`FiducialColours` of a fiducial at rest.
 
     Parameters
@@ -159,6 +189,9 @@ def learn_colours(rgb: np.ndarray, comp: np.ndarray, others=()) -> FiducialColou
         The fiducial's class component.
     others : list of ndarray, shape (3,)
         Further colours found near it, nearest first.
+    rim_px : float
+        Width of the dark silicon around the fiducial on the robot (see
+        :meth:`FiducialColours.fraction`), px.
 
     ``F`` is the mean colour of the component eroded by 1 px (pixels blended with the
     surround left out), ``D`` the per-channel median of the darker half of the ring 2-3 px
@@ -177,7 +210,7 @@ def learn_colours(rgb: np.ndarray, comp: np.ndarray, others=()) -> FiducialColou
     ring_rgb = rgb[ring].astype(float)
     lum = ring_rgb.sum(axis=1)
     dark = np.median(ring_rgb[lum <= np.median(lum)], axis=0)
-    return FiducialColours(rgb[core].mean(axis=0), dark, others)
+    return FiducialColours(rgb[core].mean(axis=0), dark, others, rim_px)
 
 
 def components(hsv: np.ndarray, boxes: list[HSVBox]):
@@ -245,7 +278,8 @@ def measure(
     if ker is not None:
         sup = cv2.dilate(sup, ker)
     sup = cv2.dilate(sup, KERNEL_3, iterations=grow)
-    w = cv2.min(cv2.max(colours.fraction(rgb, gain), 0.0), 1.0)
+    reach = grow + (0.0 if ker is None else 0.5 * float(np.hypot(*blur)))
+    w = cv2.min(cv2.max(colours.fraction(rgb, gain, reach), 0.0), 1.0)
     m = cv2.moments(cv2.multiply(w, sup, dtype=cv2.CV_32F))
     if m["m00"] <= 1e-6:
         return None
@@ -262,6 +296,7 @@ def learn_fiducial_colours(
     classes: dict[str, list[HSVBox]],
     area_range: tuple[float, float],
     near_px: float,
+    rims_px: dict[str, float],
 ) -> dict[str, FiducialColours] | None:
     """Each fiducial's :class:`FiducialColours`, learnt on a frame of the robot at rest.
 
@@ -274,8 +309,10 @@ def learn_fiducial_colours(
     area_range : (float, float)
         Plausible fiducial component areas, px^2.
     near_px : float
-        Colours found within this distance of a fiducial's component join its mixture
-        (with their distance), px.
+        Colours found within this distance of a fiducial's component join its mixture, px.
+    rims_px : dict
+        ``{"body": ..., "probe": ...}``: width of the dark silicon around each fiducial on
+        the robot, px (:attr:`ufsmm_sim.tracking.layout.RobotLayout.fiducial_rims`).
 
     Returns
     -------
@@ -310,7 +347,7 @@ def learn_fiducial_colours(
             if colour is not None and d.size >= 3:
                 found.append((float(d[2]), colour))  # the 3rd nearest: not a stray pixel
         others = [c for _, c in sorted(found, key=lambda f: f[0])]
-        out[which] = learn_colours(rgb, comp, others)
+        out[which] = learn_colours(rgb, comp, others, rims_px[which])
     return out
 
 

@@ -101,6 +101,9 @@ NEAR_GATE_PX = 14.0
 SEARCH_GROW_PX = 2
 """Extra support (px) of a fiducial measured without a predicted blur (see
 :mod:`~ufsmm_sim.tracking.blobs`)."""
+RESTING_BLUR_PX = 2.0
+"""A fiducial whose moments show less blur than this (the estimate's noise floor) is taken
+as at rest when no blur is predicted."""
 COARSE_FACTOR = 4
 """Scale-down factor of the coarse whole-frame search."""
 NEIGHBOURHOOD_PX = 12.0
@@ -165,8 +168,8 @@ class ColorTracker:
         self._base_mass: list[tuple[float, float, float]] = []
         self.u0: np.ndarray | None = None
         self.mass0: tuple[float, float, float] | None = None
-        self._base_cov: list[list[np.ndarray]] = []
-        self._cov0: np.ndarray | None = None  # (2, 2, 2): body, probe moments at rest
+        self._base_spread: list[tuple[float, float]] = []
+        self._spread0: dict[str, float] | None = None  # the fiducials' spread at rest, px^2
         self._colours: dict[str, FiducialColours] | None = None
         self._bg0: float | None = None
         self._track = PoseTrack()
@@ -313,7 +316,7 @@ class ColorTracker:
         if not inside:
             return failed(idx, t, "robot partly outside the image", **pose_fields)
 
-        blur, turn = self._footprint_blur(motion, body, probe, theta)
+        blur, turn = self._footprint_blur(motion, body, probe)
         darkness = rigid_darkness(
             grey, lay, origin - off, theta, b - off, p - off, ctx.level, blur, turn
         )
@@ -321,15 +324,14 @@ class ColorTracker:
         if self.u0 is None:
             self._base_u.append(u)
             self._base_mass.append(masses)
-            # the blobs' moments at rest, robot frame (a disc is not quite round)
-            m = _image_axes(theta)
-            self._base_cov.append([m.T @ body.cov @ m, m.T @ probe.cov @ m])
+            self._base_spread.append((body.spread, probe.spread))
             self._track.push(t, origin_full, theta)
             k = len(self._base_u)
             if k >= self.n_baseline:
                 self.u0 = np.mean(self._base_u, axis=0)
                 self.mass0 = tuple(float(m) for m in np.mean(self._base_mass, axis=0))
-                self._cov0 = np.mean(self._base_cov, axis=0)
+                sp = np.mean(self._base_spread, axis=0)
+                self._spread0 = {"body": float(sp[0]), "probe": float(sp[1])}
             return failed(idx, t, f"baseline {k}/{self.n_baseline}", **pose_fields)
 
         q_terms = [edge_q]
@@ -367,18 +369,17 @@ class ColorTracker:
         h, w = shape[:2]
         return (max(0, lo[0]), max(0, lo[1]), min(w, hi[0]), min(h, hi[1]))
 
-    def _footprint_blur(self, motion: Motion | None, body: Blob, probe: Blob, theta: float):
+    def _footprint_blur(self, motion: Motion | None, body: Blob, probe: Blob):
         """Expected blur over the rigid footprint: ``(translation vector px, turn px)``.
 
         From the tracked motion (exposure x origin velocity; the turn as |omega| x the
         footprint's reach), or, where a fiducial shows more, from its moments beyond its
         moments at rest (the longer of the two fiducials'); without a track, from the
         fiducials' moments alone; during the baseline none (the robot is at rest)."""
-        if self._cov0 is None:
+        if self._spread0 is None:
             return None, 0.0
-        m = _image_axes(theta)
         seen = max(
-            (blob.blur(m @ c0 @ m.T) for blob, c0 in zip((body, probe), self._cov0, strict=True)),
+            (body.blur(self._spread0["body"]), probe.blur(self._spread0["probe"])),
             key=lambda v: float(np.hypot(*v)),
         )
         if motion is None:
@@ -436,6 +437,12 @@ class ColorTracker:
         if self._colours is None:
             return None
         blob = measure(rgb, comp, self._colours[which], ctx.gain, blur, grow)
+        if blob is not None and blur is None and self._spread0 is not None:
+            # blur not predicted: the wide support's moments tell; at rest, measure again on
+            # the tight support (less noise; the two-colour unmixing where the rim allows)
+            seen = blob.blur(self._spread0[which])
+            if np.hypot(*seen) < RESTING_BLUR_PX:
+                blob = measure(rgb, comp, self._colours[which], ctx.gain, seen) or blob
         if blob is None or (near is not None and blob.at_border):
             return None
         blob = blob.shifted(xa + pa, ya + pb)
@@ -453,19 +460,8 @@ class ColorTracker:
             self.hsv,
             (0.25 * area, 6.0 * area),
             NEIGHBOURHOOD_PX,
+            self.layout.fiducial_rims,
         )
-
-
-def _image_axes(theta: float) -> np.ndarray:
-    """2 x 2 matrix whose columns are the robot's x and y axes in the image at ``theta``
-    (orthogonal: image rows run along dish -y)."""
-    return np.stack(
-        [
-            robot_vec_to_px(np.array([1.0, 0.0]), theta),
-            robot_vec_to_px(np.array([0.0, 1.0]), theta),
-        ],
-        axis=1,
-    )
 
 
 class _Window:

@@ -86,6 +86,10 @@ class RobotLayout:
         fitted on: nothing the probe touches reaches them.
     deflection_limit : ndarray, shape (2,)
         Hard stop per axis (range / K), px.
+    fiducial_rims : dict
+        ``{"body": ..., "probe": ...}``: width of the dark silicon that surrounds each
+        fiducial on the robot, px (the probe's disc around the probe fiducial, moving with
+        it; for the body fiducial the distance to the edge of the frame box under it).
     """
 
     body_fiducial: np.ndarray
@@ -98,6 +102,7 @@ class RobotLayout:
     probe_boxes: tuple[np.ndarray, ...]
     outer_edges: tuple[Edge, ...]
     deflection_limit: np.ndarray
+    fiducial_rims: dict[str, float]
 
     @property
     def u_nominal(self) -> np.ndarray:
@@ -170,6 +175,21 @@ def robot_layout(
     grow, shrink = PROBE_CLEARANCE_PX * px, -CORE_SHRINK_PX * px
     rigid = (*shape.frame, shape.ni)
     g = robot.geometry
+    r = shape.fiducial_radius_m
+    bx, by = shape.body_fiducial_m
+    under = [
+        b for b in shape.frame if np.all(np.abs((bx, by) - np.array(b.centre[:2])) < b.half[:2])
+    ]
+    body_rim = (
+        min(
+            (
+                min(b.half[0] - abs(bx - b.centre[0]), b.half[1] - abs(by - b.centre[1]))
+                for b in under
+            ),
+            default=r,
+        )
+        - r
+    )
     return RobotLayout(
         body_fiducial=np.array(shape.body_fiducial_m) / px,
         probe_fiducial=probe_fid / px,
@@ -181,4 +201,5 @@ def robot_layout(
         probe_boxes=tuple((b.corners_xy(grow) - probe_fid) / px for b in shape.probe),
         outer_edges=_outer_edges(shape.frame, px),
         deflection_limit=np.asarray(robot.deflection_limit_m, dtype=float) / px,
+        fiducial_rims={"body": body_rim / px, "probe": (shape.probe_disc[2] - r) / px},
     )
