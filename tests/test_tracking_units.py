@@ -249,3 +249,36 @@ def test_line_kernel_matches_blur():
     assert np.all(xs == ys)  # the diagonal
     m = cv2.dilate(np.pad(np.ones((1, 1), np.uint8), 10), line_kernel(np.array([0.0, 10.0])))
     assert m[:, 10].sum() == 11 and m.sum() == 11
+
+
+def test_footprint_darkness_counts_the_whole_rigid_footprint():
+    """Something lighter than silicon lying on the Ni body lowers the footprint darkness as
+    much as the same patch on the bare rear plate (the Ni body overlaps the rear plate; an
+    even-odd polygon fill once left it out), and a patch outside the footprint not at all."""
+    from ufsmm_sim.tracking.gates import rigid_darkness
+
+    robot = load_robot(2)
+    lay = robot_layout(robot, CAM)
+    theta, origin = 0.3, np.array([200.0, 200.0])
+    img = np.full((400, 400), 200, np.uint8)
+    for core in lay.rigid_core:
+        pts = origin + robot_vec_to_px(core, theta)
+        cv2.fillPoly(img, [np.round(pts * 16).astype(np.int32)], 18, shift=4)
+    body = origin + robot_vec_to_px(lay.body_fiducial, theta)
+    probe = origin + robot_vec_to_px(lay.probe_fiducial, theta)
+
+    def darkness_with_patch(local_um):
+        im = img.copy()
+        c = origin + robot_vec_to_px(np.array(local_um) * 1e-6 / PX, theta)
+        cv2.rectangle(im, tuple(int(v) - 12 for v in c), tuple(int(v) + 12 for v in c), 60, -1)
+        return rigid_darkness(im, lay, origin, theta, body, probe, 200.0)
+
+    d0 = rigid_darkness(img, lay, origin, theta, body, probe, 200.0)
+    ni = robot.geometry.ni_centre
+    d_ni = darkness_with_patch((ni[0] * 1e6, ni[1] * 1e6))  # Ni centre, over the rear plate
+    d_plate = darkness_with_patch((-250.0, -450.0))  # rear plate beside the Ni body
+    d_out = darkness_with_patch((-600.0, 0.0))  # outside the robot
+    assert d0 > 0.98 and d_out == d0
+    drop_ni, drop_plate = d0 - d_ni, d0 - d_plate
+    assert drop_plate > 0.01  # 625 px at 23 % of full darkness over ~11 000 px
+    assert abs(drop_ni / drop_plate - 1) < 0.1, (drop_ni, drop_plate)

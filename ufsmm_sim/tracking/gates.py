@@ -128,15 +128,18 @@ def rigid_darkness(
     """
     H, W = grey.shape[:2]
     sc = 16  # fillPoly sub-pixel precision (shift=4)
-    polys = [origin + robot_vec_to_px(r, theta) for r in layout.rigid_core]
-    allp = np.concatenate(polys)
+    polys = origin + robot_vec_to_px(np.stack(layout.rigid_core), theta)  # (n, 4, 2)
+    allp = polys.reshape(-1, 2)
     xa, ya = np.maximum(np.floor(allp.min(axis=0)).astype(int), 0)
     xb, yb = np.minimum(np.ceil(allp.max(axis=0)).astype(int) + 1, (W, H))
     if xb - xa < 8 or yb - ya < 8:
         return 0.0
     off = np.array([xa, ya], dtype=float)
     pm = np.zeros((yb - ya, xb - xa), np.uint8)
-    cv2.fillPoly(pm, [np.round((q - off) * sc).astype(np.int32) for q in polys], 1, shift=4)
+    # one polygon per call: a call with several fills their overlaps even-odd, which left
+    # the Ni body (it overlaps the rear plate) out of the footprint before
+    for q in np.round((polys - off) * sc).astype(np.int32):
+        cv2.fillPoly(pm, [q], 1, shift=4)
     ker = None if blur is None else line_kernel(np.asarray(blur, dtype=float))
     if ker is not None:
         pm = cv2.erode(pm, ker)
@@ -148,9 +151,9 @@ def rigid_darkness(
     ):
         cc = tuple(int(round(x)) for x in (np.asarray(c_) - off) * sc)
         cv2.circle(pm, cc, int(round(rad * sc)), 0, -1, shift=4)
-    for box in layout.probe_boxes:
-        q = probe + robot_vec_to_px(box, theta) - off
-        cv2.fillPoly(pm, [np.round(q * sc).astype(np.int32)], 0, shift=4)
+    probe_polys = probe - off + robot_vec_to_px(np.stack(layout.probe_boxes), theta)
+    for q in np.round(probe_polys * sc).astype(np.int32):
+        cv2.fillPoly(pm, [q], 0, shift=4)
     # one 256-bin histogram of the footprint's grey levels gives both the percentile and
     # the mean darkness (boolean indexing of ~20 000 pixels costs ~10x more)
     hist = cv2.calcHist([grey[ya:yb, xa:xb]], [0], pm, [256], [0, 256]).ravel()
