@@ -316,6 +316,8 @@ class ColorTracker:
         if not inside:
             return failed(idx, t, "robot partly outside the image", **pose_fields)
 
+        if box is not None and not inside_image(lay, origin - off, theta, grey.shape[1::-1]):
+            grey, off = ctx.grey(None)  # the footprint reaches beyond the box
         blur, turn = self._footprint_blur(motion, body, probe)
         darkness = rigid_darkness(
             grey, lay, origin - off, theta, b - off, p - off, ctx.level, blur, turn
