@@ -23,13 +23,7 @@ from ufsmm_sim.catalog import load_rig, load_robot
 from ufsmm_sim.geometry import robot_shape
 from ufsmm_sim.pixels import robot_vec_to_px
 from ufsmm_sim.sim import SimBackend
-from ufsmm_sim.tracking.blobs import (
-    MAX_FRACTION_GAIN,
-    FiducialColours,
-    coarse_pairs,
-    learn_colours,
-    measure,
-)
+from ufsmm_sim.tracking.blobs import coarse_pairs, measure
 from ufsmm_sim.tracking.color import ColorTracker
 from ufsmm_sim.tracking.colours import tracker_classes
 from ufsmm_sim.tracking.gates import (
@@ -42,6 +36,7 @@ from ufsmm_sim.tracking.layout import CORE_SHRINK_PX, robot_layout
 from ufsmm_sim.tracking.paper import PaperColorTracker
 from ufsmm_sim.tracking.segment import segment
 from ufsmm_sim.tracking.track import PoseTrack, footprint_window
+from ufsmm_sim.tracking.unmix import MAX_FRACTION_GAIN, FiducialColours, learn_colours
 
 CAM = load_rig().camera
 PX = CAM.pixel_size_m

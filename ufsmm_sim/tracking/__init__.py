@@ -6,7 +6,8 @@ The colour tracker (the product), by job:
 - :mod:`.layout`: the robot's shapes in robot-frame pixels (from :mod:`ufsmm_sim.geometry`);
 - :mod:`.track`: pose prediction between frames, the search window, the image velocity;
 - :mod:`.segment` and :mod:`.colours`: HSV classes, segmentation, start-up tuning;
-- :mod:`.blobs`: fiducial components and their blur-invariant measurement (colour unmixing);
+- :mod:`.unmix`: each pixel's fiducial fraction by colour unmixing (blur-invariant);
+- :mod:`.blobs`: finding and measuring the fiducials (mass, centroid, moments);
 - :mod:`.heading`: the heading from the robot's outer edges (search and robust fit);
 - :mod:`.gates`: the plausibility gates (when a frame must say ``ok=False``);
 - :mod:`.reading`: :class:`~.reading.ForceReading` and its CSV row.

@@ -10,27 +10,16 @@ full-resolution work stays in small patches around the candidates.
 
 Measuring (blur-invariant)
 --------------------------
-A pixel near a fiducial is a linear mixture of the few colours found around it at rest: the
-fiducial's own colour ``F``, the dark silicon it sits on ``D`` and, where they are near, the
-backlit background ``B`` and the spring ``S``. Motion blur, defocus and partial pixel cover
-only re-mix these colours, linearly (the exposure integrates light). The fraction of ``F`` in
-a pixel is therefore one linear function of its RGB, ``a_F = n . (p / g - D)`` (``n``: the
-first row of the pseudo-inverse of ``[F - D, B - D, S - D]``; ``g``: the illumination gain
-relative to the baseline, from the background level), whatever the blur. Summed over the
-blob it is the fiducial's area in pixels (its *mass*), which blur does not change; its
-centroid is the fiducial's position at mid-exposure; its second moments grow by ``L^2 / 12``
-along the motion only (``L``: blur length) and stay those of the still disc across it.
-The support of the sum is the class component (the pixels more than ~30 % covered) dilated
-by 1 px and by ``L / 2`` along the blur, ``L`` predicted from the tracked motion (exposure x
-image velocity); without a prediction it is dilated by 3 px in every direction, which holds
-the blur tails up to 8 px (12 mm/s over a 4 ms exposure) at the cost of more noise, and the
-tracker measures again on the tight support if the blob's spread shows no blur.
-
-Every colour in the mixture costs noise (the four-colour unmixing of the probe fiducial is
-~3x noisier per pixel than fiducial-against-silicon). A fiducial sits on a rim of dark
-silicon that moves with it (the probe's disc: 4 px), so a support that stays within the rim
-(:data:`MIX_MARGIN_PX` inside it) is unmixed against the silicon alone, exactly and with
-the least noise; blurred supports that reach beyond it are unmixed against all colours.
+Each pixel's fiducial fraction comes from :mod:`~ufsmm_sim.tracking.unmix` (linear colour
+unmixing, exact whatever the blur). Summed over the blob it is the fiducial's area in pixels
+(its *mass*), which blur does not change; its centroid is the fiducial's position at
+mid-exposure; its second moments grow by ``L^2 / 12`` along the motion only (``L``: blur
+length) and stay those of the still disc across it. The support of the sum is the class
+component (the pixels more than ~30 % covered) dilated by 1 px and by ``L / 2`` along the
+blur, ``L`` predicted from the tracked motion (exposure x image velocity); without a
+prediction it is dilated by 3 px in every direction, which holds the blur tails up to 8 px
+(12 mm/s over a 4 ms exposure) at the cost of more noise, and the blob is measured again on
+the tight support if its spread shows no blur.
 
 The earlier weighting (a projection on the axis from the blob's surrounding colour to its
 mean colour) assumed a uniform surround: under blur the surround mixes dark disc, spring and
@@ -48,13 +37,9 @@ import cv2
 import numpy as np
 
 from ufsmm_sim.tracking.colours import HSVBox
-from ufsmm_sim.tracking.imageops import KERNEL_3, line_kernel, quantile
-from ufsmm_sim.tracking.segment import in_boxes
-
-MAX_FRACTION_GAIN = 1 / 30
-"""Largest allowed norm of the unmixing row, per DN: 3 DN of sensor noise then moves a
-pixel's fiducial fraction by at most 0.1. Colours that would make the unmixing noisier than
-this (too close to the others) are dropped from the mixture."""
+from ufsmm_sim.tracking.imageops import KERNEL_3, line_kernel
+from ufsmm_sim.tracking.segment import components, in_boxes, pick
+from ufsmm_sim.tracking.unmix import FiducialColours
 
 SUPPORT_GROW_PX = 1
 """The measured support reaches this far beyond the class component (defocus, aliasing).
@@ -115,127 +100,13 @@ class Blob:
         return float(self.cov[0, 0] + self.cov[1, 1])
 
 
-MIX_MARGIN_PX = 2.5
-"""Margin between a support's reach and the fiducial's dark rim for the two-colour unmixing:
-the class component ends ~0.5 px outside the fiducial's edge (at ~30 % cover), and defocus
-(2 sigma of the twin's 0.6 px) and edge aliasing bring the rim's outer colours ~1.7 px in."""
+SEARCH_GROW_PX = 2
+"""Extra support (px) of a fiducial measured without a predicted blur: holds the tails of a
+blob blurred by up to ~8 px (12 mm/s over the 4 ms exposure)."""
 
-
-class FiducialColours:
-    """The colours a pixel near one fiducial mixes, and the linear unmixing of its fraction.
-
-    Parameters
-    ----------
-    fiducial, dark : array_like, shape (3,)
-        RGB (0-255) of the fiducial and of the dark silicon it sits on, at the baseline.
-    others : list of array_like, shape (3,)
-        Further colours found near the fiducial at rest (background, spring), nearest
-        first; the farthest are dropped while the unmixing would be noisier than
-        :data:`MAX_FRACTION_GAIN`. All of them are unmixed in every pixel: which of them a
-        pixel can hold depends on the blur and the deflection (a probe's disc moves over the
-        spring), and unmixing a colour that is absent costs only noise, while leaving out
-        one that is present biases the fraction (pink projects almost fully onto orange).
-    """
-
-    def __init__(self, fiducial, dark, others=(), rim_px: float = 0.0) -> None:
-        self.fiducial = np.asarray(fiducial, dtype=float)
-        self.dark = np.asarray(dark, dtype=float)
-        self.rim_px = float(rim_px)
-        fd = self.fiducial - self.dark
-        self._n2 = fd / (fd @ fd)  # fiducial and silicon only: the least noisy unmixing
-        if np.linalg.norm(self.fiducial - self.dark) < 10.0:
-            raise ValueError(
-                f"fiducial colour {self.fiducial.round(1)} is within 10 DN of its surround "
-                f"{self.dark.round(1)}: nothing to measure"
-            )
-        others = [np.asarray(c, dtype=float) for c in others]
-        while True:
-            cols = [self.fiducial - self.dark] + [c - self.dark for c in others]
-            n = np.linalg.pinv(np.stack(cols, axis=1))[0]
-            if np.linalg.norm(n) <= MAX_FRACTION_GAIN or not others:
-                break
-            others.pop()
-        self.others = others
-        self.n = n
-        self._nd = float(n @ self.dark)
-
-    def fraction(self, rgb: np.ndarray, gain: float = 1.0, reach: float = math.inf) -> np.ndarray:
-        """Fiducial fraction of each pixel of ``rgb`` (h, w, 3), float32 (h, w), unclipped.
-
-        ``gain`` is the illumination relative to the baseline (vignetting, lamp drift).
-        ``reach`` is how far (px) the measured support extends beyond the fiducial's edge:
-        within the dark rim that surrounds the fiducial on the robot itself (``rim_px``, from
-        the geometry: it moves with the fiducial whatever the deflection) a pixel can only
-        mix the fiducial with silicon, and the two-colour unmixing, about 3x less noisy
-        than the full one, is exact."""
-        if reach + MIX_MARGIN_PX <= self.rim_px:
-            n, nd = self._n2, float(self._n2 @ self.dark)
-        else:
-            n, nd = self.n, self._nd
-        m = np.array([[*(n / gain), -nd]], np.float32)  # affine: n . p / g - n . D
-        return cv2.transform(rgb.astype(np.float32), m)
-
-
-def learn_colours(
-    rgb: np.ndarray, comp: np.ndarray, others=(), rim_px: float = 0.0
-) -> FiducialColours:
-    """The :class:`FiducialColours` of a fiducial at rest.
-
-    Parameters
-    ----------
-    rgb : ndarray, shape (h, w, 3), uint8
-        Patch holding the fiducial's component and at least 3 px around it.
-    comp : ndarray, shape (h, w), bool
-        The fiducial's class component.
-    others : list of ndarray, shape (3,)
-        Further colours found near it, nearest first.
-    rim_px : float
-        Width of the dark silicon around the fiducial on the robot (see
-        :meth:`FiducialColours.fraction`), px.
-
-    ``F`` is the mean colour of the component eroded by 1 px (pixels blended with the
-    surround left out), ``D`` the per-channel median of the darker half of the ring 2-3 px
-    outside it.
-    """
-    comp8 = comp.astype(np.uint8)
-    core = cv2.erode(comp8, KERNEL_3).astype(bool)
-    if core.sum() < 5:
-        core = comp.astype(bool)
-    ring = cv2.dilate(comp8, KERNEL_3, iterations=3).astype(bool)
-    ring &= ~cv2.dilate(comp8, KERNEL_3, iterations=1).astype(bool)
-    if not ring.any():
-        raise ValueError("no pixels around the fiducial to learn its surround from")
-    # the darker half of the ring: a probe disc's dark rim is only ~4 px wide, and what
-    # lies beyond it (spring, background) must not tint the silicon's colour
-    ring_rgb = rgb[ring].astype(float)
-    lum = ring_rgb.sum(axis=1)
-    dark = np.median(ring_rgb[lum <= np.median(lum)], axis=0)
-    return FiducialColours(rgb[core].mean(axis=0), dark, others, rim_px)
-
-
-def components(hsv: np.ndarray, boxes: list[HSVBox]):
-    """Connected components (8-connected) of a class after a 3 x 3 opening.
-
-    Returns ``(labels, stats, centroids)`` as ``cv2.connectedComponentsWithStats`` (row 0 is
-    the background)."""
-    mask = cv2.morphologyEx(in_boxes(hsv, boxes), cv2.MORPH_OPEN, KERNEL_3)
-    _, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    return labels, stats, cents
-
-
-def pick(stats, cents, area_range, anchor=None, dist_range=None) -> int | None:
-    """Label of the largest component with area in ``area_range`` (px^2) and, if ``anchor``
-    (2,) is given, centroid distance from it in ``dist_range`` (px); None if there is none."""
-    if len(stats) <= 1:
-        return None
-    areas = stats[1:, cv2.CC_STAT_AREA].astype(float)
-    ok = (areas > area_range[0]) & (areas < area_range[1])
-    if anchor is not None:
-        dist = np.hypot(cents[1:, 0] - anchor[0], cents[1:, 1] - anchor[1])
-        ok &= (dist > dist_range[0]) & (dist < dist_range[1])
-    if not np.any(ok):
-        return None
-    return int(np.argmax(np.where(ok, areas, -1.0))) + 1
+RESTING_BLUR_PX = 2.0
+"""A fiducial whose spread shows less blur than this (the estimate's noise floor) is taken as
+at rest when no blur is predicted."""
 
 
 def support_pad(blur_len: float, grow: int = SUPPORT_GROW_PX) -> int:
@@ -289,66 +160,92 @@ def measure(
     return Blob(m["m10"] / m00, m["m01"] / m00, float(m00), cov, at_border)
 
 
-def learn_fiducial_colours(
+def find_fiducial(
     rgb: np.ndarray,
-    grey: np.ndarray,
-    hsv: np.ndarray,
-    classes: dict[str, list[HSVBox]],
+    boxes: list[HSVBox],
+    colours: FiducialColours,
     area_range: tuple[float, float],
-    near_px: float,
-    rims_px: dict[str, float],
-) -> dict[str, FiducialColours] | None:
-    """Each fiducial's :class:`FiducialColours`, learnt on a frame of the robot at rest.
+    *,
+    hsv: np.ndarray | None = None,
+    near: np.ndarray | None = None,
+    gate: float = 20.0,
+    anchor: np.ndarray | None = None,
+    dist_range: tuple[float, float] | None = None,
+    gain: float = 1.0,
+    blur: np.ndarray | None = None,
+    still_spread: float | None = None,
+) -> Blob | None:
+    """Find one fiducial in ``rgb`` and measure it (:func:`pick`, then :func:`measure`).
 
     Parameters
     ----------
-    rgb, grey, hsv : ndarray
-        The window, (h, w, 3) RGB uint8, (h, w) grey uint8 and (h, w, 3) HSV.
-    classes : dict
-        HSV classes ``"body"``, ``"probe"`` and ``"spring"``.
+    rgb : ndarray, shape (h, w, 3), uint8
+        The search window.
+    boxes : list of HSV boxes
+        The fiducial's class.
+    colours : FiducialColours
     area_range : (float, float)
-        Plausible fiducial component areas, px^2.
-    near_px : float
-        Colours found within this distance of a fiducial's component join its mixture, px.
-    rims_px : dict
-        ``{"body": ..., "probe": ...}``: width of the dark silicon around each fiducial on
-        the robot, px (:attr:`ufsmm_sim.tracking.layout.RobotLayout.fiducial_rims`).
+        Plausible component areas, px^2.
+    hsv : ndarray, shape (h, w, 3), optional
+        HSV of ``rgb`` (needed when ``near`` is None).
+    near : ndarray, shape (2,), optional
+        Look only within ``gate`` px (plus the support's pad) of this point; a component too
+        close to the edge of that patch gives None (the caller searches the window).
+    anchor, dist_range : optional
+        Keep components whose centroid lies ``dist_range`` px from ``anchor`` (2,).
+    gain : float
+        Illumination relative to the baseline.
+    blur : ndarray, shape (2,), optional
+        Predicted blur vector, px. Without it the support is :data:`SEARCH_GROW_PX` wider,
+        and if the blob's spread then shows less than :data:`RESTING_BLUR_PX` of blur
+        beyond ``still_spread`` (its spread at rest), it is measured again on the tight
+        support.
 
     Returns
     -------
-    dict or None
-        ``{"body": ..., "probe": ...}``, or None if a fiducial is not found.
-
-    The background colour is the median of the window's bright pixels (the backlight fills
-    most of a search window), the spring's the mean of its class's eroded pixels.
+    Blob or None
+        In ``rgb`` coordinates; ``at_border`` when its support was cut by the window.
     """
-    level = quantile(grey[::4, ::4], 0.75)
-    bright = grey >= level - 10
-    background = np.median(rgb[bright], axis=0)
-    spring = in_boxes(hsv, classes["spring"])
-    spring = cv2.erode(cv2.morphologyEx(spring, cv2.MORPH_OPEN, KERNEL_3), KERNEL_3) > 0
-    spring_rgb = rgb[spring].mean(axis=0) if spring.any() else None
-    out = {}
-    for which in ("body", "probe"):
-        labels, stats, cents = components(hsv, classes[which])
-        k = pick(stats, cents, area_range)
-        if k is None:
+    grow = SUPPORT_GROW_PX if blur is not None else SUPPORT_GROW_PX + SEARCH_GROW_PX
+    pad = support_pad(0.0 if blur is None else float(np.hypot(*blur)), grow)
+    H, W = rgb.shape[:2]
+    if near is not None:
+        half = gate + pad
+        xa, ya = int(max(0, near[0] - half)), int(max(0, near[1] - half))
+        xb, yb = int(min(W, near[0] + half + 1)), int(min(H, near[1] + half + 1))
+        if xb - xa < 8 or yb - ya < 8:
             return None
-        comp = labels == k
-        dist = cv2.distanceTransform((~comp).astype(np.uint8), cv2.DIST_L2, 3)
-        fid_grey = float(np.median(grey[comp]))
-        found = []
-        # background: brighter than halfway from the fiducial to the backlight
-        for where, colour in (
-            (grey > 0.5 * (fid_grey + level), background),
-            (spring, spring_rgb),
-        ):
-            d = np.sort(dist[where & ~comp & (dist <= near_px)])
-            if colour is not None and d.size >= 3:
-                found.append((float(d[2]), colour))  # the 3rd nearest: not a stray pixel
-        others = [c for _, c in sorted(found, key=lambda f: f[0])]
-        out[which] = learn_colours(rgb, comp, others, rims_px[which])
-    return out
+        hsv = cv2.cvtColor(rgb[ya:yb, xa:xb], cv2.COLOR_RGB2HSV)
+    else:
+        if hsv is None:
+            raise ValueError("find_fiducial needs the window's HSV to search it all")
+        xa, ya, xb, yb = 0, 0, W, H
+    labels, stats, cents = components(hsv, boxes)
+    anchor_xy = None if anchor is None else np.asarray(anchor) - (xa, ya)
+    k = pick(stats, cents, area_range, anchor_xy, dist_range)
+    if k is None:
+        return None
+    x, y, w, h = stats[k, :4]
+    pa, pb = max(0, x - pad), max(0, y - pad)
+    pc, pd = min(xb - xa, x + w + pad), min(yb - ya, y + h + pad)
+    cut = (pa, pb, pc, pd) != (x - pad, y - pad, x + w + pad, y + h + pad)
+    if cut and near is not None:
+        return None
+    comp = labels[pb:pd, pa:pc] == k
+    patch = rgb[ya + pb : ya + pd, xa + pa : xa + pc]
+    blob = measure(patch, comp, colours, gain, blur, grow)
+    if blob is not None and blur is None and still_spread is not None:
+        # blur not predicted: the wide support's moments tell; at rest, measure again on
+        # the tight support (less noise; the two-colour unmixing where the rim allows)
+        seen = blob.blur(still_spread)
+        if np.hypot(*seen) < RESTING_BLUR_PX:
+            blob = measure(patch, comp, colours, gain, seen) or blob
+    if blob is None or (near is not None and blob.at_border):
+        return None
+    blob = blob.shifted(xa + pa, ya + pb)
+    if cut:
+        blob = Blob(blob.c, blob.r, blob.mass, blob.cov, True)
+    return blob
 
 
 def coarse_pairs(

@@ -52,17 +52,7 @@ import numpy as np
 
 from ufsmm_sim.catalog import CameraConfig, Robot, load_robot
 from ufsmm_sim.pixels import px_to_world, px_vec_to_robot, robot_vec_to_px
-from ufsmm_sim.tracking.blobs import (
-    SUPPORT_GROW_PX,
-    Blob,
-    FiducialColours,
-    coarse_pairs,
-    components,
-    learn_fiducial_colours,
-    measure,
-    pick,
-    support_pad,
-)
+from ufsmm_sim.tracking.blobs import Blob, coarse_pairs, find_fiducial
 from ufsmm_sim.tracking.colours import (
     BODY_FIDUCIAL_COLOUR,
     PROBE_FIDUCIAL_COLOUR,
@@ -84,6 +74,7 @@ from ufsmm_sim.tracking.layout import robot_layout
 from ufsmm_sim.tracking.reading import ForceReading, failed, measured
 from ufsmm_sim.tracking.segment import autotune, segment
 from ufsmm_sim.tracking.track import Motion, Pose, PoseTrack, clipped_window, footprint_window
+from ufsmm_sim.tracking.unmix import FiducialColours, learn_fiducial_colours
 
 __all__ = [
     "BODY_FIDUCIAL_COLOUR",
@@ -98,12 +89,6 @@ __all__ = [
 
 NEAR_GATE_PX = 14.0
 """While tracking, a fiducial is looked for within this distance of its predicted place."""
-SEARCH_GROW_PX = 2
-"""Extra support (px) of a fiducial measured without a predicted blur (see
-:mod:`~ufsmm_sim.tracking.blobs`)."""
-RESTING_BLUR_PX = 2.0
-"""A fiducial whose moments show less blur than this (the estimate's noise floor) is taken
-as at rest when no blur is predicted."""
 COARSE_FACTOR = 4
 """Scale-down factor of the coarse whole-frame search."""
 NEIGHBOURHOOD_PX = 12.0
@@ -401,56 +386,26 @@ class ColorTracker:
         anchor: Blob | None = None,
         blur: np.ndarray | None = None,
     ) -> Blob | None:
-        """Fiducial ``which`` in the window: within :data:`NEAR_GATE_PX` of ``near``, or
-        anywhere; the probe at a plausible distance from the body blob ``anchor``."""
-        lay = self.layout
-        blur_len = 0.0 if blur is None else float(np.hypot(*blur))
-        # without a predicted blur, a wider support holds the tails of a blurred blob
-        grow = SUPPORT_GROW_PX if blur is not None else SUPPORT_GROW_PX + SEARCH_GROW_PX
-        pad = support_pad(blur_len, grow)
-        H, W = ctx.rgb.shape[:2]
-        if near is not None:
-            half = NEAR_GATE_PX + lay.fiducial_radius + pad
-            xa, ya = int(max(0, near[0] - half)), int(max(0, near[1] - half))
-            xb, yb = int(min(W, near[0] + half + 1)), int(min(H, near[1] + half + 1))
-            if xb - xa < 8 or yb - ya < 8:
-                return None
-            hsv = cv2.cvtColor(ctx.rgb[ya:yb, xa:xb], cv2.COLOR_RGB2HSV)
-        else:
-            xa, ya, xb, yb = 0, 0, W, H
-            hsv = ctx.hsv
-        labels, stats, cents = components(hsv, self.hsv[which])
-        area = lay.fiducial_area
-        anchor_xy = dist = None
-        if anchor is not None:
-            anchor_xy = anchor.xy - (xa, ya)
-            dist = self._probe_distance()
-        k = pick(stats, cents, (0.25 * area, 6.0 * area), anchor_xy, dist)
-        if k is None:
-            return None
-        x, y, w, h = stats[k, :4]
-        pa, pb = max(0, x - pad), max(0, y - pad)
-        pc, pd = min(xb - xa, x + w + pad), min(yb - ya, y + h + pad)
-        cut = (pa, pb, pc, pd) != (x - pad, y - pad, x + w + pad, y + h + pad)
-        if cut and near is not None:
-            return None  # too close to the edge of the near patch: search the window
-        comp = labels[pb:pd, pa:pc] == k
-        rgb = ctx.rgb[ya + pb : ya + pd, xa + pa : xa + pc]
+        """Fiducial ``which`` in the window (:func:`~ufsmm_sim.tracking.blobs.find_fiducial`):
+        within :data:`NEAR_GATE_PX` of ``near``, or anywhere; the probe at a plausible
+        distance from the body blob ``anchor``."""
         if self._colours is None:
             return None
-        blob = measure(rgb, comp, self._colours[which], ctx.gain, blur, grow)
-        if blob is not None and blur is None and self._spread0 is not None:
-            # blur not predicted: the wide support's moments tell; at rest, measure again on
-            # the tight support (less noise; the two-colour unmixing where the rim allows)
-            seen = blob.blur(self._spread0[which])
-            if np.hypot(*seen) < RESTING_BLUR_PX:
-                blob = measure(rgb, comp, self._colours[which], ctx.gain, seen) or blob
-        if blob is None or (near is not None and blob.at_border):
-            return None
-        blob = blob.shifted(xa + pa, ya + pb)
-        if cut:
-            blob = Blob(blob.c, blob.r, blob.mass, blob.cov, True)
-        return blob
+        area = self.layout.fiducial_area
+        return find_fiducial(
+            ctx.rgb,
+            self.hsv[which],
+            self._colours[which],
+            (0.25 * area, 6.0 * area),
+            hsv=ctx.hsv if near is None else None,
+            near=near,
+            gate=NEAR_GATE_PX + self.layout.fiducial_radius,
+            anchor=None if anchor is None else anchor.xy,
+            dist_range=self._probe_distance() if anchor is not None else None,
+            gain=ctx.gain,
+            blur=blur,
+            still_spread=None if self._spread0 is None else self._spread0[which],
+        )
 
     def _learn_colours(self, ctx: _Window) -> None:
         """Learn the fiducials' colour mixtures on the first baseline frame (at rest)."""

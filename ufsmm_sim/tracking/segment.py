@@ -44,6 +44,31 @@ def segment(rgb: np.ndarray, boxes: list[HSVBox], morph: str = "close") -> np.nd
     return mask
 
 
+def components(hsv: np.ndarray, boxes: list[HSVBox]):
+    """Connected components (8-connected) of a class after a 3 x 3 opening.
+
+    Returns ``(labels, stats, centroids)`` as ``cv2.connectedComponentsWithStats`` (row 0 is
+    the background)."""
+    mask = cv2.morphologyEx(in_boxes(hsv, boxes), cv2.MORPH_OPEN, KERNEL_3)
+    _, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    return labels, stats, cents
+
+
+def pick(stats, cents, area_range, anchor=None, dist_range=None) -> int | None:
+    """Label of the largest component with area in ``area_range`` (px^2) and, if ``anchor``
+    (2,) is given, centroid distance from it in ``dist_range`` (px); None if there is none."""
+    if len(stats) <= 1:
+        return None
+    areas = stats[1:, cv2.CC_STAT_AREA].astype(float)
+    ok = (areas > area_range[0]) & (areas < area_range[1])
+    if anchor is not None:
+        dist = np.hypot(cents[1:, 0] - anchor[0], cents[1:, 1] - anchor[1])
+        ok &= (dist > dist_range[0]) & (dist < dist_range[1])
+    if not np.any(ok):
+        return None
+    return int(np.argmax(np.where(ok, areas, -1.0))) + 1
+
+
 def autotune(frame, robot: int | Robot, margin: tuple[int, int, int] = (6, 40, 40)) -> dict:
     """HSV ranges tuned on a start-up frame of the undeformed robot.
 
