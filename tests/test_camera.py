@@ -134,13 +134,17 @@ def test_effects_are_seeded_and_switchable():
 
 
 def test_motion_blur_smears_a_moving_robot():
-    """A robot moving at ~10 mm/s during a 4 ms exposure moves ~6 px: its dark edge along
-    the motion is spread over several pixels, sharp when blur is off."""
+    """A robot moving at ~10 mm/s (the rig's top speed) during a 4 ms exposure moves ~6 px:
+    its dark edge along the motion is spread over several pixels, sharp when blur is off.
+    The robot is driven by an external force at its drag centre of drag x 10 mm/s (no coil
+    gives 10 mm/s at the dish centre: the coils are sized so nothing exceeds 12 mm/s)."""
+    from ufsmm_sim.geometry import film_drag_N_s_m
+
     sim = SimBackend(robot=2)
     sim.reset(pose=(0.0, -1e-3, 0.0))
-    sim.set_currents([0.0, 0.0, 3.0, 0.0])
+    sim.apply_robot_force([0.0, film_drag_N_s_m(sim.robot, sim.rig) * 10e-3], at_centroid=True)
     sim.step(0.1)
-    assert np.hypot(*sim.state().robot_vel[:2]) > 5e-3
+    assert np.hypot(*sim.state().robot_vel[:2]) > 8e-3
     sim.camera.effects = CameraEffects(
         vignetting=0, defocus_sigma_px=0, full_well_e=0, read_noise_dn=0
     )

@@ -8,6 +8,7 @@ import math
 import cv2
 import numpy as np
 
+from ufsmm_sim.forces import over_threshold
 from ufsmm_sim.tracking.reading import ForceReading
 
 GREEN = (0, 200, 0)
@@ -15,12 +16,10 @@ RED = (230, 0, 0)
 GREY = (160, 160, 160)
 
 
-def over_threshold(r: ForceReading, threshold_uN: float, mode: str = "magnitude") -> bool:
-    """``mode``: "magnitude" (|F|) or "y" (|Fy|, the push axis)."""
-    if not r.ok:
-        return False
-    f = abs(r.fy_uN) if mode == "y" else math.hypot(r.fx_uN, r.fy_uN)
-    return f > threshold_uN
+def reading_over_threshold(r: ForceReading, threshold_uN: float, mode: str = "magnitude") -> bool:
+    """Whether an ok reading is above ``threshold_uN`` on the threshold's axis ``mode``
+    (:func:`ufsmm_sim.forces.over_threshold`)."""
+    return bool(r.ok) and over_threshold((r.fx_uN, r.fy_uN), threshold_uN, mode)
 
 
 def draw_overlay(
@@ -34,7 +33,7 @@ def draw_overlay(
     """A new RGB image with the reading drawn on ``rgb`` (a frame with ``origin_px``)."""
     out = np.ascontiguousarray(rgb.copy())
     ox, oy = origin_px
-    colour = RED if over_threshold(r, threshold_uN, mode) else GREEN
+    colour = RED if reading_over_threshold(r, threshold_uN, mode) else GREEN
     if math.isfinite(r.x_px) and math.isfinite(r.theta_rad):
         c, s = math.cos(r.theta_rad), math.sin(r.theta_rad)
         o = np.array([r.x_px - ox, r.y_px - oy])
