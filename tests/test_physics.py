@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+from geometry_raster import raster_moments
 
 from ufsmm_sim import magnetics
 from ufsmm_sim.catalog import load_rig, load_robot
@@ -20,12 +21,12 @@ from ufsmm_sim.sim import SimBackend
 G = 9.81
 
 
-def robot_footprint_area_m2() -> float:
-    """Silicon footprint of robot + probe from models/robot_geometry.yaml (independent of
-    the model builder): rear plate 730 x 560, two rails 60 x 370, probe stem 45 x 410,
-    T-bar 300 x 50 and a disc of 130 um diameter (um^2)."""
-    um2 = 730 * 560 + 2 * 60 * 370 + 45 * (550 - 140) + 300 * 50 + math.pi * 65**2
-    return um2 * 1e-12
+def robot_footprint_area_m2(robot_id: int = 3) -> float:
+    """Footprint of frame + spring + probe, from a fine raster of the laid-out outline
+    (tests/geometry_raster.py: independent of the model builder's polygon union). Until the
+    per-robot layout (issues 13/14) this was a hand sum of the Fig. 2 boxes that left out the
+    spring (7.6%) and counted the stem/disc overlap twice."""
+    return raster_moments(load_robot(robot_id))[0]
 
 
 def apparent_weight_N(sim: SimBackend) -> float:
@@ -221,7 +222,7 @@ def random_run(seed: int, seconds: float) -> tuple[np.ndarray, float, float, Sim
         for i in range(sim.model.ngeom)
         if names[sim.model.name_geomadr[i] :].split(b"\0", 1)[0].startswith(b"dish_wall")
     }
-    floor = 0
+    floor = sim._mj.mj_name2id(sim.model, sim._mj.mjtObj.mjOBJ_GEOM, "floor")
     for _ in range(int(seconds / 0.025)):
         sim.set_currents(rng.uniform(-1, 1, 4) * 1.5)
         for _ in range(10):

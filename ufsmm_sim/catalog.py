@@ -105,12 +105,69 @@ def positive(d: dict, key: str, where: str, *, allow_zero: bool = False) -> floa
 
 
 @dataclass(frozen=True)
+class GeometryDesign:
+    """The Fig. 2 reading and the layout rules of ``models/robot_geometry.yaml``, SI (m).
+
+    Robot-independent: :func:`ufsmm_sim.geometry.layout` turns it, with one robot's hard-stop
+    travel (Table I range / K) and end effector, into that robot's :class:`RobotGeometry`.
+    Positions along y are measured from the robot's rear edge (``*_from_rear``).
+    """
+
+    thickness: float
+    width: float
+    height_range: tuple[float, float]
+    rail_width: float
+    ledge_ahead_of_ni: float
+    ni_width: float
+    ni_height: float
+    ni_thickness: float
+    ni_rear_inset: float
+    fiducial_diameter: float
+    body_fiducial_from_rear: tuple[float, float]
+    spring_beam_width: float
+    spring_beam_gap: float
+    spring_beam_length: float
+    spring_meander_width: float
+    probe_base_height: float
+    probe_disc_diameter: float
+    probe_stem_width: float
+    probe_depth: float
+    stop_clearance: float
+    stop_engagement: float
+    stop_front_margin: float
+    end_effectors: dict[str, dict[str, float | str]]
+
+
+@dataclass(frozen=True)
 class RobotGeometry:
-    """Fig. 2 geometry in metres, robot frame (see ``models/robot_geometry.yaml``)."""
+    """One robot's laid-out geometry in metres, robot frame (origin at the centre of its
+    W1 x H1 footprint; see ``models/robot_geometry.yaml``). Built by
+    :func:`ufsmm_sim.geometry.layout`; :class:`ufsmm_sim.geometry.RobotShape` derives the
+    shapes from it.
+
+    Attributes (beyond the Fig. 2 dimensions)
+    -----------------------------------------
+    height : float
+        H1 of this robot (the shortest footprint that holds its travel, >= 1144 um).
+    travel : tuple of float
+        The hard-stop travel ``(x, y)`` the layout was built for (range / K), m.
+    rear_plate_y : (y0, y1)
+        The rear plate; ``y1`` is the ledge, the -y stop face.
+    rails_y : (y0, y1)
+        The side rails (the x stop faces are their inner sides).
+    spring_region_y : (y0, y1)
+        The spring's region in front of the probe base: the meander is drawn in it and it is
+        the spring's collision envelope for parts.
+    probe_base_y : float
+        Rear face of the probe base (and of the probe disc) at zero deflection.
+    probe_base_half_width : float
+        Half-width of the probe base: window half-width minus the x travel.
+    """
 
     thickness: float
     width: float
     height: float
+    travel: tuple[float, float]
     rear_plate_x: tuple[float, float]
     rear_plate_y: tuple[float, float]
     rail_width: float
@@ -127,11 +184,20 @@ class RobotGeometry:
     spring_beam_length: float
     spring_meander_width: float
     spring_y_centre: float
+    spring_region_y: tuple[float, float]
+    probe_base_y: float
+    probe_base_height: float
+    probe_base_half_width: float
     probe_disc_diameter: float
     probe_stem_width: float
     probe_front_y: float
     probe_depth: float
     end_effectors: dict[str, dict[str, float | str]]
+
+    @property
+    def window_half_width(self) -> float:
+        """Half-width of the spring window between the rails' inner faces, m."""
+        return self.width / 2 - self.rail_width
 
     @property
     def ni_centre(self) -> tuple[float, float]:
@@ -158,9 +224,15 @@ class Robot:
         Table I resolution, kept for validation only.
     end_effector : str
         One of :data:`END_EFFECTORS`.
-    geometry : RobotGeometry
+    design : GeometryDesign
+        The Fig. 2 reading shared by all robots (``models/robot_geometry.yaml``).
     pixel_size_m : float
         Camera pixel size at the sample used to define resolution (6.17 um).
+    geometry : RobotGeometry
+        This robot's layout, derived from ``design``, its hard-stop travel
+        (:attr:`deflection_limit_m`) and its end effector by
+        :func:`ufsmm_sim.geometry.layout` (recomputed by ``dataclasses.replace``, so a copy
+        with another stiffness or end effector has stop faces that match its joint limits).
     """
 
     robot_id: int
@@ -169,8 +241,21 @@ class Robot:
     range_N: np.ndarray
     published_resolution_N: np.ndarray
     end_effector: str
-    geometry: RobotGeometry
+    design: GeometryDesign
     pixel_size_m: float = PIXEL_SIZE_M
+    geometry: RobotGeometry = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        from ufsmm_sim.geometry import layout
+
+        if self.end_effector not in END_EFFECTORS:
+            raise ConfigError(
+                f"robot {self.robot_id}: end_effector {self.end_effector!r} is not one of "
+                f"{list(END_EFFECTORS)}"
+            )
+        travel = self.range_N / self.k_N_per_m
+        geometry = layout(self.design, (float(travel[0]), float(travel[1])), self.end_effector)
+        object.__setattr__(self, "geometry", geometry)
 
     @property
     def deflection_limit_m(self) -> np.ndarray:
@@ -183,7 +268,8 @@ class Robot:
         return self.k_N_per_m * self.pixel_size_m
 
     def with_stiffness(self, kx: float, ky: float) -> Robot:
-        """A copy with other calibrated stiffness (e.g. from ``ufsmm-sim calibrate``)."""
+        """A copy with other calibrated stiffness (e.g. from ``ufsmm-sim calibrate``); its hard
+        stop stays range / K, so its layout follows the new travel."""
         return replace(self, k_N_per_m=np.array([kx, ky], dtype=float))
 
 
@@ -192,47 +278,54 @@ _ROBOT_OPT = {"res_x_uN", "res_y_uN", "end_effector"}
 
 
 @cache
-def _geometry() -> RobotGeometry:
+def _design() -> GeometryDesign:
     path = data_path("robot_geometry.yaml")
     g = read_yaml(path, "robot geometry")
-    f, n, fid, sp, pr = g["frame"], g["nickel"], g["fiducials"], g["spring"], g["probe"]
+    where = f"robot geometry file {path}"
+    if g.get("schema_version") != 2:
+        raise ConfigError(f"{where}: schema_version {g.get('schema_version')!r}; expected 2")
+    try:
+        f, n, fid, sp, pr, st = (
+            g[k] for k in ("frame", "nickel", "fiducials", "spring", "probe", "stops")
+        )
 
-    def m(v):
-        return float(v) * UM
+        def m(v):
+            return float(v) * UM
 
-    def pair(v):
-        return (m(v[0]), m(v[1]))
+        def pair(v):
+            return (m(v[0]), m(v[1]))
 
-    effectors = {
-        name: {k: (m(v) if k.endswith("_um") else v) for k, v in spec.items()}
-        for name, spec in g["end_effectors"].items()
-    }
-    return RobotGeometry(
-        thickness=m(g["thickness_um"]),
-        width=m(g["footprint"]["width_um"]),
-        height=m(g["footprint"]["height_um"]),
-        rear_plate_x=pair(f["rear_plate"]["x_um"]),
-        rear_plate_y=pair(f["rear_plate"]["y_um"]),
-        rail_width=m(f["rails_width_um"]),
-        rails_y=pair(f["rails_y_um"]),
-        ni_width=m(n["width_um"]),
-        ni_height=m(n["height_um"]),
-        ni_thickness=m(n["thickness_um"]),
-        ni_rear_inset=m(n["rear_inset_um"]),
-        fiducial_diameter=m(fid["diameter_um"]),
-        body_fiducial=pair(fid["body_centre_um"]),
-        probe_fiducial=pair(fid["probe_centre_um"]),
-        spring_beam_width=m(sp["beam_width_um"]),
-        spring_beam_gap=m(sp["beam_gap_um"]),
-        spring_beam_length=m(sp["beam_length_um"]),
-        spring_meander_width=m(sp["meander_width_um"]),
-        spring_y_centre=m(sp["y_centre_um"]),
-        probe_disc_diameter=m(pr["disc_diameter_um"]),
-        probe_stem_width=m(pr["stem_width_um"]),
-        probe_front_y=m(pr["front_y_um"]),
-        probe_depth=m(pr["depth_um"]),
-        end_effectors=effectors,
-    )
+        effectors = {
+            name: {k: (m(v) if k.endswith("_um") else v) for k, v in spec.items()}
+            for name, spec in g["end_effectors"].items()
+        }
+        return GeometryDesign(
+            thickness=m(g["thickness_um"]),
+            width=m(g["footprint"]["width_um"]),
+            height_range=pair(g["footprint"]["height_um"]),
+            rail_width=m(f["rails_width_um"]),
+            ledge_ahead_of_ni=m(f["ledge_ahead_of_ni_um"]),
+            ni_width=m(n["width_um"]),
+            ni_height=m(n["height_um"]),
+            ni_thickness=m(n["thickness_um"]),
+            ni_rear_inset=m(n["rear_inset_um"]),
+            fiducial_diameter=m(fid["diameter_um"]),
+            body_fiducial_from_rear=pair(fid["body_centre_from_rear_um"]),
+            spring_beam_width=m(sp["beam_width_um"]),
+            spring_beam_gap=m(sp["beam_gap_um"]),
+            spring_beam_length=m(sp["beam_length_um"]),
+            spring_meander_width=m(sp["meander_width_um"]),
+            probe_base_height=m(pr["base_height_um"]),
+            probe_disc_diameter=m(pr["disc_diameter_um"]),
+            probe_stem_width=m(pr["stem_width_um"]),
+            probe_depth=m(pr["depth_um"]),
+            stop_clearance=m(st["clearance_um"]),
+            stop_engagement=m(st["engagement_um"]),
+            stop_front_margin=m(st["front_margin_um"]),
+            end_effectors=effectors,
+        )
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise ConfigError(f"{where}: malformed or missing entry ({exc!r})") from exc
 
 
 def robot_from_entry(
@@ -257,7 +350,7 @@ def robot_from_entry(
         range_N=rng * UN,
         published_resolution_N=res * UN,
         end_effector=eff,
-        geometry=_geometry(),
+        design=_design(),
         pixel_size_m=pixel_size_m,
     )
 

@@ -4,9 +4,23 @@ The model is authored here in SI and converted with :mod:`ufsmm_sim.units` on th
 (mm / mg / s; see that module for why). Design choices, each derived in the README's physics
 section:
 
-* **Planar bodies.** The robot and every part have world-aligned x/y/z slide joints and a yaw
-  hinge: they slide and turn on the dish floor and can lift off it, but do not tip (the film
-  and their own flatness keep them flat; tipping is outside the paper's scope).
+* **Visual and collision geometry apart** (MuJoCo Menagerie style). Every geom belongs to one
+  default class: ``visual`` (drawn, no contacts, no mass: density 0), ``collision`` (contacts,
+  invisible: alpha 0), ``foot`` (the robot's floor contact points). Mass and inertia come
+  from the material pieces of :mod:`ufsmm_sim.geometry` (explicit ``<inertial>`` for robot
+  and probe, the collision prism for a part), so redrawing the visual side (the spring, the
+  frame's outline, the parts' look) changes neither contacts nor dynamics.
+* **Planar parts.** A part has x/y slides and a yaw hinge, no z joint and no floor contact:
+  it cannot climb, tip or pass under the probe. Its floor friction is left out: Coulomb on its
+  apparent weight in water (an SU-8 150 x 150 x 70 um part weighs ~3 nN, so mu W' ~ 1 nN) is
+  <= 1% of its film drag at 1 mm/s and ~10% at the slowest push of 0.1 mm/s. The first wave
+  gave parts a z joint and box floor contacts: friction at the vertical probe face (mu N ~
+  2.5 nN at 0.5 mm/s, comparable to that weight) pulled the part up whenever the robot bobbed
+  up, the floor stopped it going down, and the part ratcheted up the probe at 30-40 um per mm.
+* **The robot** keeps x/y/z slides and a yaw hinge (no tilt): it rests on the floor through
+  four contact points (``foot`` class, elliptic cones, so Coulomb friction is isotropic),
+  carrying its real apparent weight; its frame and spring envelope collide with parts and
+  obstacles but not with the floor.
 * **Integrator ``discrete``** (MuJoCo >= 3.13): the constraint solve and the velocity update
   happen in the metric ``M + h D + h^2 K``, i.e. joint damping and stiffness are implicit
   *and the contact solver sees them*. Every body here is overdamped by a factor ~100 per step
@@ -21,13 +35,15 @@ section:
   ~100x smaller free-space drag.
 * **Buoyancy** as body ``gravcomp = rho_fluid V / m``.
 * **The PDMS spring** as two slide joints of the probe body in the robot frame with the
-  catalog stiffness ``Kx, Ky`` and joint limits at the hard stop (``range / K``). The probe's
-  real mass (~8 ug) makes the spring mode ~3e4 rad/s, which an explicit stiffness update
-  cannot follow at 0.5 ms steps (PITFALLS).
-* **Contacts.** Bits: floor 1, rigid objects 2, probe 4. The probe touches parts and
-  obstacles but not the floor (friction on the probe would bias the force reading) nor its
-  own robot. Contact softness is set by ``solref``/``solimp`` below, chosen so a pushed part
-  sinks < 2 um into the probe at the largest forces of the experiments (tests check it).
+  catalog stiffness ``Kx, Ky`` and joint limits at the hard stop (``range / K``), where the
+  layout puts the rigid stop faces (:func:`ufsmm_sim.geometry.layout`). The probe's real mass
+  (~8 ug) makes the spring mode ~3e4 rad/s, which an explicit stiffness update cannot follow
+  at 0.5 ms steps (PITFALLS).
+* **Contacts.** Bits: floor 1, rigid objects 2, probe 4. Feet touch only the floor; robot
+  frame, spring envelope, parts, obstacles and dish wall touch each other; the probe touches
+  parts and obstacles but not the floor (friction on the probe would bias the force reading)
+  nor its own robot. Contact softness is set by ``solref``/``solimp`` below, chosen so a
+  pushed part sinks < 2 um into the probe at the largest forces of the experiments (tests).
 """
 
 from __future__ import annotations
@@ -79,6 +95,15 @@ BODY_FIDUCIAL = "green"
 OBJECT_FRICTION = 0.15  # Si / SU-8 side walls in liquid; not measured in the paper
 CONTACT_SOLIMP = "0.99 0.9999 0.0005 0.5 2"
 
+FOOT_RADIUS_M = 10e-6
+"""Radius of the robot's four floor contact spheres (their lowest points at z = 0, where the
+frame's underside is). Only their positions matter (see :func:`foot_positions_m`)."""
+
+FIDUCIAL_HEIGHT_M = 2e-6  # a thin PDMS disc on top of the silicon
+
+# contact bits (contype / conaffinity)
+_FLOOR, _RIGID, _PROBE = 1, 2, 4
+
 
 @dataclass(frozen=True)
 class ModelInfo:
@@ -93,6 +118,7 @@ class ModelInfo:
     part_drag_N_s_m: dict[str, float]
     part_names: tuple[str, ...]
     obstacle_names: tuple[str, ...]
+    foot_positions_m: tuple[tuple[float, float], ...] = ()
 
 
 def _fmt(v) -> str:
@@ -103,14 +129,95 @@ def _mm(v) -> str:
     return _fmt(np.asarray(v, dtype=float) * U.LENGTH)
 
 
-def _geom_box(parent: ET.Element, b: Box, **attrs) -> ET.Element:
+def _geom_box(parent: ET.Element, b: Box, name: str | None = None, **attrs) -> ET.Element:
     return ET.SubElement(
-        parent, "geom", name=b.name, type="box", pos=_mm(b.centre), size=_mm(b.half), **attrs
+        parent,
+        "geom",
+        name=name or b.name,
+        type="box",
+        pos=_mm(b.centre),
+        size=_mm(b.half),
+        **attrs,
     )
 
 
 def _rgba(rgb, a=1.0) -> str:
     return _fmt([*rgb, a])
+
+
+# ---------------------------------------------------------------------------------------------
+# Mass properties of material pieces (SI)
+# ---------------------------------------------------------------------------------------------
+
+
+def _piece_box(rho: float, b: Box) -> tuple[float, np.ndarray, np.ndarray]:
+    """(mass, centre (3,), inertia about the centre (3, 3)) of a solid box."""
+    m = rho * b.volume_m3
+    a, bb, c = (2 * h for h in b.half)
+    inertia = m / 12 * np.diag([bb * bb + c * c, a * a + c * c, a * a + bb * bb])
+    return m, np.array(b.centre, float), inertia
+
+
+def _piece_cylinder(rho: float, centre, r: float, h: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """Solid vertical cylinder of radius ``r`` and height ``h``."""
+    m = rho * math.pi * r * r * h
+    ixx = m * (3 * r * r + h * h) / 12
+    return m, np.asarray(centre, float), np.diag([ixx, ixx, m * r * r / 2])
+
+
+def _mass_properties(pieces) -> tuple[float, np.ndarray, np.ndarray, float]:
+    """Total mass, centre of mass (3,), inertia tensor about it (3, 3) and volume of
+    ``pieces`` = [(mass, centre, inertia_about_centre, volume), ...]."""
+    mass = sum(p[0] for p in pieces)
+    com = sum(p[0] * p[1] for p in pieces) / mass
+    inertia = np.zeros((3, 3))
+    for m, c, i0, _v in pieces:
+        d = c - com
+        inertia += i0 + m * (float(d @ d) * np.eye(3) - np.outer(d, d))
+    return mass, com, inertia, sum(p[3] for p in pieces)
+
+
+def _inertial(parent: ET.Element, pieces) -> tuple[float, float]:
+    """Write ``<inertial>`` for ``pieces`` (see :func:`_mass_properties`); returns (mass, V)."""
+    mass, com, inertia, vol = _mass_properties(pieces)
+    i = inertia * U.INERTIA
+    ET.SubElement(
+        parent,
+        "inertial",
+        pos=_mm(com),
+        mass=_fmt(mass * U.MASS),
+        fullinertia=_fmt([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]),
+    )
+    return mass, vol
+
+
+def _with_volume(piece, volume: float):
+    return (*piece, volume)
+
+
+def foot_positions_m(shape) -> tuple[tuple[float, float], ...]:
+    """The robot's four floor contact points (robot frame, m): ``(cx +- a, cy +- b)`` about
+    the footprint centroid with ``a^2 = S_yy / A`` and ``b^2 = S_xx / A`` (second moments of
+    area about the centroid, ``S_xx + S_yy`` = the exact polar moment). The robot cannot tip,
+    so the solver loads the four equally; four equal loads there have the footprint's second
+    moments, so the Coulomb turning torque is a uniformly loaded footprint's to its radius of
+    gyration, and the total friction is mu W' whatever the points."""
+    cx, cy = shape.centroid_m
+    sxx = syy = 0.0
+    for bx in (*shape.frame, *shape.spring, *shape.probe):  # box sums split the moment
+        (x, y, _), (hx, hy, _) = bx.centre, bx.half
+        ab = 4 * hx * hy
+        sxx += ab * ((2 * hy) ** 2 / 12 + (y - cy) ** 2)
+        syy += ab * ((2 * hx) ** 2 / 12 + (x - cx) ** 2)
+    scale = shape.polar_moment_m4 / (sxx + syy)
+    a = math.sqrt(syy * scale / shape.area_m2)
+    b = math.sqrt(sxx * scale / shape.area_m2)
+    return tuple((cx + sx * a, cy + sy * b) for sx in (-1, 1) for sy in (-1, 1))
+
+
+# ---------------------------------------------------------------------------------------------
+# The model
+# ---------------------------------------------------------------------------------------------
 
 
 def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> ModelInfo:
@@ -127,11 +234,7 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         Parts and obstacles.
     """
     scene = scene or SceneSpec()
-    g = robot.geometry
     dt = rig.timestep_s
-    mu, h = rig.dish.fluid_viscosity_Pa_s, rig.substrate.film_gap_m
-    rho_f = rig.dish.fluid_density_kg_m3
-    fric = rig.substrate.friction
     cam = rig.camera
 
     root = ET.Element("mujoco", model=f"ufsmm_robot{robot.robot_id}")
@@ -144,6 +247,7 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         gravity=_fmt([0, 0, -GRAVITY * U.ACCELERATION]),
         density="0",
         viscosity="0",
+        # elliptic friction cones: Coulomb friction the same in every direction on the floor
         cone="elliptic",
         impratio="10",
     )
@@ -157,6 +261,38 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         # object-object faces; floor contacts take the substrate friction (floor priority)
         friction=_fmt([OBJECT_FRICTION, 0.0, 0.0]),
         condim="3",
+    )
+    vis = ET.SubElement(default, "default", {"class": "visual"})
+    ET.SubElement(vis, "geom", contype="0", conaffinity="0", group="2", density="0")
+    col = ET.SubElement(default, "default", {"class": "collision"})
+    ET.SubElement(
+        col,
+        "geom",
+        contype=str(_RIGID),
+        conaffinity=str(_RIGID | _PROBE),
+        group="3",
+        rgba="0 0 0 0",
+        density="0",
+    )
+    ET.SubElement(
+        ET.SubElement(col, "default", {"class": "robot_collision"}),
+        "geom",
+        contype=str(_RIGID),
+        conaffinity=str(_RIGID),
+    )
+    ET.SubElement(
+        ET.SubElement(col, "default", {"class": "probe_collision"}),
+        "geom",
+        contype=str(_PROBE),
+        conaffinity="0",
+    )
+    ET.SubElement(
+        ET.SubElement(col, "default", {"class": "foot"}),
+        "geom",
+        type="sphere",
+        size=_mm(FOOT_RADIUS_M),
+        contype="0",
+        conaffinity=str(_FLOOR),
     )
     # Visual quality settings: PITFALLS (llvmpipe): shadows/multisampling dominate cost.
     visual = ET.SubElement(root, "visual")
@@ -192,17 +328,22 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
 
     world = ET.SubElement(root, "worldbody")
     dish_half = rig.dish.radius_m * 1.2
+    floor_size = _mm([dish_half, dish_half, 1e-3])
+    ET.SubElement(
+        world, "geom", {"class": "visual"}, name="floor_vis", type="plane", size=floor_size,
+        material="floor",
+    )  # fmt: skip
     ET.SubElement(
         world,
         "geom",
+        {"class": "collision"},
         name="floor",
         type="plane",
-        size=_mm([dish_half, dish_half, 1e-3]),
-        material="floor",
-        contype="1",
+        size=floor_size,
+        contype=str(_FLOOR),
         conaffinity="0",
         priority="1",
-        friction=_fmt([fric, 0.0, 0.0]),
+        friction=_fmt([rig.substrate.friction, 0.0, 0.0]),
     )
     fovy = cam.height_px * cam.pixel_size_m
     ET.SubElement(
@@ -214,8 +355,52 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         fovy=_mm(fovy),
         resolution=f"{cam.width_px} {cam.height_px}",
     )
+    _add_dish_wall(world, rig)
+    info = _add_robot(world, robot, rig, solref)
+    part_drag = {}
+    for p in scene.parts:
+        part_drag[p.name] = _add_part(world, asset, p, rig)
+    for o in scene.obstacles:
+        x, y, th = o.pose
+        half_xy, euler = [o.size_m[0] / 2, o.size_m[1] / 2], _fmt([0, 0, th])
+        # collision box as far below the floor as above (see _add_dish_wall)
+        ET.SubElement(
+            world,
+            "geom",
+            {"class": "collision"},
+            name=f"obstacle_{o.name}",
+            type="box",
+            pos=_mm([x, y, 0.0]),
+            euler=euler,
+            size=_mm([*half_xy, o.thickness_m]),
+        )
+        ET.SubElement(
+            world,
+            "geom",
+            {"class": "visual"},
+            name=f"obstacle_{o.name}_vis",
+            type="box",
+            pos=_mm([x, y, o.thickness_m / 2]),
+            euler=euler,
+            size=_mm([*half_xy, o.thickness_m / 2]),
+            material="obstacle",
+        )
 
-    # dish wall: a ring of static boxes keeps every body inside the dish
+    return ModelInfo(
+        xml=ET.tostring(root, encoding="unicode"),
+        part_drag_N_s_m=part_drag,
+        part_names=tuple(p.name for p in scene.parts),
+        obstacle_names=tuple(o.name for o in scene.obstacles),
+        **info,
+    )
+
+
+def _add_dish_wall(world: ET.Element, rig: Rig) -> None:
+    """A ring of static boxes keeps every body inside the dish (collision only: it lies far
+    outside the camera's view). The boxes reach as far below the floor as above it, so a deep
+    impact is never resolved along the vertical (a box-box contact separates along its
+    shallowest axis, which for a wall ending at the floor would be "down" once a robot is in
+    deeper than its own 80 um thickness)."""
     n_wall, r_wall, wall_t = 48, rig.dish.radius_m, 1e-3
     half_len = 1.1 * math.pi * (r_wall + wall_t / 2) / n_wall
     for i in range(n_wall):
@@ -224,24 +409,39 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         ET.SubElement(
             world,
             "geom",
+            {"class": "collision"},
             name=f"dish_wall{i}",
             type="box",
-            pos=_mm([rc * math.cos(a), rc * math.sin(a), rig.dish.liquid_depth_m / 2]),
+            pos=_mm([rc * math.cos(a), rc * math.sin(a), 0.0]),
             euler=_fmt([0, 0, a]),
-            size=_mm([wall_t / 2, half_len, rig.dish.liquid_depth_m / 2]),
-            material="obstacle",
-            contype="2",
-            conaffinity="6",
-            group="2",
+            size=_mm([wall_t / 2, half_len, rig.dish.liquid_depth_m]),
         )
 
-    # ---- robot -----------------------------------------------------------------------------
+
+def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
+    g = robot.geometry
+    mu, h = rig.dish.fluid_viscosity_Pa_s, rig.substrate.film_gap_m
+    rho_f = rig.dish.fluid_density_kg_m3
     shape = robot_shape(robot)
     frame, probe, disc = shape.frame, shape.probe, shape.probe_disc
     centroid = shape.centroid_m
     c_lin = shape.film_drag_N_s_m(mu, h)
     c_rot = mu * shape.polar_moment_m4 / h
+    fr = g.fiducial_diameter / 2
+    t = g.thickness
+
     rb = ET.SubElement(world, "body", name="robot", pos="0 0 0")
+    # mass: silicon frame, Ni body, PDMS meander and body fiducial
+    body_fid_c = (*g.body_fiducial, t + FIDUCIAL_HEIGHT_M / 2)
+    fid_vol = math.pi * fr**2 * FIDUCIAL_HEIGHT_M
+    pieces = [_with_volume(_piece_box(SILICON_DENSITY, b), b.volume_m3) for b in frame]
+    pieces.append(_with_volume(_piece_box(NICKEL_DENSITY, shape.ni), shape.ni.volume_m3))
+    pieces += [_with_volume(_piece_box(PDMS_DENSITY, b), b.volume_m3) for b in shape.spring]
+    pieces.append(
+        _with_volume(_piece_cylinder(PDMS_DENSITY, body_fid_c, fr, FIDUCIAL_HEIGHT_M), fid_vol)
+    )
+    mass, vol = _inertial(rb, pieces)
+    rb.set("gravcomp", _fmt(rho_f * vol / mass))
     for ax, name in ((0, "robot_x"), (1, "robot_y"), (2, "robot_z")):
         axis = [0, 0, 0]
         axis[ax] = 1
@@ -257,32 +457,41 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         pos=_mm([*centroid, 0]),
         damping=_fmt(c_rot * U.ROT_DAMPING),
     )
-    col = {"contype": "2", "conaffinity": "3", "group": "0"}
+    # -- visual
+    visual = {"class": "visual"}
     for b in frame:
-        _geom_box(rb, b, material="silicon", density=_fmt(SILICON_DENSITY * U.DENSITY), **col)
-    ni_c, ni = shape.ni_centre_m, shape.ni
-    _geom_box(rb, ni, material="nickel", density=_fmt(NICKEL_DENSITY * U.DENSITY), **col)
-    vis = {"contype": "0", "conaffinity": "0", "group": "1"}
-    springs = shape.spring
-    for b in springs:
-        _geom_box(rb, b, material="spring", density=_fmt(PDMS_DENSITY * U.DENSITY), **vis)
-    fr = g.fiducial_diameter / 2
-    _fiducial(rb, "fiducial_body", g.body_fiducial, fr, "fid_body", g.thickness, vis)
-    ET.SubElement(rb, "site", name="ni_centre", pos=_mm(ni_c), size="0.01")
-    fid_vol = math.pi * fr**2 * FIDUCIAL_HEIGHT_M
-    body_mv = [
-        (SILICON_DENSITY, sum(_vol(b) for b in frame)),
-        (NICKEL_DENSITY, _vol(ni)),
-        (PDMS_DENSITY, sum(_vol(b) for b in springs) + fid_vol),
-    ]
-    rb.set("gravcomp", _fmt(_buoyancy(body_mv, rho_f)))
+        _geom_box(rb, b, material="silicon", **visual)
+    _geom_box(rb, shape.ni, material="nickel", **visual)
+    for b in shape.spring:
+        _geom_box(rb, b, material="spring", **visual)
+    _fiducial(rb, "fiducial_body", g.body_fiducial, fr, "fid_body", t)
+    # -- collision: the frame and the spring's envelope meet parts and obstacles
+    for b in (*frame, shape.spring_region):
+        _geom_box(rb, b, name=f"{b.name}_col", **{"class": "robot_collision"})
+    feet = foot_positions_m(shape)
+    for i, (fx, fy) in enumerate(feet):
+        ET.SubElement(
+            rb, "geom", {"class": "foot"}, name=f"foot{i}", pos=_mm([fx, fy, FOOT_RADIUS_M])
+        )
+    ET.SubElement(rb, "site", name="ni_centre", pos=_mm(shape.ni_centre_m), size="0.01")
 
     # probe on the two spring joints (robot frame axes)
     pb = ET.SubElement(rb, "body", name="probe", pos="0 0 0")
-    probe_geoms_vol = (
-        sum(8 * b.half[0] * b.half[1] * b.half[2] for b in probe)
-        + math.pi * disc[2] ** 2 * g.thickness
+    disc_c = (disc[0], disc[1], t / 2)
+    probe_fid_c = (*g.probe_fiducial, t + FIDUCIAL_HEIGHT_M / 2)
+    probe_pieces = [_with_volume(_piece_box(SILICON_DENSITY, b), b.volume_m3) for b in probe]
+    # the disc overlaps the base and the stem: count only its part outside them (its area
+    # from the exact union), at the disc's centre, so the probe's mass is the material's
+    disc_only_area = shape.probe_area_m2 - sum(4 * b.half[0] * b.half[1] for b in probe)
+    disc_r_eff = math.sqrt(max(disc_only_area, 0.0) / math.pi)
+    probe_pieces.append(
+        _with_volume(_piece_cylinder(SILICON_DENSITY, disc_c, disc_r_eff, t), disc_only_area * t)
     )
+    probe_pieces.append(
+        _with_volume(_piece_cylinder(PDMS_DENSITY, probe_fid_c, fr, FIDUCIAL_HEIGHT_M), fid_vol)
+    )
+    pmass, pvol = _inertial(pb, probe_pieces)
+    pb.set("gravcomp", _fmt(rho_f * pvol / pmass))
     # Spring damping: the film drag of the probe on its own (mu A_probe / h), acting on the
     # probe's motion relative to the body (the probe's drag while translating with the body is
     # lumped into the body's slide damping). It sets the spring's relaxation time D / K.
@@ -307,83 +516,55 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
             solreflimit=solref,
             solimplimit=CONTACT_SOLIMP,
         )
-    pcol = {"contype": "4", "conaffinity": "0", "group": "0"}
     for b in probe:
-        _geom_box(pb, b, material="silicon", density=_fmt(SILICON_DENSITY * U.DENSITY), **pcol)
+        _geom_box(pb, b, material="silicon", **visual)
     ET.SubElement(
         pb,
         "geom",
+        visual,
         name="probe_disc",
         type="cylinder",
-        pos=_mm([disc[0], disc[1], g.thickness / 2]),
-        size=_mm([disc[2], g.thickness / 2]),
+        pos=_mm(disc_c),
+        size=_mm([disc[2], t / 2]),
         material="silicon",
-        density=_fmt(SILICON_DENSITY * U.DENSITY),
-        **pcol,
     )
-    _fiducial(pb, "fiducial_probe", g.probe_fiducial, fr, "fid_probe", g.thickness, vis)
-    pb.set(
-        "gravcomp",
-        _fmt(_buoyancy([(SILICON_DENSITY, probe_geoms_vol), (PDMS_DENSITY, fid_vol)], rho_f)),
-    )
-    ET.SubElement(
-        pb, "site", name="probe_tip", pos=_mm([0, g.probe_front_y, g.thickness / 2]), size="0.01"
-    )
-
-    # ---- parts -----------------------------------------------------------------------------
-    part_drag = {}
-    for p in scene.parts:
-        part_drag[p.name] = _add_part(world, asset, p, mu, h, rho_f)
-    # ---- obstacles -------------------------------------------------------------------------
-    for o in scene.obstacles:
-        x, y, th = o.pose
-        ET.SubElement(
-            world,
-            "geom",
-            name=f"obstacle_{o.name}",
-            type="box",
-            pos=_mm([x, y, o.thickness_m / 2]),
-            euler=_fmt([0, 0, th]),
-            size=_mm([o.size_m[0] / 2, o.size_m[1] / 2, o.thickness_m / 2]),
-            material="obstacle",
-            contype="2",
-            conaffinity="6",
-        )
-
-    xml = ET.tostring(root, encoding="unicode")
-    return ModelInfo(
-        xml=xml,
-        robot_drag_N_s_m=c_lin,
-        robot_rot_drag_N_m_s=c_rot,
-        robot_hinge_m=(float(centroid[0]), float(centroid[1])),
-        ni_centre_m=tuple(float(v) for v in ni_c),
-        spring_damping_N_s_m=(damp[0], damp[1]),
-        part_drag_N_s_m=part_drag,
-        part_names=tuple(p.name for p in scene.parts),
-        obstacle_names=tuple(o.name for o in scene.obstacles),
-    )
+    _fiducial(pb, "fiducial_probe", g.probe_fiducial, fr, "fid_probe", t)
+    # -- collision: what a part can reach (stem and end effector; the base and the disc lie
+    # in the window behind the spring's envelope)
+    for b in probe:
+        if b.name != "probe_base":
+            _geom_box(pb, b, name=f"{b.name}_col", **{"class": "probe_collision"})
+    ET.SubElement(pb, "site", name="probe_tip", pos=_mm([0, g.probe_front_y, t / 2]), size="0.01")
+    return {
+        "robot_drag_N_s_m": c_lin,
+        "robot_rot_drag_N_m_s": c_rot,
+        "robot_hinge_m": (float(centroid[0]), float(centroid[1])),
+        "ni_centre_m": tuple(float(v) for v in shape.ni_centre_m),
+        "spring_damping_N_s_m": (damp[0], damp[1]),
+        "foot_positions_m": feet,
+    }
 
 
-def _add_part(
-    world: ET.Element, asset: ET.Element, p: PartSpec, mu: float, h: float, rho_f: float
-) -> float:
+def _add_part(world: ET.Element, asset: ET.Element, p: PartSpec, rig: Rig) -> float:
+    """A planar part (x/y slides and a yaw hinge about its centroid, film drag as damping, no
+    floor contact); its collision prism carries its mass."""
+    mu, h = rig.dish.fluid_viscosity_Pa_s, rig.substrate.film_gap_m
     x, y, th = p.pose
     body = ET.SubElement(
         world, "body", name=f"part_{p.name}", pos=_mm([x, y, 0]), euler=_fmt([0, 0, th])
     )
-    body.set("gravcomp", _fmt(rho_f / p.density_kg_m3))
+    body.set("gravcomp", _fmt(rig.dish.fluid_density_kg_m3 / p.density_kg_m3))
     c_lin = mu * p.area_m2 / h
     c_rot = mu * p.polar_area_moment_m4 / h
     # slides are declared in the body frame: rotate them back so they stay world-aligned
     rot = np.array([[math.cos(th), math.sin(th), 0], [-math.sin(th), math.cos(th), 0], [0, 0, 1]])
-    for ax, name in ((0, "x"), (1, "y"), (2, "z")):
-        axis = rot[:, ax] if ax < 2 else np.array([0, 0, 1.0])
+    for ax, name in ((0, "x"), (1, "y")):
         ET.SubElement(
             body,
             "joint",
             name=f"part_{p.name}_{name}",
             type="slide",
-            axis=_fmt(axis),
+            axis=_fmt(rot[:, ax]),
             damping=_fmt(c_lin * U.DAMPING),
         )
     ET.SubElement(
@@ -394,74 +575,51 @@ def _add_part(
         axis="0 0 1",
         damping=_fmt(c_rot * U.ROT_DAMPING),
     )
-    attrs = {
-        "material": "part",
-        "density": _fmt(p.density_kg_m3 * U.DENSITY),
-        "contype": "2",
-        "conaffinity": "7",
-    }
     t = p.thickness_m
     if p.shape in ("square", "rectangle"):
         sx = p.size_m[0]
         sy = p.size_m[1] if p.shape == "rectangle" else sx
-        ET.SubElement(
-            body,
-            "geom",
-            name=f"part_{p.name}_geom",
-            type="box",
-            pos=_mm([0, 0, t / 2]),
-            size=_mm([sx / 2, sy / 2, t / 2]),
-            **attrs,
-        )
+        shape = {"type": "box", "pos": _mm([0, 0, t / 2]), "size": _mm([sx / 2, sy / 2, t / 2])}
     elif p.shape == "disk":
-        ET.SubElement(
-            body,
-            "geom",
-            name=f"part_{p.name}_geom",
-            type="cylinder",
-            pos=_mm([0, 0, t / 2]),
-            size=_mm([p.size_m[0] / 2, t / 2]),
-            **attrs,
-        )
+        shape = {
+            "type": "cylinder",
+            "pos": _mm([0, 0, t / 2]),
+            "size": _mm([p.size_m[0] / 2, t / 2]),
+        }
     else:
         v = p.outline_m()
         v = v - _polygon_centroid(v)
         verts = np.concatenate([np.c_[v, np.zeros(len(v))], np.c_[v, np.full(len(v), t)]])
         ET.SubElement(asset, "mesh", name=f"mesh_{p.name}", vertex=_mm(verts.ravel()))
-        ET.SubElement(
-            body, "geom", name=f"part_{p.name}_geom", type="mesh", mesh=f"mesh_{p.name}", **attrs
-        )
+        shape = {"type": "mesh", "mesh": f"mesh_{p.name}"}
+    ET.SubElement(
+        body,
+        "geom",
+        {"class": "collision"},
+        name=f"part_{p.name}_geom",
+        density=_fmt(p.density_kg_m3 * U.DENSITY),
+        **shape,
+    )
+    ET.SubElement(
+        body, "geom", {"class": "visual"}, name=f"part_{p.name}_vis", material="part", **shape
+    )
     return c_lin
 
 
-FIDUCIAL_HEIGHT_M = 2e-6  # a thin PDMS disc on top of the silicon
-
-
 def _fiducial(
-    parent: ET.Element, name: str, centre, radius: float, material: str, z0: float, attrs: dict
+    parent: ET.Element, name: str, centre, radius: float, material: str, z0: float
 ) -> None:
     """A circular PDMS fiducial disc (Fig. 2: diameter d2) at ``centre``, on top of ``z0``."""
     ET.SubElement(
         parent,
         "geom",
+        {"class": "visual"},
         name=name,
         type="cylinder",
         pos=_mm([*centre, z0 + FIDUCIAL_HEIGHT_M / 2]),
         size=_mm([radius, FIDUCIAL_HEIGHT_M / 2]),
         material=material,
-        density=_fmt(PDMS_DENSITY * U.DENSITY),
-        **attrs,
     )
-
-
-def _vol(b: Box) -> float:
-    return b.volume_m3
-
-
-def _buoyancy(mass_volume: list[tuple[float, float]], rho_fluid: float) -> float:
-    """gravcomp of a body made of (density, volume) pieces: displaced / actual mass."""
-    mass = sum(rho * v for rho, v in mass_volume)
-    return rho_fluid * sum(v for _, v in mass_volume) / mass
 
 
 def _polygon_centroid(v: np.ndarray) -> np.ndarray:

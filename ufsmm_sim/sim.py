@@ -22,7 +22,7 @@ import numpy as np
 from ufsmm_sim import units as U
 from ufsmm_sim.backend import N_COILS, PartState, State, validate_currents
 from ufsmm_sim.catalog import Rig, Robot, load_rig, load_robot
-from ufsmm_sim.geometry import ni_magnet
+from ufsmm_sim.geometry import check_deflection, ni_magnet
 from ufsmm_sim.magnetics import magnetic_wrench_planar
 from ufsmm_sim.model import ModelInfo, build_model, compile_model
 from ufsmm_sim.scene import SceneSpec
@@ -114,7 +114,7 @@ class SimBackend:
         self._parts = []
         for name in self.info.part_names:
             bid = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, f"part_{name}")
-            q = [jadr(f"part_{name}_{a}") for a in ("x", "y", "z", "yaw")]
+            q = [jadr(f"part_{name}_{a}") for a in ("x", "y", "yaw")]  # planar: no z joint
             p0 = np.asarray(m.body_pos[bid]) / U.LENGTH
             spec = next(p for p in self.scene.parts if p.name == name)
             self._parts.append((name, bid, q, p0, spec.pose[2]))
@@ -158,7 +158,7 @@ class SimBackend:
                 px, py, pth = (float(v) for v in parts[name])
                 d.qpos[q[0]] = (px - p0[0]) * U.LENGTH
                 d.qpos[q[1]] = (py - p0[1]) * U.LENGTH
-                d.qpos[q[3]] = pth - th0
+                d.qpos[q[2]] = pth - th0
         self._currents = np.zeros(N_COILS)
         self._extra_force = np.zeros(3)
         self._extra_torque = np.zeros(3)
@@ -278,32 +278,38 @@ class SimBackend:
                     [
                         p0[0] + d.qpos[q[0]] / U.LENGTH,
                         p0[1] + d.qpos[q[1]] / U.LENGTH,
-                        th0 + d.qpos[q[3]],
+                        th0 + d.qpos[q[2]],
                     ]
                 )
         raise KeyError(f"no part {name!r}; parts are {[p[0] for p in self._parts]}")
 
     def part_height(self, name: str) -> float:
-        """Height of a part's base above the floor, m (negative: sunk in)."""
-        for pname, _bid, q, _p0, _th0 in self._parts:
-            if pname == name:
-                return float(self.data.qpos[q[2]] / U.LENGTH)
-        raise KeyError(name)
+        """Height of a part's base above the floor, m (negative: sunk in), read from the
+        body's world position (parts are planar, so 0 unless the model changes)."""
+        return float(self.data.xpos[self._part_body(name)][2] / U.LENGTH)
+
+    def part_tilt(self, name: str) -> float:
+        """Angle between a part's axis and the vertical, rad (from the body's orientation)."""
+        return _tilt(self.data.xmat[self._part_body(name)])
 
     def robot_height(self) -> float:
         """Height of the robot's base above the floor, m."""
         return float(self.data.qpos[self._q_robot[2]] / U.LENGTH)
 
+    def robot_tilt(self) -> float:
+        """Angle between the robot's axis and the vertical, rad."""
+        return _tilt(self.data.xmat[self._body_robot])
+
+    def _part_body(self, name: str) -> int:
+        for pname, bid, *_ in self._parts:
+            if pname == name:
+                return bid
+        raise KeyError(f"no part {name!r}; parts are {[p[0] for p in self._parts]}")
+
     def set_deflection(self, deflection_m) -> None:
         """Set the spring deflection kinematically (robot frame, m), e.g. for rendering a
         given force; must lie within the hard stops."""
-        dx, dy = (float(v) for v in deflection_m)
-        lim = self.robot.deflection_limit_m
-        if abs(dx) > lim[0] or abs(dy) > lim[1]:
-            raise ValueError(
-                f"deflection ({dx * 1e6:.1f}, {dy * 1e6:.1f}) um outside the hard stops "
-                f"+/-({lim[0] * 1e6:.1f}, {lim[1] * 1e6:.1f}) um of robot {self.robot.robot_id}"
-            )
+        dx, dy = check_deflection(self.robot, deflection_m)
         self.data.qpos[self._q_spring[0]] = dx * U.LENGTH
         self.data.qpos[self._q_spring[1]] = dy * U.LENGTH
         self.data.qvel[self._v_spring] = 0.0
@@ -333,13 +339,22 @@ class SimBackend:
             self._extra_force = np.zeros(3)
             self._extra_torque = np.zeros(3)
 
-    def apply_robot_force(self, force_N, at_centroid: bool = False) -> None:
+    def apply_robot_force(
+        self, force_N, at_centroid: bool = False, torque_z_Nm: float = 0.0
+    ) -> None:
         """Apply a constant external force (world frame, N) on the robot in addition to the
-        magnetic one (tests: drag and friction laws). It acts at the centre of mass, or with
-        ``at_centroid`` at the footprint centroid, where the film drag acts (no turning)."""
-        f = np.array([float(v) for v in force_N][:3] + [0.0] * (3 - len(force_N)))
+        magnetic one (tests: drag, friction and pushing laws). It acts at the centre of mass,
+        or with ``at_centroid`` at the footprint centroid, where the film drag acts (no
+        turning); ``torque_z_Nm`` adds a torque about the vertical (e.g. a heading hold
+        standing in for the field's aligning torque)."""
+        vals = [float(v) for v in force_N]
+        if not 2 <= len(vals) <= 3 or not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"force_N must be 2 or 3 finite numbers (N), got {force_N!r}")
+        if not math.isfinite(torque_z_Nm):
+            raise ValueError(f"torque_z_Nm must be finite, got {torque_z_Nm!r}")
+        f = np.array(vals + [0.0] * (3 - len(vals)))
         self._extra_force = f * U.FORCE
-        self._extra_torque = np.zeros(3)
+        self._extra_torque = np.array([0.0, 0.0, torque_z_Nm * U.TORQUE])
         if at_centroid:
             mj, m, d = self._mj, self.model, self.data
             mj.mj_kinematics(m, d)
@@ -350,7 +365,7 @@ class SimBackend:
             centroid = np.array([x + c * hx - s * hy, y + s * hx + c * hy, 0.0])
             lever = centroid - d.xipos[self._body_robot] / U.LENGTH
             lever[2] = 0.0
-            self._extra_torque = np.cross(lever, f) * U.TORQUE
+            self._extra_torque = self._extra_torque + np.cross(lever, f) * U.TORQUE
 
     def centroid_velocity(self) -> np.ndarray:
         """Velocity of the footprint centroid (the drag centre), world frame, m/s (2,)."""
@@ -435,3 +450,8 @@ class SimBackend:
                 f"simulation diverged at t = {self.data.time:.4f} s (non-finite state); "
                 "check the rig time step and stiffness"
             )
+
+
+def _tilt(xmat) -> float:
+    """Angle of a body's z axis from the world vertical, rad (``xmat`` row-major 3 x 3)."""
+    return float(math.acos(max(-1.0, min(1.0, float(xmat[8])))))

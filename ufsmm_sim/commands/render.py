@@ -71,9 +71,16 @@ def run(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise ConfigError(f"--out {args.out!r}: must be a .png path (lossless)")
-    sim = SimBackend(robot=args.robot, rig=args.rig, seed=args.seed)
+    from ufsmm_sim.catalog import load_robot
+    from ufsmm_sim.geometry import check_deflection
+
     x, y, th = args.pose
     dx, dy = args.deflection
+    try:  # the hard stops, before anything is built (the same check as set_deflection)
+        check_deflection(load_robot(args.robot), (dx * 1e-6, dy * 1e-6))
+    except ValueError as exc:
+        raise ConfigError(f"--deflection {dx:g},{dy:g}: {exc}") from exc
+    sim = SimBackend(robot=args.robot, rig=args.rig, seed=args.seed)
     try:
         sim.reset(pose=(x * 1e-6, y * 1e-6, math.radians(th)))
         sim.set_deflection((dx * 1e-6, dy * 1e-6))
