@@ -475,6 +475,27 @@ def region_moments(polygons) -> tuple[float, np.ndarray, float]:
     return float(a), cen, float(j)
 
 
+def mean_distance_m(shape: RobotShape, pitch_m: float = 2e-6) -> float:
+    """Mean distance of the footprint (frame + spring + probe) from its centroid,
+    ``int |r| dA / A``, m: the lever of a uniformly loaded footprint's Coulomb turning
+    friction (``mu W' r_mean``). A raster of pixel centres at ``pitch_m`` (shapely's
+    vectorised point-in-polygon); its error is ~pitch^2 / r_mean relative, ~1e-5 at 2 um."""
+    from shapely import contains_xy
+    from shapely.geometry import Polygon
+    from shapely.ops import unary_union
+
+    polys = [b.corners_xy() for b in (*shape.frame, *shape.spring, *shape.probe)]
+    polys.append(_disc_polygon(*shape.probe_disc))
+    u = unary_union([Polygon(p) for p in polys])
+    x0, y0, x1, y1 = u.bounds
+    xs = np.arange(x0 + pitch_m / 2, x1, pitch_m)
+    ys = np.arange(y0 + pitch_m / 2, y1, pitch_m)
+    xx, yy = np.meshgrid(xs, ys)
+    inside = contains_xy(u, xx, yy)
+    cx, cy = shape.centroid_m
+    return float(np.hypot(xx[inside] - cx, yy[inside] - cy).mean())
+
+
 def _signed_area(v: np.ndarray) -> float:
     x, y = v[:, 0], v[:, 1]
     return float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) / 2

@@ -6,7 +6,7 @@ section:
 
 * **Visual and collision geometry apart** (MuJoCo Menagerie style). Every geom belongs to one
   default class: ``visual`` (drawn, no contacts, no mass: density 0), ``collision`` (contacts,
-  invisible: alpha 0), ``foot`` (the robot's floor contact points). Mass and inertia come
+  invisible: alpha 0), ``foot`` (the robot's floor contact point). Mass and inertia come
   from the material pieces of :mod:`ufsmm_sim.geometry` (explicit ``<inertial>`` for robot
   and probe, the collision prism for a part), so redrawing the visual side (the spring, the
   frame's outline, the parts' look) changes neither contacts nor dynamics.
@@ -18,9 +18,11 @@ section:
   2.5 nN at 0.5 mm/s, comparable to that weight) pulled the part up whenever the robot bobbed
   up, the floor stopped it going down, and the part ratcheted up the probe at 30-40 um per mm.
 * **The robot** keeps x/y/z slides and a yaw hinge (no tilt): it rests on the floor through
-  four contact points (``foot`` class, elliptic cones, so Coulomb friction is isotropic),
-  carrying its real apparent weight; its frame and spring envelope collide with parts and
-  obstacles but not with the floor.
+  one contact point at its footprint centroid (``foot`` class: elliptic cone over sliding and
+  spin, so Coulomb friction is isotropic and turning friction is a uniformly loaded
+  footprint's; :func:`floor_contact`), carrying its real apparent weight, with a vertical
+  film damping that keeps it there (:data:`VERTICAL_FILM_FACTOR`); its frame and spring
+  envelope collide with parts and obstacles but not with the floor.
 * **Integrator ``discrete``** (MuJoCo >= 3.13): the constraint solve and the velocity update
   happen in the metric ``M + h D + h^2 K``, i.e. joint damping and stiffness are implicit
   *and the contact solver sees them*. Every body here is overdamped by a factor ~100 per step
@@ -96,10 +98,31 @@ OBJECT_FRICTION = 0.15  # Si / SU-8 side walls in liquid; not measured in the pa
 CONTACT_SOLIMP = "0.99 0.9999 0.0005 0.5 2"
 
 FOOT_RADIUS_M = 10e-6
-"""Radius of the robot's four floor contact spheres (their lowest points at z = 0, where the
-frame's underside is). Only their positions matter (see :func:`foot_positions_m`)."""
+"""Radius of the robot's floor contact sphere (its lowest point at z = 0, where the frame's
+underside is). Only its position and friction matter (see :func:`floor_contact`)."""
+
+FOOT_SOLREF_S = 0.1
+"""Time constant of the floor contact. With the vertical film damping the robot's effective
+vertical mass in the solver is ``h c_z`` (~0.015 kg at 0.5 ms), so at the contacts' 1 ms the
+resting penetration is picometres and the contact flickered in and out (20-80% of steps off
+at 1-10 mm/s); at 0.1 s it rests ~1 nm deep and stays on (78-100% of steps), static friction
+still holds (0.001 um of creep in 0.5 s at 0.5 mu W') and sliding friction is 0.95-1.01 mu W'
+(0.3 s: 0.07 um of creep; 1 s: 0.2 um and 0.70 mu W' at 0.1 mm/s)."""
 
 FIDUCIAL_HEIGHT_M = 2e-6  # a thin PDMS disc on top of the silicon
+
+VERTICAL_FILM_FACTOR = 1e4
+"""The robot's vertical (z) damping as a multiple of its Couette drag ``mu A / h``. Lifting a
+plate off a film of gap h is resisted by the Reynolds squeeze film, ~``mu L W^3 / h^3`` ~1e4
+N s/m for the 730 x 590 um rear plate on 0.2 um, i.e. ~1e7 x ``mu A / h``. With the Couette
+value on z (the first wave) MuJoCo's sliding contacts lift the robot (its convex friction
+model separates sliding surfaces at ~mu |v_t|): the base bobbed +-0.3-0.7 um, the feet lost
+contact part of the time, and the probe-part contact ran in 35 ms cycles up to 9 um deep at
+10 mm/s. From ~1e3 x up (measured 3-300 N s/m alike) the base stays within 0.01 um, the
+effective floor friction is 0.98-0.99 mu W' at 0.1-10 mm/s and the probe-part penetration
+<= 0.04 um; 1e4 x (~29 N s/m for robot 3) sits in the middle of that range, well below the
+squeeze film, because the soft floor contact's force scales with the effective vertical mass
+(``h c_z``) and grows stiff for much larger values."""
 
 # contact bits (contype / conaffinity)
 _FLOOR, _RIGID, _PROBE = 1, 2, 4
@@ -195,24 +218,25 @@ def _with_volume(piece, volume: float):
     return (*piece, volume)
 
 
-def foot_positions_m(shape) -> tuple[tuple[float, float], ...]:
-    """The robot's four floor contact points (robot frame, m): ``(cx +- a, cy +- b)`` about
-    the footprint centroid with ``a^2 = S_yy / A`` and ``b^2 = S_xx / A`` (second moments of
-    area about the centroid, ``S_xx + S_yy`` = the exact polar moment). The robot cannot tip,
-    so the solver loads the four equally; four equal loads there have the footprint's second
-    moments, so the Coulomb turning torque is a uniformly loaded footprint's to its radius of
-    gyration, and the total friction is mu W' whatever the points."""
-    cx, cy = shape.centroid_m
-    sxx = syy = 0.0
-    for bx in (*shape.frame, *shape.spring, *shape.probe):  # box sums split the moment
-        (x, y, _), (hx, hy, _) = bx.centre, bx.half
-        ab = 4 * hx * hy
-        sxx += ab * ((2 * hy) ** 2 / 12 + (y - cy) ** 2)
-        syy += ab * ((2 * hx) ** 2 / 12 + (x - cx) ** 2)
-    scale = shape.polar_moment_m4 / (sxx + syy)
-    a = math.sqrt(syy * scale / shape.area_m2)
-    b = math.sqrt(sxx * scale / shape.area_m2)
-    return tuple((cx + sx * a, cy + sy * b) for sx in (-1, 1) for sy in (-1, 1))
+def floor_contact(
+    shape, friction: float, com_xy: tuple[float, float]
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The robot's one floor contact: its point (robot frame, m) and its friction
+    ``(sliding mu, torsional mu r_mean)``.
+
+    The point is under the centre of mass of robot + probe (``com_xy``): a rigid plate on a
+    flat floor carries its weight at the centre of pressure, which statics puts under the
+    centre of mass (the Ni body makes it ~0.1 mm rearward of the footprint centroid, where
+    the film drag acts, so friction turns a robot pushed through its centroid, as it would
+    on the rig). The torsional coefficient makes the largest turning friction
+    ``mu W' r_mean`` with ``r_mean`` the footprint's mean distance from the centroid, a
+    uniformly loaded footprint's; MuJoCo's elliptic cone over (two sliding directions, spin)
+    is the ellipsoidal limit surface of planar sliding. One point, not several: the robot
+    cannot tip, so several points' normal forces would be indeterminate (the solver shares
+    them however its regularisation says, not as the centre of mass does)."""
+    from ufsmm_sim.geometry import mean_distance_m
+
+    return com_xy, (friction, friction * mean_distance_m(shape))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -293,6 +317,10 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         size=_mm(FOOT_RADIUS_M),
         contype="0",
         conaffinity=str(_FLOOR),
+        # sliding + torsional friction, and the foot's friction over the floor's
+        condim="4",
+        priority="2",
+        solref=_fmt([FOOT_SOLREF_S, 1.0]),
     )
     # Visual quality settings: PITFALLS (llvmpipe): shadows/multisampling dominate cost.
     visual = ET.SubElement(root, "visual")
@@ -442,11 +470,15 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
     )
     mass, vol = _inertial(rb, pieces)
     rb.set("gravcomp", _fmt(rho_f * vol / mass))
+    probe_pieces = _probe_pieces(shape, g)
+    com_all = _mass_properties(pieces + probe_pieces)[1]
+    com_xy = (float(com_all[0]), float(com_all[1]))
     for ax, name in ((0, "robot_x"), (1, "robot_y"), (2, "robot_z")):
         axis = [0, 0, 0]
         axis[ax] = 1
+        c = c_lin * (VERTICAL_FILM_FACTOR if ax == 2 else 1.0)
         ET.SubElement(
-            rb, "joint", name=name, type="slide", axis=_fmt(axis), damping=_fmt(c_lin * U.DAMPING)
+            rb, "joint", name=name, type="slide", axis=_fmt(axis), damping=_fmt(c * U.DAMPING)
         )
     ET.SubElement(
         rb,
@@ -468,28 +500,20 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
     # -- collision: the frame and the spring's envelope meet parts and obstacles
     for b in (*frame, shape.spring_region):
         _geom_box(rb, b, name=f"{b.name}_col", **{"class": "robot_collision"})
-    feet = foot_positions_m(shape)
-    for i, (fx, fy) in enumerate(feet):
-        ET.SubElement(
-            rb, "geom", {"class": "foot"}, name=f"foot{i}", pos=_mm([fx, fy, FOOT_RADIUS_M])
-        )
+    (fx, fy), (mu_slide, mu_spin) = floor_contact(shape, rig.substrate.friction, com_xy)
+    ET.SubElement(
+        rb,
+        "geom",
+        {"class": "foot"},
+        name="foot",
+        pos=_mm([fx, fy, FOOT_RADIUS_M]),
+        friction=_fmt([mu_slide, mu_spin * U.LENGTH, 0.0]),
+    )
     ET.SubElement(rb, "site", name="ni_centre", pos=_mm(shape.ni_centre_m), size="0.01")
 
     # probe on the two spring joints (robot frame axes)
     pb = ET.SubElement(rb, "body", name="probe", pos="0 0 0")
     disc_c = (disc[0], disc[1], t / 2)
-    probe_fid_c = (*g.probe_fiducial, t + FIDUCIAL_HEIGHT_M / 2)
-    probe_pieces = [_with_volume(_piece_box(SILICON_DENSITY, b), b.volume_m3) for b in probe]
-    # the disc overlaps the base and the stem: count only its part outside them (its area
-    # from the exact union), at the disc's centre, so the probe's mass is the material's
-    disc_only_area = shape.probe_area_m2 - sum(4 * b.half[0] * b.half[1] for b in probe)
-    disc_r_eff = math.sqrt(max(disc_only_area, 0.0) / math.pi)
-    probe_pieces.append(
-        _with_volume(_piece_cylinder(SILICON_DENSITY, disc_c, disc_r_eff, t), disc_only_area * t)
-    )
-    probe_pieces.append(
-        _with_volume(_piece_cylinder(PDMS_DENSITY, probe_fid_c, fr, FIDUCIAL_HEIGHT_M), fid_vol)
-    )
     pmass, pvol = _inertial(pb, probe_pieces)
     pb.set("gravcomp", _fmt(rho_f * pvol / pmass))
     # Spring damping: the film drag of the probe on its own (mu A_probe / h), acting on the
@@ -541,8 +565,32 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
         "robot_hinge_m": (float(centroid[0]), float(centroid[1])),
         "ni_centre_m": tuple(float(v) for v in shape.ni_centre_m),
         "spring_damping_N_s_m": (damp[0], damp[1]),
-        "foot_positions_m": feet,
+        "foot_positions_m": ((fx, fy),),
     }
+
+
+def _probe_pieces(shape, g) -> list:
+    """Material pieces of the probe: silicon boxes, the disc's part outside them (its area
+    from the exact union, as a disc at its centre, so the mass is the material's), and the
+    PDMS fiducial."""
+    t = g.thickness
+    fr = g.fiducial_diameter / 2
+    pieces = [_with_volume(_piece_box(SILICON_DENSITY, b), b.volume_m3) for b in shape.probe]
+    disc = shape.probe_disc
+    disc_only_area = shape.probe_area_m2 - sum(4 * b.half[0] * b.half[1] for b in shape.probe)
+    disc_r_eff = math.sqrt(max(disc_only_area, 0.0) / math.pi)
+    pieces.append(
+        _with_volume(
+            _piece_cylinder(SILICON_DENSITY, (disc[0], disc[1], t / 2), disc_r_eff, t),
+            disc_only_area * t,
+        )
+    )
+    fid_c = (*g.probe_fiducial, t + FIDUCIAL_HEIGHT_M / 2)
+    fid_vol = math.pi * fr**2 * FIDUCIAL_HEIGHT_M
+    pieces.append(
+        _with_volume(_piece_cylinder(PDMS_DENSITY, fid_c, fr, FIDUCIAL_HEIGHT_M), fid_vol)
+    )
+    return pieces
 
 
 def _add_part(world: ET.Element, asset: ET.Element, p: PartSpec, rig: Rig) -> float:

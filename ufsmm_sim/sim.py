@@ -28,6 +28,8 @@ from ufsmm_sim.model import ModelInfo, build_model, compile_model
 from ufsmm_sim.scene import SceneSpec
 
 FIELD_CACHE_RADIUS_M = 50e-6
+HOLD_DAMPING_FACTOR = 1e6
+"""How much a held robot's in-plane film damping is raised (``apply_probe_force``)."""
 
 
 class SimBackend:
@@ -119,6 +121,7 @@ class SimBackend:
             spec = next(p for p in self.scene.parts if p.name == name)
             self._parts.append((name, bid, q, p0, spec.pose[2]))
         self._k = self.robot.k_N_per_m
+        self._free_damping = m.dof_damping[[self._v_robot[i] for i in (0, 1, 3)]].copy()
 
     # ------------------------------------------------------------------------------ interface
     def reset(
@@ -162,6 +165,7 @@ class SimBackend:
         self._currents = np.zeros(N_COILS)
         self._extra_force = np.zeros(3)
         self._extra_torque = np.zeros(3)
+        self._hold(False)
         self._cache_p = None
         mj.mj_forward(m, d)
 
@@ -319,9 +323,14 @@ class SimBackend:
         """Apply a constant external force on the probe, robot frame at the current heading,
         N (until changed).
 
-        With ``hold_robot`` the robot body receives the equal and opposite force on the same
-        line of action, as when the robot is held while a calibration probe pushes its
-        end-effector: the pair has no net force or torque, so only the spring deflects.
+        With ``hold_robot`` the robot is held as by a calibration fixture while the probe
+        pushes its end-effector: its body receives the equal and opposite force on the same
+        line of action (through the probe's centre of mass at the deflection the force will
+        reach, F / K within the hard stops, so the pair has no net force or torque at
+        equilibrium), and its in-plane film damping is raised :data:`HOLD_DAMPING_FACTOR`-fold
+        until the next ``reset`` or unheld call, so the spring's loading transient (the body
+        takes the whole reaction before the spring has) cannot slide or turn it (it did, by
+        ~4 um and ~7 mrad, once the robot had one honest floor contact).
         """
         mj, m, d = self._mj, self.model, self.data
         fx, fy = (float(v) for v in force_N)
@@ -329,15 +338,26 @@ class SimBackend:
         c, s = math.cos(th), math.sin(th)
         fw = np.array([c * fx - s * fy, s * fx + c * fy, 0.0])
         d.xfrc_applied[self._body_probe, :3] = fw * U.FORCE
+        self._hold(hold_robot)
         if hold_robot:
             mj.mj_kinematics(m, d)
             mj.mj_comPos(m, d)
-            lever = (d.xipos[self._body_probe] - d.xipos[self._body_robot]) / U.LENGTH
+            lim = self.robot.deflection_limit_m
+            d_eq = np.clip(np.array([fx, fy]) / self._k, -lim, lim)
+            d_now = np.array([d.qpos[q] for q in self._q_spring]) / U.LENGTH
+            dd = d_eq - d_now
+            shift = np.array([c * dd[0] - s * dd[1], s * dd[0] + c * dd[1], 0.0])
+            lever = (d.xipos[self._body_probe] - d.xipos[self._body_robot]) / U.LENGTH + shift
             self._extra_force = -fw * U.FORCE
             self._extra_torque = np.cross(lever, -fw) * U.TORQUE
         else:
             self._extra_force = np.zeros(3)
             self._extra_torque = np.zeros(3)
+
+    def _hold(self, on: bool) -> None:
+        """Raise (or restore) the robot's x, y and yaw damping for a held robot."""
+        dofs = [self._v_robot[i] for i in (0, 1, 3)]
+        self.model.dof_damping[dofs] = self._free_damping * (HOLD_DAMPING_FACTOR if on else 1.0)
 
     def apply_robot_force(
         self, force_N, at_centroid: bool = False, torque_z_Nm: float = 0.0
@@ -353,6 +373,7 @@ class SimBackend:
         if not math.isfinite(torque_z_Nm):
             raise ValueError(f"torque_z_Nm must be finite, got {torque_z_Nm!r}")
         f = np.array(vals + [0.0] * (3 - len(vals)))
+        self._hold(False)
         self._extra_force = f * U.FORCE
         self._extra_torque = np.array([0.0, 0.0, torque_z_Nm * U.TORQUE])
         if at_centroid:
@@ -366,6 +387,13 @@ class SimBackend:
             lever = centroid - d.xipos[self._body_robot] / U.LENGTH
             lever[2] = 0.0
             self._extra_torque = self._extra_torque + np.cross(lever, f) * U.TORQUE
+
+    def drag_centre_position(self) -> np.ndarray:
+        """Dish-frame position of the footprint centroid (the drag centre), m (2,)."""
+        x, y, th = self.robot_pose()
+        c, s = math.cos(th), math.sin(th)
+        hx, hy = self._hinge
+        return np.array([x + c * hx - s * hy, y + s * hx + c * hy])
 
     def centroid_velocity(self) -> np.ndarray:
         """Velocity of the footprint centroid (the drag centre), world frame, m/s (2,)."""
