@@ -40,6 +40,13 @@ from ufsmm_sim.errors import ConfigError
 
 RIGID_MARGIN_M = 15e-6
 """Margin of :attr:`RobotShape.rigid_region_m` around the frame and rails."""
+RIGID_CUT_AHEAD_OF_LEDGE_M = 30e-6
+"""The rigid region's inner cut lies this far ahead of the rear plate's ledge (inside the
+window: the window's rear corners stay in the region, which the feature tracker's keypoints
+need; the probe base enters it only in the last 30 um of its -y travel)."""
+RIGID_INSET_FROM_RAILS_M = 25e-6
+"""The rigid region's inner cut lies this far inside the rails' inner faces (the probe base's
+ends enter it only in the last 25 um of their x travel)."""
 
 DISC_POLYGON_SIDES = 1024
 """Sides of the polygon standing in for the probe disc in the footprint union. Its radius is
@@ -259,8 +266,10 @@ class RobotShape:
         The hard-stop travel the layout was built for (range / K).
     rigid_region_m : ndarray, shape (8, 2)
         Polygon around the rear plate, Ni body and rails (margin :data:`RIGID_MARGIN_M`) with
-        the spring window (from the ledge forward, between the rails' inner faces) cut out:
-        what no deflection or contact changes in the image.
+        the spring window cut out (from :data:`RIGID_CUT_AHEAD_OF_LEDGE_M` ahead of the ledge,
+        :data:`RIGID_INSET_FROM_RAILS_M` inside the rails): what no deflection or contact
+        changes in the image, except the probe base near its stops (it reaches the ledge and
+        the rails there).
     """
 
     frame: tuple[Box, ...]
@@ -433,8 +442,8 @@ def _rigid_region(g: RobotGeometry) -> np.ndarray:
     xo = g.width / 2 + m
     y0 = g.rear_plate_y[0] - m
     y1 = g.rails_y[1] + m
-    xi = g.window_half_width  # the probe base's ends reach the rails at the x stop
-    yc = g.rear_plate_y[1]  # ... and its rear face the ledge at the -y stop
+    xi = g.window_half_width - RIGID_INSET_FROM_RAILS_M
+    yc = g.rear_plate_y[1] + RIGID_CUT_AHEAD_OF_LEDGE_M
     return np.array(
         [(-xo, y0), (xo, y0), (xo, y1), (xi, y1), (xi, yc), (-xi, yc), (-xi, y1), (-xo, y1)]
     )
