@@ -5,10 +5,12 @@ The robot is driven by a constant force along its +y axis at the footprint centr
 for the target speed from the film drag law (F = (c_robot + c_part) v + mu W'), and held on
 its heading by a torque of the field's aligning stiffness (~2e-8 N m/rad at 20 mT for the
 Fig. 2 Ni body) instead of the coils, so the test isolates the contact model. The part is
-the paper's SU-8 square (150 x 150 x 70 um, Fig. 8a), centred on the T-bar, 5 um ahead.
+the paper's SU-8 square (150 x 150 x 70 um, Fig. 8a), 5 um ahead of the T-bar, centred on
+it or off centre along the bar.
 
-Push directions are drawn uniformly from [0, 2 pi) (seeded), besides the axial (0 deg) and
-diagonal (45 deg) pushes the isotropy check compares.
+Push directions are drawn uniformly from [0, 2 pi) and their part offsets along the bar
+uniformly from +-100 um (seeded), besides the centred axial (0 deg) and diagonal (45 deg)
+pushes the isotropy check compares.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ SPEEDS_MM_S = (0.1, 0.3, 1.0, 3.0, 10.0)
 class PushResult:
     speed_target: float  # m/s
     direction_rad: float  # world angle of the push
+    offset_m: float  # part centre off the bar's centre
     speed: float  # measured mean robot speed along the push over its last 80%, m/s
     force_N: float  # the constant force applied
     part_advance_m: float  # part displacement along the push
@@ -56,10 +59,15 @@ def apparent_weight_N(sim: SimBackend) -> float:
 
 
 def push(
-    robot_id: int, speed_m_s: float, direction_rad: float, length_m: float = 5e-3
+    robot_id: int,
+    speed_m_s: float,
+    direction_rad: float,
+    length_m: float = 5e-3,
+    offset_m: float = 0.0,
 ) -> PushResult:
     """Push the SU-8 square ``length_m`` along world direction ``direction_rad`` at about
-    ``speed_m_s``; sample the part and the robot every 10 ms."""
+    ``speed_m_s``, the part ``offset_m`` off the bar's centre (towards robot -x); sample the
+    part and the robot every 10 ms."""
     from shapely.geometry import Polygon
     from shapely.ops import unary_union
 
@@ -68,7 +76,8 @@ def push(
     probe_sim = SimBackend(robot=robot_id)
     front = probe_sim.robot.geometry.probe_front_y
     start = -u * length_m / 2
-    part_xy = start + u * (front + PART_SIDE_M / 2 + 5e-6)
+    across = np.array([-u[1], u[0]])  # robot -x
+    part_xy = start + u * (front + PART_SIDE_M / 2 + 5e-6) + across * offset_m
     scene = SceneSpec(parts=(PartSpec("p", "square", (PART_SIDE_M,), (*part_xy, theta)),))
     sim = SimBackend(robot=robot_id, scene=scene)
     sim.reset(pose=(*start, theta))
@@ -115,6 +124,7 @@ def push(
     return PushResult(
         speed_target=speed_m_s,
         direction_rad=direction_rad,
+        offset_m=offset_m,
         speed=speed,
         force_N=force,
         part_advance_m=advance,
@@ -126,10 +136,12 @@ def push(
     )
 
 
-def directions(seed: int, k: int = 2) -> list[float]:
-    """0 and 45 deg (the isotropy pair) and ``k`` directions uniform in [0, 2 pi)."""
+def directions(seed: int, k: int = 2) -> list[tuple[float, float]]:
+    """(direction, part offset) pairs: 0 and 45 deg centred (the isotropy pair), then ``k``
+    directions uniform in [0, 2 pi) with offsets uniform in +-100 um."""
     rng = np.random.default_rng(seed)
-    return [0.0, math.pi / 4, *rng.uniform(0, 2 * math.pi, k).tolist()]
+    drawn = zip(rng.uniform(0, 2 * math.pi, k), rng.uniform(-100e-6, 100e-6, k), strict=True)
+    return [(0.0, 0.0), (math.pi / 4, 0.0), *((float(a), float(o)) for a, o in drawn)]
 
 
 def check(r: PushResult, length_m: float) -> None:
@@ -155,7 +167,7 @@ def test_robot_floor_friction_is_coulomb_and_isotropic(speed_mm_s):
     mu_w = sim.rig.substrate.friction * apparent_weight_N(sim)
     c = sim.info.robot_drag_N_s_m
     seconds = min(0.5, 1e-3 / v)
-    for a in directions(seed=3):
+    for a, _ in directions(seed=3):
         u = np.array([math.cos(a), math.sin(a)])
         sim.reset(pose=(0.0, 0.0, a - math.pi / 2))
         xs = []
@@ -185,14 +197,15 @@ def test_push_at_1mm_s_axial_and_diagonal():
 @pytest.mark.slow
 @pytest.mark.parametrize("speed_mm_s", SPEEDS_MM_S)
 def test_five_mm_pushes_any_speed_any_direction(speed_mm_s):
-    """5 mm pushes at 0.1-10 mm/s along 0 deg, 45 deg and two random directions (robot 3,
-    the square assembly's): the part's base stays within 2 um of the floor and its tilt
+    """5 mm pushes at 0.1-10 mm/s along 0 deg, 45 deg (part centred) and two random
+    directions (part off centre by up to 100 um) with robot 3, the square assembly's: the
+    part's base stays within 2 um of the floor and its tilt
     below 1 deg, the robot's base within 2 um, no contact with the part sinks 2 um, the part
     shrunk by 2 um never overlaps the robot's outline (frame, spring envelope, probe at its
     deflection), the part advances the whole push (the probe neither passes under nor over
     it), and every direction's speed under the same force is within 5% of the axial one."""
     v = speed_mm_s * 1e-3
-    rs = [push(3, v, a) for a in directions(seed=int(speed_mm_s * 10))]
+    rs = [push(3, v, a, offset_m=o) for a, o in directions(seed=int(speed_mm_s * 10))]
     for r in rs:
         check(r, 5e-3)
     for r in rs[1:]:
