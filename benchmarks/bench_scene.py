@@ -7,8 +7,10 @@ as in ``bench_physics.py``; the other N - 4 parts lie in a 4-wide grid (20 um ga
 the path, at rest (they cost bodies, broad phase and, in a model with floor contacts, their
 floor contacts). Per size: the real-time factor of ``SimBackend.step`` in 25 ms chunks, the
 real-time factor of a bare ``mujoco.mj_step`` loop on the same pushing state with the
-applied wrench held (the physics alone, whatever the magnetics cost), and the mean number of
-contacts per step, split into floor contacts and the rest.
+applied wrench held (the physics alone, whatever the magnetics cost), each from wall time
+and from the process's CPU time (``time.process_time``: on a loaded machine the wall clock
+also counts other jobs' time slices), and the mean number of contacts per step, split into
+floor contacts and the rest.
 
 The baseline (``--baseline``, default the commit this branch started from) is exported with
 ``git archive`` into a temporary folder and measured by this same script in a subprocess with
@@ -80,12 +82,13 @@ def worker(n: int, seconds: float) -> dict:
     sim.set_currents(CURRENTS)
     sim.step(0.1)  # warm-up: into contact
     chunks = round(seconds / CHUNK_S)
-    wall = 0.0
+    wall = cpu = 0.0
     ncon, nfloor = [], []
     for _ in range(chunks):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         sim.step(CHUNK_S)
         wall += time.perf_counter() - t
+        cpu += time.process_time() - c
         ncon.append(d.ncon)
         nfloor.append(
             sum(1 for i in range(d.ncon) if {d.contact[i].geom1, d.contact[i].geom2} & floor)
@@ -106,14 +109,16 @@ def worker(n: int, seconds: float) -> dict:
     }
     # the physics alone: mj_step on the pushing state with the applied wrench held
     steps = round(seconds / m.opt.timestep)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for _ in range(steps):
         mujoco.mj_step(m, d)
-    t_mj = time.perf_counter() - t
+    t_mj, c_mj = time.perf_counter() - t, time.process_time() - c
     st = sim.state()
     out = {
         "rtf": chunks * CHUNK_S / wall,
+        "rtf_cpu": chunks * CHUNK_S / cpu,
         "rtf_mj": steps * m.opt.timestep / t_mj,
+        "rtf_mj_cpu": steps * m.opt.timestep / c_mj,
         "ncon": float(np.mean(ncon)),
         "nfloor": float(np.mean(nfloor)),
         "kinds": sorted(kinds),
@@ -188,18 +193,21 @@ def main() -> None:
                 for name, tree in trees.items():
                     res.setdefault((name, n), []).append(run_worker(tree, n, args.seconds))
     rows = [
-        "| parts | tree | x real time, SimBackend.step | x real time, mj_step alone | "
-        "contacts/step (floor) | current / baseline, step | contact kinds at the end |",
+        "| parts | tree | x real time, SimBackend.step: wall / CPU | x real time, mj_step "
+        "alone: wall / CPU | contacts/step (floor) | current / baseline, step CPU | "
+        "contact kinds at the end |",
         "|---|---|---|---|---|---|---|",
     ]
     for n in SIZES:
-        base = statistics.median(r["rtf"] for r in res[("baseline", n)])
+        base = statistics.median(r["rtf_cpu"] for r in res[("baseline", n)])
         for name in ("baseline", "current"):
             rs = res[(name, n)]
-            ratio = statistics.median(r["rtf"] for r in rs) / base
+            ratio = statistics.median(r["rtf_cpu"] for r in rs) / base
             rows.append(
-                f"| {n} | {name} | {med([r['rtf'] for r in rs])} | "
-                f"{med([r['rtf_mj'] for r in rs])} | {statistics.median(r['ncon'] for r in rs):.1f} "
+                f"| {n} | {name} | {med([r['rtf'] for r in rs])} / "
+                f"{med([r['rtf_cpu'] for r in rs])} | {med([r['rtf_mj'] for r in rs])} / "
+                f"{med([r['rtf_mj_cpu'] for r in rs])} | "
+                f"{statistics.median(r['ncon'] for r in rs):.1f} "
                 f"({statistics.median(r['nfloor'] for r in rs):.1f}) | "
                 f"{'' if name == 'baseline' else f'{ratio:.2f}x'} | {', '.join(rs[-1]['kinds'])} |"
             )
@@ -218,11 +226,12 @@ def main() -> None:
             f"{args.repeats} episodes of {args.seconds:g} s; baseline = `{args.baseline}` "
             "(the first wave's contact model: parts with a z joint and box floor contacts, the "
             "robot's frame boxes on the floor), current = this tree (planar parts without floor "
-            "contact, the robot on four feet). Baseline and current alternate repeat by repeat, "
+            "contact, the robot on one floor contact). Baseline and current alternate repeat by repeat, "
             "so the ratio of one run is what to compare; the absolute numbers move with the load.",
             "",
             f"Machine: {info}. The machine is a shared 2-core VM that other jobs load heavily "
-            "while this runs: absolute factors are low and noisy, the ratios are the result.",
+            "while this runs: absolute factors are low and noisy, the CPU-time ratios of this "
+            "one run are the result.",
             "",
             "Scene: robot 2 on the +y coil at 1.5 A pushes min(N, 4) 150 um squares into a "
             "wall; the other N - 4 lie at rest in a grid beside its path.",

@@ -101,14 +101,6 @@ FOOT_RADIUS_M = 10e-6
 """Radius of the robot's floor contact sphere (its lowest point at z = 0, where the frame's
 underside is). Only its position and friction matter (see :func:`floor_contact`)."""
 
-FOOT_SOLREF_S = 0.1
-"""Time constant of the floor contact. With the vertical film damping the robot's effective
-vertical mass in the solver is ``h c_z`` (~0.015 kg at 0.5 ms), so at the contacts' 1 ms the
-resting penetration is picometres and the contact flickered in and out (20-80% of steps off
-at 1-10 mm/s); at 0.1 s it rests ~1 nm deep and stays on (78-100% of steps), static friction
-still holds (0.001 um of creep in 0.5 s at 0.5 mu W') and sliding friction is 0.95-1.01 mu W'
-(0.3 s: 0.07 um of creep; 1 s: 0.2 um and 0.70 mu W' at 0.1 mm/s)."""
-
 FIDUCIAL_HEIGHT_M = 2e-6  # a thin PDMS disc on top of the silicon
 
 VERTICAL_FILM_FACTOR = 1e4
@@ -116,13 +108,19 @@ VERTICAL_FILM_FACTOR = 1e4
 plate off a film of gap h is resisted by the Reynolds squeeze film, ~``mu L W^3 / h^3`` ~1e4
 N s/m for the 730 x 590 um rear plate on 0.2 um, i.e. ~1e7 x ``mu A / h``. With the Couette
 value on z (the first wave) MuJoCo's sliding contacts lift the robot (its convex friction
-model separates sliding surfaces at ~mu |v_t|): the base bobbed +-0.3-0.7 um, the feet lost
-contact part of the time, and the probe-part contact ran in 35 ms cycles up to 9 um deep at
-10 mm/s. From ~1e3 x up (measured 3-300 N s/m alike) the base stays within 0.01 um, the
-effective floor friction is 0.98-0.99 mu W' at 0.1-10 mm/s and the probe-part penetration
-<= 0.04 um; 1e4 x (~29 N s/m for robot 3) sits in the middle of that range, well below the
-squeeze film, because the soft floor contact's force scales with the effective vertical mass
-(``h c_z``) and grows stiff for much larger values."""
+model separates sliding surfaces at ~mu |v_t|): the base bobbed +-0.3-0.7 um, and the
+probe-part contact ran in 35 ms cycles up to 9 um deep at 10 mm/s. From ~1e3 x up (measured
+3-300 N s/m alike) the base stays within 1 nm and the probe-part penetration <= 0.13 um;
+1e4 x (~29 N s/m for robot 3) sits in the middle of that range, well below the squeeze film,
+because the soft floor contact's force scales with the effective vertical mass (``h c_z``)
+and grows stiff for much larger values.
+
+The floor contact then rests at picometres: it is active on 83% of the steps at 0.1 mm/s,
+34% at 1 mm/s and 5% at 10 mm/s, each active step carrying the weight of the others, and the
+friction it gives (heading held) is 1.00 mu W' up to 3 mm/s and 0.97 at 10 mm/s. A softer
+floor contact (time constant 0.1 s) kept it active but softened its friction rows, which made
+replays non-smooth in the parameters (finite differences at 0.5% and 1% disagreed by 2.4x)
+and broke the twin fit."""
 
 # contact bits (contype / conaffinity)
 _FLOOR, _RIGID, _PROBE = 1, 2, 4
@@ -320,7 +318,6 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         # sliding + torsional friction, and the foot's friction over the floor's
         condim="4",
         priority="2",
-        solref=_fmt([FOOT_SOLREF_S, 1.0]),
     )
     # Visual quality settings: PITFALLS (llvmpipe): shadows/multisampling dominate cost.
     visual = ET.SubElement(root, "visual")
