@@ -211,3 +211,58 @@ def test_five_mm_pushes_any_speed_any_direction(speed_mm_s):
     for r in rs[1:]:
         assert r.speed == pytest.approx(rs[0].speed, rel=0.05), (r.direction_rad, r.speed)
     assert rs[0].speed == pytest.approx(v, rel=0.15)
+
+
+@pytest.mark.parametrize("robot_id", [3, 6])
+def test_parts_cannot_enter_the_spring_window(robot_id):
+    """Parts met by the frame, the spring and the stem instead of the T-bar's face: three
+    SU-8 squares just ahead of the rails' ends beside the T-bar (|x| = 230-250 um, where the
+    first wave's spring had no collision shape and parts slipped into the window), and, where
+    the T-bar's travel room is taller than a part (robot 3, not 6), one under the T-bar's
+    wing beside the stem, with the robot driven 1 mm forward at 1 mm/s. None
+    shrunk by 2 um ever overlaps the robot's outline (frame, spring envelope, probe at its
+    deflection) and no part's centre enters the window between the rails."""
+    from shapely.geometry import Polygon
+    from shapely.ops import unary_union
+
+    probe = SimBackend(robot=robot_id)
+    g = probe.robot.geometry
+    probe.close()
+    front = g.rails_y[1] + PART_SIDE_M / 2 + 5e-6
+    spots = [(230e-6, front), (-230e-6, front + 200e-6), (250e-6, front + 400e-6)]
+    pocket = g.probe_front_y - g.probe_depth - g.spring_region_y[1]  # the T-bar's travel room
+    if pocket > PART_SIDE_M + 10e-6:  # a part fits under the T-bar's wing, beside the stem
+        spots.append((100e-6, g.spring_region_y[1] + PART_SIDE_M / 2 + 5e-6))
+    scene = SceneSpec(
+        parts=tuple(
+            PartSpec(f"p{i}", "square", (PART_SIDE_M,), (x, y, 0.0))
+            for i, (x, y) in enumerate(spots)
+        )
+    )
+    sim = SimBackend(robot=robot_id, scene=scene)
+    sim.reset(pose=(0.0, 0.0, 0.0))
+    shape = robot_shape(sim.robot)
+    c = sim.info.robot_drag_N_s_m + sum(sim.info.part_drag_N_s_m.values())
+    force = c * 1e-3 + sim.rig.substrate.friction * apparent_weight_N(sim)
+    half = PART_SIDE_M / 2
+    square = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+    xi = g.window_half_width
+    for _ in range(100):
+        err = math.remainder(sim.robot_pose()[2], 2 * math.pi)
+        sim.apply_robot_force(
+            (0.0, force), at_centroid=True, torque_z_Nm=-ALIGN_STIFFNESS_N_M_RAD * err
+        )
+        sim.step(SAMPLE_S)
+        st = sim.state()
+        outline = unary_union([Polygon(q) for q in shape.solid_polygons_m(st.deflection_m)])
+        for p in st.parts:
+            cp, sp = math.cos(p.pose[2]), math.sin(p.pose[2])
+            local = to_robot(st.robot_pose, square @ np.array([[cp, sp], [-sp, cp]]) + p.pose[:2])
+            assert not Polygon(local).buffer(-2e-6).intersects(outline), (p.name, st.t_s)
+            cx, cy = to_robot(st.robot_pose, p.pose[:2])
+            assert not (abs(cx) < xi and g.rear_plate_y[1] < cy < g.rails_y[1]), (p.name, cx, cy)
+    moved = [
+        np.hypot(*(p.pose[:2] - np.array(s))) for p, s in zip(sim.state().parts, spots, strict=True)
+    ]
+    assert max(moved) > 0.5e-3  # the robot did drive into them
+    sim.close()

@@ -139,7 +139,8 @@ class ModelInfo:
     part_drag_N_s_m: dict[str, float]
     part_names: tuple[str, ...]
     obstacle_names: tuple[str, ...]
-    foot_positions_m: tuple[tuple[float, float], ...] = ()
+    floor_contact_m: tuple[float, float] = (0.0, 0.0)
+    """The robot's floor contact point, robot frame (see :func:`floor_contact`)."""
 
 
 def _fmt(v) -> str:
@@ -562,7 +563,7 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
         "robot_hinge_m": (float(centroid[0]), float(centroid[1])),
         "ni_centre_m": tuple(float(v) for v in shape.ni_centre_m),
         "spring_damping_N_s_m": (damp[0], damp[1]),
-        "foot_positions_m": ((fx, fy),),
+        "floor_contact_m": (float(fx), float(fy)),
     }
 
 
