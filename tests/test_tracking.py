@@ -147,8 +147,9 @@ def test_part_over_probe_is_not_ok():
     tr = ColorTracker(2, sim.rig.camera)
     for _ in range(5):
         tr.update(sim.camera.grab())
-    for where in [(20e-6, 140e-6, 0.3), (60e-6, 150e-6, 0.0), (0.0, 100e-6, 0.5)]:
-        sim.reset(pose=pose, parts={"p": where})
+    fx, fy = sim.robot.geometry.probe_fiducial  # the part over it at these offsets
+    for dx, dy, th in [(20e-6, 0.0, 0.3), (60e-6, 10e-6, 0.0), (0.0, -40e-6, 0.5)]:
+        sim.reset(pose=pose, parts={"p": (fx + dx, fy + dy, th)})
         f = sim.camera.grab()
         r = tr.update(f)
         assert not r.ok and math.isnan(r.fy_uN), r
