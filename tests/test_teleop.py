@@ -450,3 +450,52 @@ def test_twin_is_paced_to_wall_time(server):
             rate = (s1 - s0) / (w1 - w0)
             print(f"\nsim / wall over 2 s ({'slowed' if slowed else 'normal'} frames): {rate:.3f}")
             assert rate == pytest.approx(1.0, abs=0.1)
+
+
+def test_edge_guard_drops_only_the_outward_pull():
+    """Near the border of the camera view a request that would pull the robot further out
+    loses that component (the rest is applied: the operator can always come back)."""
+    from ufsmm_sim.catalog import load_rig, load_robot
+    from ufsmm_sim.control.controller import Observation
+    from ufsmm_sim.pixels import view_half_extent_m
+    from ufsmm_sim.teleop.console import _pull_bounds
+    from ufsmm_sim.teleop.operator import EDGE_NOTE, ConsoleOperator
+
+    robot, rig = load_robot(3), load_rig()
+    (x0, x1), (y0, y1) = _pull_bounds(robot, rig.camera)
+    hx, hy = view_half_extent_m(rig.camera)
+    g = robot.geometry
+    assert x1 == pytest.approx(hx - math.hypot(g.width, g.height) / 2 - 0.1e-3)
+    op = ConsoleOperator()
+    op.bounds_m = ((x0, x1), (y0, y1))
+    op.set_request(Request(4.0, 3.0))  # out through +x, and +y
+    inside = op.act(Observation(0.0, True, np.array([0.0, 0.0, 0.0]), np.zeros(2)))
+    assert np.allclose(inside.force_N, [4e-6, 3e-6]) and op.note == ""
+    at_edge = op.act(Observation(0.0, True, np.array([x1 + 1e-5, 0.0, 0.0]), np.zeros(2)))
+    assert np.allclose(at_edge.force_N, [0.0, 3e-6]) and op.note == EDGE_NOTE
+    op.set_request(Request(-4.0, 0.0))  # back in: applied
+    back = op.act(Observation(0.0, True, np.array([x1 + 1e-5, 0.0, 0.0]), np.zeros(2)))
+    assert np.allclose(back.force_N, [-4e-6, 0.0])
+
+
+def test_recentre_brings_a_lost_twin_back(server):
+    """The way out of a robot driven off the view: 'recentre' puts the twin back at the view
+    centre (parts stay), and tracking resumes."""
+    from websockets.sync.client import connect
+
+    url = f"ws://127.0.0.1:{server.port}/ws?token={server.token}"
+    con = server.console
+    with connect(url, open_timeout=5) as ws:
+        ws.recv(timeout=5)
+        ws.send(json.dumps({"type": "take"}))
+        _drive(ws, 0.0, 0.0)
+        assert _wait(lambda: _tel(ws)["ok"] is True, timeout=10)  # past the baseline frames
+        with con._blk:  # teleport the twin out of the camera's view (as if driven there)
+            b = con.current.session.backend
+            b.reset(pose=(5.5e-3, 0.0, 0.0))
+        assert _wait(lambda: _tel(ws)["ok"] is False, timeout=5)
+        assert "recentre" in _tel(ws)["hint"]
+        ws.send(json.dumps({"type": "recentre"}))
+        assert _wait(lambda: _tel(ws)["ok"] is True, timeout=10)
+        x, y, _ = server.backend_state().robot_pose
+        assert math.hypot(x, y) < 50e-6

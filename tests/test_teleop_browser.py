@@ -289,6 +289,10 @@ def test_page_hygiene(server, page):
     assert "token" not in page.url
     assert page.evaluate("fmt(-0.001)") == "0.00" and page.evaluate("fmt(-1.234)") == "-1.23"
     assert page.evaluate("fmt(-0.3, 0)") == "0" and page.evaluate("fmt(-2.6, 0)") == "-3"
+    # a 0.3 uN push under a 3 uN threshold fills a third of the plot (the first wave's scale
+    # never went below 1.5 x the threshold, 4.5 uN, so it was a flat line)
+    assert page.evaluate("plotScale(0.3, 3)") == pytest.approx(0.9)
+    assert page.evaluate("plotScale(12, 3)") == pytest.approx(13.8)
     page.set_viewport_size({"width": 1280, "height": 800})
     time.sleep(0.3)
     box = page.locator("#video").bounding_box()

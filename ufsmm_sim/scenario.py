@@ -386,9 +386,23 @@ def _run(sc: Scenario, be, out_dir: Path, opt: _Options) -> RunResult:
 
 
 def plot_forces(path: Path, stats: ForceStats, sc: Scenario) -> None:
+    """Write :func:`force_figure` to ``path`` (PNG)."""
+    import matplotlib.pyplot as plt
+
+    fig = force_figure(stats, sc)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def force_figure(stats: ForceStats, sc: Scenario):
     """Tracked and true force over time (s) with the threshold and the task phases shaded,
     like Fig. 7 and 8 of the paper. The truth is drawn above the tracked trace (thin, dark), so
-    where the two agree both stay visible."""
+    where the two agree both stay visible.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -417,8 +431,7 @@ def plot_forces(path: Path, stats: ForceStats, sc: Scenario) -> None:
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    return fig
 
 
 def _phase_spans(t: np.ndarray, phases: list[str]):
