@@ -2,7 +2,9 @@
 
 A session folder holds::
 
-    meta.json     robot, rig, camera, calibration, software version, source, seed, frame count
+    meta.json     robot, rig (name, file, coil geometry, the rig file's content), camera,
+                  scene, software versions, source (twin / rig), seed (twin), frame count;
+                  paths absolute
     frames/       000000.png, 000001.png, ...  lossless RGB frames (PNG)
     frames.csv    one row per frame: timestamps, commanded and measured coil currents,
                   tracked force/pose (when a tracker ran) and, in the twin, ground truth
@@ -79,33 +81,70 @@ class SessionWriter:
     path : str or Path
         Folder to create (must not contain a session already).
     sim : SimBackend, optional
-        The twin being recorded: its robot, rig and camera go into ``meta.json``.
+        Shortcut for the twin: fills ``robot``, ``rig``, ``scene`` (and the camera-noise
+        seed) from it.
     meta : dict, optional
-        Extra metadata (scenario, tracker settings, ...).
+        Extra metadata (scenario, tracker settings, ...). Values of keys ending in ``_file``
+        that name an existing relative path are made absolute.
     source : str
         ``"twin"`` or ``"rig"``.
+    command : str
+        The command line or function that recorded the session.
+    robot : Robot or int, optional
+        The catalog robot (its calibrated stiffness goes into ``meta.json``).
+    rig : Rig, str or Path, optional
+        The rig configuration (a :class:`~ufsmm_sim.catalog.Rig` or a rig YAML path): name,
+        file (absolute), coil geometry, camera and time step go into ``meta.json``, and the
+        rig file's content when it is a readable file.
+    scene : SceneSpec, optional
+        Parts and obstacles in the dish, when known (``meta.scene``; absent: ``null``).
+
+    A session from :class:`~ufsmm_sim.rig.RigBackend` is self-describing when the caller
+    passes ``robot``, ``rig`` and (if any) ``scene``: :func:`ufsmm_sim.twin.load_session`
+    needs the robot and camera, ``compare`` and ``fit`` the scene.
     """
 
     def __init__(
-        self, path, sim=None, meta: dict | None = None, source: str = "twin", command: str = ""
+        self,
+        path,
+        sim=None,
+        meta: dict | None = None,
+        source: str = "twin",
+        command: str = "",
+        *,
+        robot=None,
+        rig=None,
+        scene=None,
     ) -> None:
+        if source not in ("twin", "rig"):
+            raise ConfigError(f"session source must be 'twin' or 'rig', got {source!r}")
         self.path = Path(path)
         if (self.path / "meta.json").exists():
             raise ConfigError(
                 f"{self.path}: already holds a session (meta.json exists); choose a new folder"
             )
+        if sim is not None:
+            robot = sim.robot if robot is None else robot
+            rig = sim.rig if rig is None else rig
+            scene = sim.scene if scene is None else scene
         (self.path / "frames").mkdir(parents=True, exist_ok=True)
         self.meta = {
             "schema_version": SCHEMA_VERSION,
             "software": f"ufsmm-sim {__version__}",
+            "versions": _versions(),
             "source": source,
             "created_unix_s": time.time(),
             "command": command,
             "n_frames": 0,
         }
+        self.meta.update(describe_setup(robot=robot, rig=rig, scene=scene))
         if sim is not None:
-            self.meta.update(describe_twin(sim))
-        self.meta.update(meta or {})
+            self.meta["seed"] = sim.seed
+        extra = dict(meta or {})
+        for k, v in extra.items():
+            if k.endswith("_file") and isinstance(v, str) and v and Path(v).exists():
+                extra[k] = str(Path(v).resolve())
+        self.meta.update(extra)
         self._csv = open(self.path / "frames.csv", "w", newline="")  # noqa: SIM115 - closed in close()
         self._w = csv.writer(self._csv)
         self._w.writerow(COLUMNS)
@@ -223,12 +262,91 @@ class SessionWriter:
         self.close()
 
 
-def describe_twin(sim) -> dict:
-    """Robot, rig and camera of a SimBackend as JSON-able metadata."""
-    r, rig = sim.robot, sim.rig
-    cam = rig.camera
+def _versions() -> dict:
+    """Versions of the software a session was recorded with."""
+    import platform
+    import sys
+
+    out = {"ufsmm_sim": __version__, "python": platform.python_version(), "numpy": np.__version__}
+    for mod in ("mujoco", "cv2"):
+        m = sys.modules.get(mod)
+        if m is not None:
+            out[mod] = getattr(m, "__version__", "?")
+    return out
+
+
+_COIL_GEOMETRY = ("name", "centre_m", "axis", "radius_m", "length_m", "turns", "max_current_A")
+
+
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def describe_rig(rig) -> dict:
+    """Rig metadata: name, file (absolute when it is a file), time step, the coils' geometry
+    and limits (not their gains: those are what ``fit`` identifies, and a synthetic session
+    must not leak its hidden values), and the rig file's content when it is a readable file."""
+    from ufsmm_sim.catalog import Rig, load_rig, read_yaml
+
+    if not isinstance(rig, Rig):
+        rig = load_rig(rig)
+    src = Path(str(rig.source))
+    is_file = src.is_file()
+    coils = []
+    for c in getattr(rig.coils, "coils", ()):
+        coils.append({k: _plain(getattr(c, k)) for k in _COIL_GEOMETRY if hasattr(c, k)})
+    out = {
+        "name": rig.name,
+        "file": str(src.resolve()) if is_file else str(rig.source),
+        "timestep_s": rig.timestep_s,
+        "coils": coils,
+        "total_max_current_A": _plain(getattr(rig.coils, "total_max_current_A", None)),
+        "dish_radius_m": rig.dish.radius_m,
+    }
+    if is_file:
+        out["config"] = read_yaml(src, "rig")
+    return out
+
+
+def describe_scene(scene) -> dict:
+    """Parts and obstacles of a SceneSpec as JSON-able metadata."""
     return {
-        "robot": {
+        "parts": [
+            {
+                "name": p.name,
+                "shape": p.shape,
+                "size_m": list(p.size_m),
+                "pose": list(p.pose),
+                "thickness_m": p.thickness_m,
+                "vertices_m": [list(v) for v in p.vertices_m],
+            }
+            for p in scene.parts
+        ],
+        "obstacles": [
+            {
+                "name": o.name,
+                "size_m": list(o.size_m),
+                "pose": list(o.pose),
+                "thickness_m": o.thickness_m,
+            }
+            for o in scene.obstacles
+        ],
+    }
+
+
+def describe_setup(robot=None, rig=None, scene=None) -> dict:
+    """Robot, rig, camera and scene as JSON-able metadata (each only when given; the
+    camera comes with the rig)."""
+    from ufsmm_sim.catalog import Robot, load_robot
+
+    out: dict = {}
+    if robot is not None:
+        r = robot if isinstance(robot, Robot) else load_robot(robot)
+        out["robot"] = {
             "id": r.robot_id,
             "spring_colour": r.spring_colour,
             "kx_N_per_m": float(r.k_N_per_m[0]),
@@ -236,39 +354,28 @@ def describe_twin(sim) -> dict:
             "range_x_uN": float(r.range_N[0] * 1e6),
             "range_y_uN": float(r.range_N[1] * 1e6),
             "end_effector": r.end_effector,
-        },
-        "rig": {"name": rig.name, "file": rig.source, "timestep_s": rig.timestep_s},
-        "camera": {
+        }
+    if rig is not None:
+        from ufsmm_sim.catalog import Rig, load_rig
+
+        rig = rig if isinstance(rig, Rig) else load_rig(rig)
+        out["rig"] = describe_rig(rig)
+        cam = rig.camera
+        out["camera"] = {
             "width_px": cam.width_px,
             "height_px": cam.height_px,
             "pixel_size_m": cam.pixel_size_m,
             "fps": cam.fps,
             "exposure_s": cam.exposure_s,
-        },
-        "seed": sim.seed,
-        "scene": {
-            "parts": [
-                {
-                    "name": p.name,
-                    "shape": p.shape,
-                    "size_m": list(p.size_m),
-                    "pose": list(p.pose),
-                    "thickness_m": p.thickness_m,
-                    "vertices_m": [list(v) for v in p.vertices_m],
-                }
-                for p in sim.scene.parts
-            ],
-            "obstacles": [
-                {
-                    "name": o.name,
-                    "size_m": list(o.size_m),
-                    "pose": list(o.pose),
-                    "thickness_m": o.thickness_m,
-                }
-                for o in sim.scene.obstacles
-            ],
-        },
-    }
+            "height_above_dish_m": cam.height_above_dish_m,
+        }
+    out["scene"] = describe_scene(scene) if scene is not None else None
+    return out
+
+
+def describe_twin(sim) -> dict:
+    """Robot, rig, camera, scene and seed of a SimBackend as JSON-able metadata."""
+    return {**describe_setup(robot=sim.robot, rig=sim.rig, scene=sim.scene), "seed": sim.seed}
 
 
 class SessionReader:

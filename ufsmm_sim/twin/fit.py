@@ -1,39 +1,101 @@
 """Identify twin parameters from recorded sessions (``ufsmm-sim fit``).
 
-Method
-------
-Parameters are multiplicative scales on a base rig (:class:`~ufsmm_sim.twin.replay.TwinParams`)
-fitted in log space with :func:`scipy.optimize.least_squares` (trust-region reflective,
-bounds ``[lo, hi]`` on every scale). Each residual evaluation replays every session through
-the twin, physics only (no rendering, the twin's true spring force), and stacks per frame:
+What is fitted
+--------------
+Multiplicative scales on a base rig (:mod:`ufsmm_sim.twin.params`): the Ni body's moment,
+each coil's gain but a reference coil's, the film drag and the floor friction (optionally the
+spring stiffness). Observations are the session's tracked pose and force (or, for a
+twin-made session without tracker readings, its ground truth; :attr:`FitResult.observations`
+says which, and a rig session is never fitted against anything but its tracker).
 
-* robot position error / ``pos_sigma_m`` (default one camera pixel, 6.17 um),
-* heading error / ``heading_sigma_rad`` (default 1 degree),
-* spring force error per robot axis / the robot's resolution (stiffness x one pixel),
+Objective (multiple shooting)
+-----------------------------
+Each session is cut into segments (:func:`~ufsmm_sim.twin.replay.split_segments`: at every
+command change and every 24 frames); each segment is replayed on its own from the *observed*
+state at its first frame (tracked pose and spring deflection), physics only, and compared at
+its other frames: position error / ``pos_sigma_m`` (one pixel), heading error /
+``heading_sigma_rad`` (1 degree), spring force error per robot axis / the robot's resolution.
+The cost is half the sum of squares. A free-running replay of a whole session (the first
+version) turns a small parameter error into a different contact history later on; short
+segments keep every residual a smooth, local function of the parameters.
 
-over the frames with a valid observation. The Jacobian is taken by forward differences
-(step ``diff_step`` in log scale), its columns evaluated in parallel worker processes.
-Uncertainty: ``cov = s^2 (J^T J)^-1`` at the solution with ``s^2 = |r|^2 / (m - n)``; as the
-parameters are logs, ``sigma`` of a scale is ``scale * sigma_log`` (relative ``sigma_log``).
-Coils never driven in any session cannot be identified: their gains are left at 1 and
-reported so.
+Why staged (the local minimum of issue 15)
+------------------------------------------
+In free motion the robot is overdamped: its speed is ``(F_mag - mu W) / c``, so scaling the
+Ni moment, the drag and the friction by one common factor ``s`` leaves every free trajectory
+unchanged. Only pushes against something fixed, where the spring measures the force, see
+``s``; and a push's resting force carries a history-dependent static-friction offset (in the
+twin too: the stuck state jumps by up to ~mu W between neighbouring parameter values), so the
+cost along ``s`` is rough at the 1 % scale where finite differences probe it. A least-squares
+start from the default rig then crawls along the ``s`` valley and stops (Ni +9 %, drag +11 %,
+friction +11 % at cost 95 against 5.2 at the truth in the issue's case). Hence:
+
+* **Stage A, free motion**: fit everything but the Ni moment (held: the free-motion
+  invariance leaves it undetermined) on the segments without contact. Trajectories are smooth
+  in the parameters; this fixes the coil gains and the drag / friction ratios to the moment.
+* **Stage B, the force scale**: a grid over ``s`` from x0.4 to x2.5 of the start (coarse 20 %
+  steps, then 6 % around the best, then a parabola through the best points) on the contact
+  segments, moving Ni, drag and friction together. A grid has no basin to be caught in, and
+  the free-motion cost cannot change along this line.
+* **Stage C, joint polish**: trust-region least squares (scipy ``trf``, log parameters, forward
+  differences with a 3 % step, larger than the stick-slip roughness) on all segments from
+  stage B's point, then one Gauss-Newton step with a central-difference Jacobian (5 % step).
+
+Sessions without both free and contact segments, or fits that do not include the Ni moment
+and the drag, go straight to stage C from the start; the identifiability report then says
+which combination the data leave open.
+
+Uncertainty and identifiability
+-------------------------------
+* 95 % intervals from a **stratified bootstrap over segments** (strata: contact / free x the
+  coils driven): each resample re-weights the segments' Gauss-Newton normal equations at the
+  solution (one linearised step, recentred on the full-sample step). Residuals within a
+  segment are strongly correlated (a push's friction offset is shared by all its frames), so
+  the i.i.d. Gauss-Newton covariance ``s^2 (J^T J)^-1`` (also reported, ``sigma_iid``)
+  understates the error many times over; resampling whole segments does not assume
+  independence within them. Intervals are percentile intervals in log space, widened by the
+  small-sample factor ``t(0.975, n-1) / 1.96 * sqrt(n / (n-1))`` of the smallest stratum a
+  parameter depends on.
+* **Identifiability**: eigen-decomposition of the Fisher information ``J^T J`` (log scales,
+  weighted residuals) including the reference coil's gain; directions with a relative
+  standard deviation above 100 % are degenerate, and each is matched against the known
+  degeneracies (common coil gain vs Ni moment below saturation; Ni / drag / friction scale
+  without pushes; friction vs force at a single current level; stiffness vs forces) with the
+  measurement that would separate it.
+
+Cost
+----
+One evaluation replays every segment once (the sessions' length of physics, ~0.07 s per
+simulated second per core here); evaluations of a stage run in parallel
+(:mod:`ufsmm_sim.parallel`: all cores, or Ray).
 """
 
 from __future__ import annotations
 
 import math
-import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ufsmm_sim.errors import ConfigError
-from ufsmm_sim.twin.replay import SessionData, TwinParams, apply_params, replay
+from ufsmm_sim.twin.params import (
+    DEFAULT_PARAMS,
+    PARAM_GROUPS,
+    TwinParams,
+    apply_params,
+    params_from_vector,
+)
+from ufsmm_sim.twin.replay import (
+    Segment,
+    SessionData,
+    replay,
+    replay_segments,
+    split_segments,
+)
 
-PARAM_GROUPS = ("ni_moment_scale", "coil_gain", "drag_scale", "friction", "stiffness")
-DEFAULT_PARAMS = ("ni_moment_scale", "coil_gain", "drag_scale", "friction")
+SCALE_DIRECTION = ("ni_moment_scale", "drag_scale", "friction")
+"""Scaling these together leaves free (overdamped) motion unchanged: see the module docstring."""
 
 
 def expand_params(
@@ -50,7 +112,8 @@ def expand_params(
         raise ConfigError(
             "ni_moment_scale and all four coil gains cannot be fitted together: below "
             "saturation the force is ~ gain^2 x Ni moment, so a common gain factor trades "
-            "against the Ni moment; hold one coil's gain (ref_coil / --ref-coil)"
+            "against the Ni moment; hold one coil's gain (ref_coil / --ref-coil; the fit's "
+            "identifiability report says whether the sessions would separate them)"
         )
     for g in groups:
         if g not in PARAM_GROUPS:
@@ -78,55 +141,86 @@ def expand_params(
     return names, notes
 
 
-def params_from_vector(names: list[str], scales) -> TwinParams:
-    """TwinParams with the named scales set (others 1)."""
-    kw: dict = {}
-    gains = [1.0, 1.0, 1.0, 1.0]
-    for n, v in zip(names, scales, strict=True):
-        v = float(v)
-        if n.startswith("coil_gain_"):
-            gains[int(n[-1])] = v
-        elif n == "friction":
-            kw["friction_scale"] = v
-        elif n == "stiffness":
-            kw["stiffness_scale"] = v
-        else:
-            kw[n] = v
-    return TwinParams(coil_gain=tuple(gains), **kw)
-
-
 @dataclass(frozen=True)
 class Weights:
-    """Residual scales (what counts as one unit of discrepancy)."""
+    """Residual scales (what counts as one unit of discrepancy) and the robust loss.
+
+    ``robust_scale``: residuals (in these units) beyond which the loss grows linearly rather
+    than quadratically (soft L1; None: plain least squares). A frame where the twin and the
+    session part ways (a robot left across the field turns either way) then costs ~|r|,
+    not r^2, and cannot dominate the fit.
+    """
 
     pos_sigma_m: float = 6.17e-6
     heading_sigma_rad: float = math.radians(1.0)
     force_sigma_N: tuple[float, float] | None = None  # None: the robot's resolution
+    robust_scale: float | None = 3.0
+
+
+def robust(r: np.ndarray, scale: float | None) -> np.ndarray:
+    """Pseudo-residuals whose squares are the soft-L1 loss:
+    ``sign(r) f sqrt(2 (sqrt(1 + (r/f)^2) - 1))`` (= r for |r| << f, ~ sqrt(2 f |r|) for
+    |r| >> f), so every least-squares tool downstream minimises the robust cost."""
+    if scale is None:
+        return r
+    z = (r / scale) ** 2
+    return np.sign(r) * scale * np.sqrt(2.0 * (np.sqrt(1.0 + z) - 1.0))
+
+
+def robust_slope(rt: np.ndarray, scale: float | None) -> np.ndarray:
+    """``d robust(r) / dr`` as a function of the pseudo-residual ``rt = robust(r)``."""
+    if scale is None:
+        return np.ones_like(rt)
+    q = 1.0 + rt**2 / (2.0 * scale**2)  # = sqrt(1 + z)
+    z = q**2 - 1.0
+    r = np.sign(rt) * scale * np.sqrt(z)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = r / (rt * q)
+    return np.where(np.abs(rt) < 1e-9, 1.0, out)
 
 
 def wrap_angle(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def session_residuals(s: SessionData, rig_dict: dict, p: TwinParams, w: Weights) -> np.ndarray:
-    """Weighted residual vector of one session (see module docstring)."""
-    r = replay(s, rig_dict, p)
-    ok = s.obs_ok
+def segment_residuals(
+    s: SessionData, sg: Segment, pose: np.ndarray, force: np.ndarray, w: Weights
+) -> np.ndarray:
+    """Weighted residuals of one replayed segment at its observed frames (module docstring)."""
+    sl = slice(sg.start + 1, sg.stop + 1)
+    ok = s.obs_ok[sl]
     fs = np.asarray(w.force_sigma_N if w.force_sigma_N else s.robot.resolution_N)
-    dpos = (r.pose[ok, :2] - s.obs_pose[ok, :2]) / w.pos_sigma_m
-    dth = wrap_angle(r.pose[ok, 2] - s.obs_pose[ok, 2]) / w.heading_sigma_rad
-    df = (r.force_N[ok] - s.obs_force_N[ok]) / fs
-    return np.concatenate([dpos.ravel(), dth, df.ravel()])
+    op, of = s.obs_pose[sl][ok], s.obs_force_N[sl][ok]
+    dpos = (pose[ok, :2] - op[:, :2]) / w.pos_sigma_m
+    dth = wrap_angle(pose[ok, 2] - op[:, 2]) / w.heading_sigma_rad
+    df = (force[ok] - of) / fs
+    return robust(np.concatenate([dpos.ravel(), dth, df.ravel()]), w.robust_scale)
 
 
-def _all_residuals(args) -> np.ndarray:
-    sessions, rig_dict, names, x, w = args
-    p = params_from_vector(names, np.exp(x))
-    return np.concatenate([session_residuals(s, rig_dict, p, w) for s in sessions])
+@dataclass(frozen=True)
+class _Task:
+    """One unit of parallel work: some segments of one session under one parameter vector."""
+
+    session: SessionData
+    segments: tuple[Segment, ...]
+    rig_dict: dict
+    names: tuple[str, ...]
+    x: tuple[float, ...]  # log scales
+    weights: Weights
+
+
+def _run_task(task: _Task) -> list[np.ndarray]:
+    p = params_from_vector(list(task.names), np.exp(task.x))
+    out = replay_segments(task.session, task.rig_dict, p, list(task.segments))
+    return [
+        segment_residuals(task.session, sg, pose, force, task.weights)
+        for sg, (pose, force, _div) in zip(task.segments, out, strict=True)
+    ]
 
 
 def session_errors(s: SessionData, rig_dict: dict, p: TwinParams) -> dict:
-    """Plain-unit error summary of one session under ``p`` (physics replay, true force)."""
+    """Plain-unit error summary of one session under ``p`` (free-running physics replay from
+    the session start, the twin's true spring force: what ``compare`` reports)."""
     r = replay(s, rig_dict, p)
     ok = s.obs_ok
     dpos = np.hypot(*(r.pose[ok, :2] - s.obs_pose[ok, :2]).T)
@@ -147,13 +241,552 @@ def session_errors(s: SessionData, rig_dict: dict, p: TwinParams) -> dict:
     }
 
 
+def _session_errors_task(args) -> dict:
+    s, rig_dict, p = args
+    return session_errors(s, rig_dict, p)
+
+
+class FitProblem:
+    """The fit's objective over a set of sessions: segments, residuals, cost.
+
+    Parameters
+    ----------
+    sessions : list of SessionData
+    rig_dict : dict
+        Base rig mapping.
+    names : list of str
+        Parameter names (:func:`expand_params`); the vector ``x`` holds their log scales.
+    weights : Weights, optional
+    pool : TaskPool, optional
+        Where replays run (default: inline).
+    max_segment_frames : int
+        Longest segment (frames) of a constant command.
+    """
+
+    def __init__(
+        self,
+        sessions: list[SessionData],
+        rig_dict: dict,
+        names: list[str],
+        weights: Weights | None = None,
+        pool=None,
+        max_segment_frames: int = 24,
+    ) -> None:
+        self.sessions = sessions
+        self.rig_dict = rig_dict
+        self.names = list(names)
+        self.weights = weights or Weights()
+        self.pool = pool
+        self.segments: list[Segment] = []
+        self.notes: list[str] = []
+        for k, s in enumerate(sessions):
+            segs, notes = split_segments(s, k, max_frames=max_segment_frames)
+            self.segments += segs
+            self.notes += notes
+        self.evaluations = 0
+        self.simulated_s = 0.0
+
+    def select(self, kinds=None) -> list[int]:
+        """Indices of the segments of the given kinds (None: all)."""
+        return [i for i, sg in enumerate(self.segments) if kinds is None or sg.kind in kinds]
+
+    def _duration(self, sg: Segment) -> float:
+        t = self.sessions[sg.session].t_s
+        return float(t[sg.stop] - t[sg.start])
+
+    def blocks(self, xs, which: list[int] | None = None) -> list[list[np.ndarray]]:
+        """Per-segment residual blocks for each log-scale vector in ``xs``.
+
+        Returns ``out[j][i]`` for vector ``j`` and segment ``which[i]``.
+        """
+        which = list(range(len(self.segments))) if which is None else list(which)
+        xs = [tuple(float(v) for v in x) for x in xs]
+        par = 1 if self.pool is None else self.pool.parallelism
+        groups: dict[int, list[int]] = {}
+        for i in which:
+            groups.setdefault(self.segments[i].session, []).append(i)
+        # enough tasks to keep every worker busy, each long enough (>= 4 segments) that its
+        # twin's construction (~40 ms) stays a small share
+        want = max(1, math.ceil(2 * par / max(1, len(xs) * len(groups))))
+        chunks = []
+        for k, idx in groups.items():
+            n_chunks = max(1, min(want, len(idx) // 4))
+            for c in np.array_split(np.array(idx), n_chunks):
+                chunks.append((k, [int(i) for i in c]))
+        tasks = [
+            _Task(
+                self.sessions[k],
+                tuple(self.segments[i] for i in idx),
+                self.rig_dict,
+                tuple(self.names),
+                x,
+                self.weights,
+            )
+            for x in xs
+            for k, idx in chunks
+        ]
+        if self.pool is None:
+            results = [_run_task(t) for t in tasks]
+        else:
+            results = self.pool.map(_run_task, tasks)
+        self.evaluations += len(xs)
+        self.simulated_s += len(xs) * sum(self._duration(self.segments[i]) for i in which)
+        out = []
+        pos = {i: n for n, i in enumerate(which)}
+        for j in range(len(xs)):
+            row: list = [None] * len(which)
+            for (_k, idx), res in zip(
+                chunks, results[j * len(chunks) : (j + 1) * len(chunks)], strict=True
+            ):
+                for i, r in zip(idx, res, strict=True):
+                    row[pos[i]] = r
+            out.append(row)
+        return out
+
+    def residuals(self, xs, which: list[int] | None = None) -> list[np.ndarray]:
+        """Stacked residual vector for each vector in ``xs`` (see :meth:`blocks`)."""
+        return [np.concatenate(b) if b else np.zeros(0) for b in self.blocks(xs, which)]
+
+    def observation_directions(self, i: int) -> dict[str, np.ndarray]:
+        """How segment ``i``'s raw residuals change per unit of each systematic error of the
+        observations (layout of :func:`segment_residuals`):
+
+        * ``tracker_offset_px``: the tracker reads the deflection 1 px short along the force
+          on frames in contact (its bias in contact is an offset, not a scale),
+        * ``stiffness``: the forces are read with a stiffness 1 (100 %) too high.
+        """
+        from ufsmm_sim.twin.replay import CONTACT_FRACTION
+
+        sg = self.segments[i]
+        s = self.sessions[sg.session]
+        sl = slice(sg.start + 1, sg.stop + 1)
+        ok = s.obs_ok[sl]
+        w = self.weights
+        fs = np.asarray(w.force_sigma_N if w.force_sigma_N else s.robot.resolution_N)
+        of = s.obs_force_N[sl][ok]
+        mag = np.hypot(*of.T) if len(of) else np.zeros(0)
+        contact = mag > CONTACT_FRACTION * float(np.min(s.robot.resolution_N))
+        unit = np.zeros_like(of)
+        unit[contact] = of[contact] / mag[contact, None]
+        pad = np.zeros(3 * len(of))
+        k = s.robot.k_N_per_m
+        return {
+            "tracker_offset_px": np.concatenate(
+                [pad, (s.robot.pixel_size_m * k * unit / fs).ravel()]
+            ),
+            "stiffness": np.concatenate([pad, (-of / fs).ravel()]),
+        }
+
+    def x_of(self, params: TwinParams) -> np.ndarray:
+        """Log-scale vector of ``params`` in this problem's parameter order."""
+        return np.log([params.scale_of(n) for n in self.names])
+
+    def cost(self, params: TwinParams) -> float:
+        """The fit's objective ``0.5 |r|^2`` at ``params`` (e.g. the hidden truth)."""
+        r = self.residuals([self.x_of(params)])[0]
+        return 0.5 * float(r @ r)
+
+
+# ----------------------------------------------------------------------------------- stages
+class _Cached:
+    """Residual function of a subset of the parameters, caching the last evaluations."""
+
+    def __init__(self, prob: FitProblem, x_full, free: list[int], which, h: float) -> None:
+        self.prob, self.x_full = prob, np.array(x_full, float)
+        self.free, self.which, self.h = list(free), which, h
+        self.cache: dict[bytes, np.ndarray] = {}
+
+    def full(self, z) -> np.ndarray:
+        x = self.x_full.copy()
+        x[self.free] = z
+        return x
+
+    def _eval(self, zs) -> list[np.ndarray]:
+        todo = [z for z in zs if np.asarray(z, float).tobytes() not in self.cache]
+        if todo:
+            for z, r in zip(
+                todo, self.prob.residuals([self.full(z) for z in todo], self.which), strict=True
+            ):
+                self.cache[np.asarray(z, float).tobytes()] = r
+        return [self.cache[np.asarray(z, float).tobytes()] for z in zs]
+
+    def fun(self, z) -> np.ndarray:
+        return self._eval([np.asarray(z, float)])[0]
+
+    def jac(self, z, *_a) -> np.ndarray:
+        z = np.asarray(z, float)
+        f0 = self.fun(z)
+        steps = [z + self.h * e for e in np.eye(len(z))]
+        return np.stack([(c - f0) / self.h for c in self._eval(steps)], axis=1)
+
+
+def _least_squares(prob, x, free, which, h, max_nfev, bounds, xtol=3e-3, ftol=1e-3):
+    from scipy.optimize import least_squares
+
+    f = _Cached(prob, x, free, which, h)
+    lo, hi = math.log(bounds[0]), math.log(bounds[1])
+    z0 = np.clip(np.asarray(x, float)[free], lo + 1e-9, hi - 1e-9)
+    sol = least_squares(
+        f.fun,
+        z0,
+        jac=f.jac,
+        bounds=(np.full(len(free), lo), np.full(len(free), hi)),
+        x_scale="jac",
+        max_nfev=max_nfev,
+        xtol=xtol,
+        ftol=ftol,
+        gtol=1e-8,
+    )
+    return f.full(sol.x), sol
+
+
+def _scan(
+    prob, x, direction, which, bounds, span=(0.4, 2.5), n_coarse: int = 11
+) -> tuple[np.ndarray, dict]:
+    """Grid search along ``direction`` (log scales, entries 0 or 1) on segments ``which``: ``n_coarse``
+    points over ``span`` (factors of the start), then 7 around the best, then the parabola
+    through the best points. Every grid of a pass is one parallel batch."""
+    lo, hi = math.log(span[0]), math.log(span[1])
+    x = np.asarray(x, float)
+
+    def costs(ss):
+        blocks = prob.blocks([x + direction * s for s in ss], which)
+        per_seg = np.array([[0.5 * float(r @ r) for r in b] for b in blocks])
+        return per_seg.sum(axis=1), per_seg
+
+    coarse = np.linspace(lo, hi, n_coarse)
+    c_coarse, seg_coarse = costs(coarse)
+    j = int(np.argmin(c_coarse))
+    step = coarse[1] - coarse[0]
+    fine = coarse[j] + np.linspace(-step, step, 7)[[1, 2, 4, 5]]
+    c_fine, seg_fine = costs(fine)
+    grid = np.concatenate([coarse, fine])
+    cost = np.concatenate([c_coarse, c_fine])
+    per_seg = np.concatenate([seg_coarse, seg_fine])
+    order = np.argsort(grid)
+    grid, cost, per_seg = grid[order], cost[order], per_seg[order]
+    s_best = _parabola_min(grid, cost)
+    bl, bh = math.log(bounds[0]), math.log(bounds[1])
+    # keep every moved parameter inside the bounds (directions here are 0 / +1 per entry)
+    moved = direction > 0
+    s_lo, s_hi = np.max(bl - x[moved]), np.min(bh - x[moved])
+    s_best = float(np.clip(s_best, s_lo, s_hi))
+    info = {
+        "grid_log_scale": grid.tolist(),
+        "cost": cost.tolist(),
+        "best_scale": math.exp(s_best),
+        "per_segment_cost": per_seg,
+        "at_edge": bool(j in (0, len(coarse) - 1)),
+    }
+    return x + direction * s_best, info
+
+
+def _parabola_min(grid: np.ndarray, cost: np.ndarray) -> float:
+    """Minimiser of a parabola through the lowest grid point and its neighbours (the grid
+    point itself when the fit is not convex or lands outside them)."""
+    j = int(np.argmin(cost))
+    lo, hi = max(0, j - 2), min(len(grid), j + 3)
+    g, c = grid[lo:hi], cost[lo:hi]
+    if len(g) >= 3:
+        a, b, _ = np.polyfit(g, c, 2)
+        if a > 0:
+            s = -b / (2 * a)
+            if g.min() <= s <= g.max():
+                return float(s)
+    return float(grid[j])
+
+
+def _central_jacobian(
+    prob, x, h: float, extra_names=()
+) -> tuple[list[np.ndarray], list[list[np.ndarray]]]:
+    """Per-segment residual blocks at ``x`` and per-segment central-difference Jacobian
+    blocks (log scales, step ``h``); ``extra_names`` adds columns for parameters held in the
+    fit (the reference coil's gain), evaluated on a widened problem."""
+    n = len(x)
+    xs = [x]
+    for k in range(n):
+        for sgn in (1.0, -1.0):
+            xk = np.array(x, float)
+            xk[k] += sgn * h
+            xs.append(xk)
+    blocks = prob.blocks(xs)
+    r0 = blocks[0]
+    J = [
+        np.stack(
+            [(blocks[1 + 2 * k][i] - blocks[2 + 2 * k][i]) / (2 * h) for k in range(n)], axis=1
+        )
+        if len(r0[i])
+        else np.zeros((0, n))
+        for i in range(len(r0))
+    ]
+    if extra_names:
+        wide = FitProblem(
+            prob.sessions, prob.rig_dict, prob.names + list(extra_names), prob.weights, prob.pool
+        )
+        wide.segments = prob.segments
+        xw = np.concatenate([x, np.zeros(len(extra_names))])
+        xs = []
+        for k in range(n, n + len(extra_names)):
+            for sgn in (1.0, -1.0):
+                xk = xw.copy()
+                xk[k] += sgn * h
+                xs.append(xk)
+        bw = wide.blocks(xs)
+        prob.evaluations += wide.evaluations
+        prob.simulated_s += wide.simulated_s
+        for i in range(len(r0)):
+            cols = [(bw[2 * e][i] - bw[2 * e + 1][i]) / (2 * h) for e in range(len(extra_names))]
+            J[i] = np.column_stack([J[i], *cols]) if len(r0[i]) else np.zeros((0, n + len(cols)))
+    return r0, J
+
+
+# ------------------------------------------------------------------------------ uncertainty
+def _strata(segments: list[Segment], min_size: int = 3) -> list[str]:
+    """Stratum label of each segment; strata smaller than ``min_size`` merge into their kind."""
+    lab = [sg.stratum for sg in segments]
+    counts: dict[str, int] = {}
+    for s in lab:
+        counts[s] = counts.get(s, 0) + 1
+    return [s if counts[s] >= min_size else s.split(":")[0] for s in lab]
+
+
+def bootstrap_steps(
+    J_blocks: list[np.ndarray],
+    r_blocks: list[np.ndarray],
+    strata: list[str],
+    n_boot: int = 2000,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linearised stratified bootstrap over segments.
+
+    For each resample (segments drawn with replacement within their stratum) the
+    Gauss-Newton step ``-(sum w J^T J)^-1 sum w J^T r`` is taken and recentred on the
+    full-sample step.
+
+    Returns
+    -------
+    steps : ndarray (n_boot, n)
+        Bootstrap deviations of the log scales from the estimate.
+    full_step : ndarray (n,)
+        The full-sample Gauss-Newton step (the polish).
+    """
+    n = J_blocks[0].shape[1] if J_blocks else 0
+    A = np.array([J.T @ J if len(J) else np.zeros((n, n)) for J in J_blocks])
+    g = np.array(
+        [J.T @ r if len(J) else np.zeros(n) for J, r in zip(J_blocks, r_blocks, strict=True)]
+    )
+    full = -np.linalg.lstsq(A.sum(0), g.sum(0), rcond=1e-12)[0]
+    rng = np.random.default_rng(seed)
+    groups: dict[str, list[int]] = {}
+    for i, s in enumerate(strata):
+        groups.setdefault(s, []).append(i)
+    out = np.empty((n_boot, n))
+    for b in range(n_boot):
+        w = np.zeros(len(J_blocks))
+        for idx in groups.values():
+            np.add.at(w, rng.choice(idx, size=len(idx), replace=True), 1.0)
+        Ab = np.tensordot(w, A, axes=1)
+        gb = w @ g
+        out[b] = -np.linalg.lstsq(Ab, gb, rcond=1e-12)[0] - full
+    return out, full
+
+
+def _informing(J_blocks: list[np.ndarray], strata: list[str], k: int) -> tuple[int, int]:
+    """Segments carrying at least 1 % of parameter ``k``'s Fisher information, and how many
+    strata they fall in."""
+    info = np.array([float(J[:, k] @ J[:, k]) if len(J) else 0.0 for J in J_blocks])
+    if info.sum() <= 0:
+        return 0, 0
+    idx = np.flatnonzero(info / info.sum() >= 0.01)
+    return len(idx), len({strata[i] for i in idx})
+
+
+def _small_sample_factor(counts: tuple[int, int]) -> float:
+    """Widening of bootstrap percentiles for ``N`` informing segments in ``S`` strata:
+    ``t(0.975, N - S) / 1.96 * sqrt(N / (N - S))``. A stratified bootstrap understates the
+    variance by ``(n_h - 1) / n_h`` in each stratum, and normal quantiles are too narrow for
+    a variance estimated from few clusters."""
+    from scipy.stats import t
+
+    n, s = counts
+    if n - s < 1:
+        return math.inf
+    return float(t.ppf(0.975, n - s) / 1.959964 * math.sqrt(n / (n - s)))
+
+
+def systematic_shifts(
+    prob: FitProblem, J_blocks: list[np.ndarray], r_blocks: list[np.ndarray], sigmas: dict
+) -> dict[str, np.ndarray]:
+    """Log-scale shift of the estimate per 1-sigma systematic error of the observations.
+
+    ``sigmas`` maps an error of :meth:`FitProblem.observation_directions` to its 1-sigma
+    size: a scalar (common to all sessions) or a list per session. The shift is the
+    Gauss-Newton response ``-(J^T J)^+ J^T dr`` to the residual change ``dr`` (through the
+    robust loss' slope); the shifts of different sources add in quadrature.
+    """
+    n = J_blocks[0].shape[1]
+    A = sum(J.T @ J for J in J_blocks if len(J))
+    Ainv = np.linalg.pinv(A, rcond=1e-12)
+    out = {}
+    for name, sig in sigmas.items():
+        per = np.broadcast_to(np.asarray(sig, float), (len(prob.sessions),))
+        if not np.any(per):
+            continue
+        g = np.zeros(n)
+        for i, (J, rt) in enumerate(zip(J_blocks, r_blocks, strict=True)):
+            if not len(J):
+                continue
+            v = prob.observation_directions(i)[name]
+            v = v * robust_slope(rt, prob.weights.robust_scale)
+            g += per[prob.segments[i].session] * (J.T @ v)
+        out[name] = -Ainv @ g
+    return out
+
+
+ROUGHNESS_PROBE = 0.003
+"""Log-scale size of the perturbations that measure the objective's roughness (0.3 %: well
+inside the basin, where the smooth part of the cost changes by ~1e-3)."""
+
+TRACKER_OFFSET_SIGMA_PX = 0.2
+"""1-sigma systematic deflection error of the colour tracker in contact, px. Measured on the
+twin's noisy frames of robot 6 (pushes of 1-14 px): the mean error along the force was
+-0.25 to +0.02 px per session (mean -0.13 px), an offset rather than a scale."""
+
+STIFFNESS_DRIFT_N = 0.08e-6
+"""Table I's repeatability: the 8-day spread of a spring's stiffness changes the force of a
+one-pixel deflection by at most 0.08 uN (FACTS). Taken as 1 sigma of the stiffness of a rig
+session (relative: 0.08 uN / the robot's resolution; the twin's spring is exact)."""
+
+
+# ---------------------------------------------------------------------------- identifiability
+_DEGENERACIES = [
+    (
+        "common coil gain vs Ni moment",
+        {"ni_moment_scale": 2.0, "coil_gain_*": -1.0},
+        "below saturation the force goes ~ gain^2 x Ni moment, so a common factor on all coil "
+        "gains trades against the Ni moment. Separated by: a Hall-probe (gaussmeter) reading of "
+        "one coil's field at the dish centre (pins that coil's gain: make it --ref-coil), or "
+        "pulls in a saturating field (where the Ni body saturates the force goes ~ gain x "
+        "moment instead)",
+    ),
+    (
+        "force scale (Ni moment, drag, friction together)",
+        {"ni_moment_scale": 1.0, "drag_scale": 1.0, "friction": 1.0},
+        "in free (overdamped) motion the speed is (F_mag - mu W) / c, unchanged when the "
+        "magnetic force, the drag and the friction scale together. Separated by: pushes "
+        "against a fixed obstacle (a wall, a post), where the spring measures the force itself",
+    ),
+    (
+        "friction vs magnetic force",
+        {"ni_moment_scale": 1.0, "friction": -1.0},
+        "at a single current level the friction offset mu W and the magnetic force are seen "
+        "only as their difference. Separated by: pulls or pushes at two or more current levels "
+        "(F_mag ~ I^2 below saturation, friction constant)",
+    ),
+    (
+        "drag vs friction",
+        {"drag_scale": 1.0, "friction": 1.0},
+        "at a single speed the drag c v and the friction mu W are seen only as their sum. "
+        "Separated by: free pulls at two or more speeds",
+    ),
+    (
+        "spring stiffness vs forces",
+        {"stiffness": 1.0, "ni_moment_scale": 1.0, "drag_scale": 1.0, "friction": 1.0},
+        "a stiffer spring reads the same deflection as a larger force. Separated by: a "
+        "calibration of the spring against a force probe (ufsmm-sim calibrate)",
+    ),
+]
+
+
+def _direction(template: dict, names: list[str]) -> np.ndarray:
+    v = np.zeros(len(names))
+    for i, n in enumerate(names):
+        key = "coil_gain_*" if n.startswith("coil_gain_") else n
+        v[i] = template.get(key, 0.0)
+    return v
+
+
+def identifiability(
+    J: np.ndarray, r: np.ndarray, names: list[str], *, threshold: float = 1.0
+) -> dict:
+    """Degenerate parameter combinations from the Fisher information ``J^T J``.
+
+    Parameters
+    ----------
+    J : ndarray (m, n)
+        Jacobian of the weighted residuals w.r.t. the log scales.
+    r : ndarray (m,)
+        Residuals (for the noise scale ``s^2 = |r|^2 / (m - n)``).
+    names : list of str
+    threshold : float
+        A direction whose standard deviation (log scale, i.i.d. noise) exceeds this is
+        degenerate (1.0: the data cannot tell a factor e from 1).
+
+    Returns
+    -------
+    dict
+        ``eigenvalues``, ``directions`` (eigenvectors as ``{name: weight}``, weakest first),
+        ``sd_log`` per direction, ``rank`` (non-degenerate directions), ``degenerate`` (list of
+        ``{combination, sd_log, known_as, separate_by}``).
+    """
+    m, n = J.shape
+    s2 = float(r @ r) / max(m - n, 1)
+    F = J.T @ J
+    lam, V = np.linalg.eigh(F)
+    lam = np.clip(lam, 0.0, None)
+    with np.errstate(divide="ignore"):
+        sd = np.sqrt(s2 / lam)
+    degenerate = []
+    for k in range(n):
+        if not sd[k] > threshold:
+            continue
+        v = V[:, k] / np.max(np.abs(V[:, k]))
+        combo = {nm: round(float(w), 3) for nm, w in zip(names, v, strict=True) if abs(w) > 0.15}
+        best, best_cos = None, 0.0
+        for label, tmpl, why in _DEGENERACIES:
+            d = _direction(tmpl, names)
+            if not d.any():
+                continue
+            c = abs(float(d @ V[:, k])) / float(np.linalg.norm(d))
+            if c > best_cos:
+                best, best_cos = (label, why), c
+        entry = {"combination": combo, "sd_log": float(sd[k])}
+        if best is not None and best_cos > 0.9:
+            entry["known_as"], entry["separate_by"] = best
+        else:
+            entry["known_as"] = None
+            entry["separate_by"] = (
+                "excite what moves this combination: drive the coils it involves at several "
+                "current levels, in free motion and in pushes against a fixed obstacle"
+            )
+        degenerate.append(entry)
+    return {
+        "names": list(names),
+        "eigenvalues": lam.tolist(),
+        "sd_log": [float(v) for v in sd],
+        "directions": [
+            {nm: float(w) for nm, w in zip(names, V[:, k], strict=True)} for k in range(n)
+        ],
+        "rank": int(np.sum(~(sd > threshold))),
+        "degenerate": degenerate,
+    }
+
+
+# ------------------------------------------------------------------------------------ result
 @dataclass
 class FitResult:
-    """Outcome of :func:`fit`. Scales are relative to the base rig."""
+    """Outcome of :func:`fit`. Scales are relative to the base rig.
+
+    ``ci95`` holds the 95 % bootstrap intervals (NaN where not identifiable), ``sigma`` the
+    bootstrap standard deviation of each scale, ``sigma_iid`` the i.i.d. Gauss-Newton value
+    (for comparison only: it ignores the correlation of residuals within a segment).
+    """
 
     names: list[str]
     scales: np.ndarray
-    sigma: np.ndarray  # 1-sigma of each scale (same units), NaN if not estimable
+    sigma: np.ndarray
+    ci95: np.ndarray
+    sigma_iid: np.ndarray
     params: TwinParams
     cost_before: float
     cost_after: float
@@ -161,34 +794,66 @@ class FitResult:
     after: list[dict]
     validation_before: list[dict] = field(default_factory=list)
     validation_after: list[dict] = field(default_factory=list)
-    nfev: int = 0
-    njev: int = 0
+    observations: list[dict] = field(default_factory=list)
+    stages: list[dict] = field(default_factory=list)
+    identifiability: dict = field(default_factory=dict)
+    budget: dict = field(default_factory=dict)
+    segments: dict = field(default_factory=dict)
+    evaluations: int = 0
+    simulated_s: float = 0.0
     seconds: float = 0.0
     success: bool = False
     message: str = ""
     notes: list[str] = field(default_factory=list)
     correlation: np.ndarray | None = None
+    parallel: str = "inline"
+    cost_jitter: float = math.nan
+    """Standard deviation of the cost over points 0.3 % from the solution: the objective's
+    roughness (what "the fit's cost is at the truth's, within noise" means)."""
+
+    @property
+    def nfev(self) -> int:
+        """Parameter vectors evaluated (each replays every segment it needs once)."""
+        return self.evaluations
 
     def fitted_rig(self, rig_dict: dict) -> dict:
         """The base rig mapping with the fitted scales applied."""
         return apply_params(rig_dict, self.params)
 
+    def identifiable(self, name: str) -> bool:
+        """Whether ``name`` got a finite interval (no degenerate direction loads on it)."""
+        return bool(np.all(np.isfinite(self.ci95[self.names.index(name)])))
+
     def to_dict(self) -> dict:
         return {
             "parameters": {
-                n: {"scale": float(v), "sigma": float(s)}
-                for n, v, s in zip(self.names, self.scales, self.sigma, strict=True)
+                n: {
+                    "scale": float(v),
+                    "sigma": float(s),
+                    "ci95": [float(c[0]), float(c[1])],
+                    "sigma_iid": float(si),
+                }
+                for n, v, s, c, si in zip(
+                    self.names, self.scales, self.sigma, self.ci95, self.sigma_iid, strict=True
+                )
             },
             "twin_params": self.params.as_dict(),
+            "observations": self.observations,
             "cost_before": self.cost_before,
             "cost_after": self.cost_after,
+            "cost_jitter": self.cost_jitter,
+            "stages": self.stages,
+            "identifiability": self.identifiability,
+            "uncertainty_budget": self.budget,
+            "segments": self.segments,
             "before": self.before,
             "after": self.after,
             "validation_before": self.validation_before,
             "validation_after": self.validation_after,
-            "nfev": self.nfev,
-            "njev": self.njev,
+            "evaluations": self.evaluations,
+            "simulated_s": self.simulated_s,
             "seconds": self.seconds,
+            "parallel": self.parallel,
             "success": self.success,
             "message": self.message,
             "notes": self.notes,
@@ -196,37 +861,29 @@ class FitResult:
         }
 
 
-class _Problem:
-    """Residuals and a parallel forward-difference Jacobian, sharing evaluations."""
-
-    def __init__(self, sessions, rig_dict, names, w, diff_step, pool) -> None:
-        self.args = (sessions, rig_dict, names)
-        self.w, self.h, self.pool = w, diff_step, pool
-        self._cache: tuple[bytes, np.ndarray] | None = None
-        self.nfev = 0
-
-    def _eval(self, xs: list[np.ndarray]) -> list[np.ndarray]:
-        self.nfev += len(xs)
-        jobs = [(*self.args, x, self.w) for x in xs]
-        if self.pool is None or len(xs) == 1:
-            return [_all_residuals(j) for j in jobs]
-        return list(self.pool.map(_all_residuals, jobs))
-
-    def fun(self, x: np.ndarray) -> np.ndarray:
-        key = np.asarray(x).tobytes()
-        if self._cache is None or self._cache[0] != key:
-            self._cache = (key, self._eval([np.asarray(x, float)])[0])
-        return self._cache[1]
-
-    def jac(self, x: np.ndarray, *_a) -> np.ndarray:
-        f0 = self.fun(x)
-        xs = []
-        for k in range(len(x)):
-            xk = np.array(x, float)
-            xk[k] += self.h
-            xs.append(xk)
-        cols = self._eval(xs)
-        return np.stack([(c - f0) / self.h for c in cols], axis=1)
+def _observations(sessions: list[SessionData]) -> tuple[list[dict], list[str]]:
+    obs, notes = [], []
+    for s in sessions:
+        if s.obs_source == "truth" and s.source != "twin":
+            raise ConfigError(
+                f"{s.path}: a {s.source} session must be fitted against its tracked force; it "
+                "has no tracker readings (run: ufsmm-sim track SESSION_DIR --write-session)"
+            )
+        obs.append(
+            {
+                "session": str(s.path),
+                "source": s.source,
+                "force": "tracked (track_* columns)"
+                if s.obs_source == "track"
+                else "ground truth (twin-made session without tracker readings)",
+            }
+        )
+        if s.obs_source == "truth":
+            notes.append(
+                f"{s.path}: no tracker readings; fitted against the session's ground truth "
+                "(twin-made session), not against a tracked force"
+            )
+    return obs, notes
 
 
 def fit(
@@ -237,12 +894,20 @@ def fit(
     validate: list[SessionData] | None = None,
     bounds: tuple[float, float] = (0.2, 5.0),
     weights: Weights | None = None,
-    diff_step: float = 1e-2,
-    xtol: float = 1e-8,
-    max_nfev: int = 30,
+    max_nfev: int = 8,
     workers: int | None = None,
+    ray_address: str | None = None,
+    pool=None,
     x0: dict[str, float] | None = None,
     ref_coil: int | None = 0,
+    n_boot: int = 2000,
+    seed: int = 0,
+    staged: bool = True,
+    errors: bool = True,
+    max_segment_frames: int = 24,
+    tracker_offset_sigma_px: float | None = None,
+    stiffness_sigma: float | None = None,
+    progress=None,
 ) -> FitResult:
     """Fit twin parameters to sessions (see module docstring).
 
@@ -259,101 +924,290 @@ def fit(
     bounds : (lo, hi)
         Bounds on every scale.
     max_nfev : int
-        Maximum least-squares iterations (each costs ``1 + n_params`` replays per session).
-    workers : int, optional
-        Processes for the Jacobian columns (default: CPU count, capped at ``n_params``).
+        Iterations cap of each least-squares stage.
+    workers, ray_address : optional
+        Where replays run (:class:`~ufsmm_sim.parallel.TaskPool`: default all local cores;
+        ``ray_address`` for Ray). Ignored when ``pool`` is given.
     x0 : dict, optional
         Starting scales by name (default 1).
     ref_coil : int or None
         Coil whose gain is held when both the Ni moment and the coil gains are fitted (the
         gauge: see :func:`expand_params`); pin it independently, e.g. with a Hall probe.
+    n_boot : int
+        Bootstrap resamples for the intervals.
+    staged : bool
+        Stages A and B before the joint fit (default; False: the joint fit from ``x0``).
+    tracker_offset_sigma_px : float, optional
+        1-sigma systematic deflection error of the tracker in contact (default
+        :data:`TRACKER_OFFSET_SIGMA_PX`), propagated into the intervals.
+    stiffness_sigma : float, optional
+        Relative 1-sigma error of the sessions' spring stiffness (default: 0 for twin-made
+        sessions, :data:`STIFFNESS_DRIFT_N` / resolution for rig sessions).
+    errors : bool
+        Score every session with a free-running replay before and after (``before``,
+        ``after``, validation); False skips them (tests that only need the scales).
+    progress : callable, optional
+        ``progress(stage_name, evaluations, cost)`` after each stage.
     """
-    from scipy.optimize import least_squares
+    from ufsmm_sim.parallel import TaskPool
 
     if not sessions:
         raise ConfigError("fit needs at least one session")
     lo, hi = bounds
     if not (0 < lo < 1 < hi):
         raise ConfigError(f"bounds must satisfy 0 < lo < 1 < hi, got {bounds}")
-    w = weights or Weights()
+    t_start = time.perf_counter()
     names, notes = expand_params(list(groups), sessions, ref_coil)
-    for s in sessions:
-        if s.obs_source == "truth":
-            notes.append(
-                f"{s.path}: no tracker readings; fitted against the session's ground truth "
-                "(twin-made session)"
-            )
+    observations, obs_notes = _observations(sessions)
+    notes += obs_notes
     if "friction" in names and float(rig_dict["substrate"]["friction"]) == 0:
         raise ConfigError("the base rig's friction is 0: a friction scale cannot be fitted")
-    start = np.zeros(len(names))
+    x = np.zeros(len(names))
     for k, n in enumerate(names):
         if x0 and n in x0:
-            start[k] = math.log(float(x0[n]))
-    n_workers = workers or min(os.cpu_count() or 1, len(names))
-    t0 = time.perf_counter()
-    p_start = params_from_vector(names, np.exp(start))
-    before = [session_errors(s, rig_dict, p_start) for s in sessions]
-    pool = ProcessPoolExecutor(n_workers) if n_workers > 1 else None
+            v = float(x0[n])
+            if not (lo < v < hi):
+                raise ConfigError(f"x0[{n!r}] = {v} outside the bounds {bounds}")
+            x[k] = math.log(v)
+    own_pool = pool is None
+    if own_pool:
+        pool = TaskPool(workers=workers, ray_address=ray_address)
     try:
-        prob = _Problem(sessions, rig_dict, names, w, diff_step, pool)
-        r0 = prob.fun(start)
-        sol = least_squares(
-            prob.fun,
-            start,
-            jac=prob.jac,
-            bounds=(np.full(len(names), math.log(lo)), np.full(len(names), math.log(hi))),
-            x_scale="jac",
-            max_nfev=max_nfev,
-            xtol=xtol,
-            ftol=1e-10,
-            gtol=1e-10,
+        prob = FitProblem(
+            sessions, rig_dict, names, weights, pool, max_segment_frames=max_segment_frames
         )
-        J = prob.jac(sol.x)
-        nfev = prob.nfev
+        notes += prob.notes
+        stages: list[dict] = []
+
+        def log_stage(name, x_now, cost, t0, extra=None):
+            d = {
+                "stage": name,
+                "seconds": time.perf_counter() - t0,
+                "evaluations": prob.evaluations,
+                "cost": cost,
+                "scales": dict(zip(names, np.exp(x_now).tolist(), strict=True)),
+            }
+            d.update(extra or {})
+            stages.append(d)
+            if progress is not None:
+                progress(name, prob.evaluations, cost)
+
+        t0 = time.perf_counter()
+        r0 = prob.residuals([x])[0]
+        cost_before = 0.5 * float(r0 @ r0)
+        log_stage("start", x, cost_before, t0)
+        free_idx = prob.select(("free",))
+        contact_idx = prob.select(("contact",))
+        use_stages = (
+            staged
+            and {"ni_moment_scale", "drag_scale"} <= set(names)
+            and bool(free_idx)
+            and bool(contact_idx)
+        )
+        if staged and not use_stages:
+            notes.append(
+                "stages A/B skipped (they need the Ni moment and the drag in the fit and both "
+                "free and contact segments): joint fit from the start only"
+            )
+        if use_stages:
+            # --- stage A: free motion, everything but the Ni moment (held)
+            t0 = time.perf_counter()
+            driven_free = set()
+            for i in free_idx:
+                driven_free |= {
+                    k for k, c in enumerate(("+x", "-x", "+y", "-y")) if c in prob.segments[i].coils
+                }
+            active = [
+                k
+                for k, n in enumerate(names)
+                if n != "ni_moment_scale"
+                and (not n.startswith("coil_gain_") or int(n[-1]) in driven_free)
+            ]
+            # a coarse grid on the drag first: far from the truth the speeds are off by up
+            # to x4 and a least-squares start there costs several iterations
+            dd = np.array([1.0 if n == "drag_scale" else 0.0 for n in names])
+            x, info_a = _scan(prob, x, dd, free_idx, bounds, span=(0.25, 4.0), n_coarse=7)
+            x, sol = _least_squares(
+                prob, x, active, free_idx, 0.03, min(max_nfev, 6), bounds, xtol=1e-2, ftol=1e-3
+            )
+            log_stage(
+                "A: free motion",
+                x,
+                float(sol.cost),
+                t0,
+                {"message": str(sol.message), "nfev": int(sol.nfev), "njev": int(sol.njev or 0)},
+            )
+            # --- stage B: the force scale on the contact segments
+            t0 = time.perf_counter()
+            d = np.array([1.0 if n in SCALE_DIRECTION else 0.0 for n in names])
+            x, info = _scan(prob, x, d, contact_idx, bounds)
+            info.pop("per_segment_cost")
+            if info["at_edge"]:
+                notes.append(
+                    "stage B: the force scale's best grid point is at the edge of x0.4-2.5 of "
+                    "the start; the result may lie outside the scanned range"
+                )
+            log_stage("B: force scale", x, float(min(info["cost"])), t0, {"scan": info})
+        # --- stage C: joint least squares on all segments
+        t0 = time.perf_counter()
+        x, sol = _least_squares(prob, x, list(range(len(names))), None, 0.03, max_nfev, bounds)
+        log_stage(
+            "C: joint",
+            x,
+            float(sol.cost),
+            t0,
+            {"message": str(sol.message), "nfev": int(sol.nfev), "njev": int(sol.njev or 0)},
+        )
+        # --- polish and uncertainty from a central-difference Jacobian
+        t0 = time.perf_counter()
+        gauge_extra = []
+        if "ni_moment_scale" in names and ref_coil is not None and "coil_gain" in groups:
+            gauge_extra = [f"coil_gain_{ref_coil}"]
+        r_blocks, J_blocks = _central_jacobian(prob, x, 0.05, gauge_extra)
+        n = len(names)
+        Jn = [J[:, :n] for J in J_blocks]
+        strata = _strata(prob.segments)
+        steps, full = bootstrap_steps(Jn, r_blocks, strata, n_boot=n_boot, seed=seed)
+        cost_c = 0.5 * float(sum(float(r @ r) for r in r_blocks))
+        # one batch: the Gauss-Newton step (and its half), and four points 0.3 % away whose
+        # costs measure the objective's roughness (the twin's stick-slip jitter)
+        jit = np.random.default_rng(seed + 7).normal(0.0, ROUGHNESS_PROBE, (4, n))
+        cands = [np.clip(x + a * full, math.log(lo), math.log(hi)) for a in (1.0, 0.5)]
+        res_c = prob.residuals(cands + [x + j for j in jit])
+        costs_c = [0.5 * float(r @ r) for r in res_c]
+        cost_jitter = float(np.std([cost_c, *costs_c[2:]], ddof=1))
+        best = int(np.argmin(costs_c[:2]))
+        polished = costs_c[best] < cost_c
+        if polished:
+            x, cost_after = cands[best], costs_c[best]
+        else:
+            cost_after = cost_c
+        log_stage("polish + uncertainty", x, cost_after, t0, {"gauss_newton_step_taken": polished})
+        J_all = np.concatenate(J_blocks) if J_blocks else np.zeros((0, n))
+        r_all = np.concatenate(r_blocks) if r_blocks else np.zeros(0)
+        ident = identifiability(J_all, r_all, names + gauge_extra)
+        ident_fit = identifiability(J_all[:, :n], r_all, names)
+        # intervals: bootstrap percentiles, widened for the number of segments each parameter
+        # depends on; none for parameters on a degenerate direction
+        degenerate_names = set()
+        for dg in ident_fit["degenerate"]:
+            degenerate_names |= {k for k, w in dg["combination"].items() if abs(w) > 0.3}
+        sizes: dict[str, int] = {}
+        for s in strata:
+            sizes[s] = sizes.get(s, 0) + 1
+        # systematic errors of the observations, in quadrature with the bootstrap
+        sig_sys = {
+            "tracker_offset_px": TRACKER_OFFSET_SIGMA_PX
+            if tracker_offset_sigma_px is None
+            else tracker_offset_sigma_px,
+            "stiffness": [
+                (STIFFNESS_DRIFT_N / float(np.min(s_.robot.resolution_N)))
+                if s_.source != "twin"
+                else 0.0
+                for s_ in sessions
+            ]
+            if stiffness_sigma is None
+            else stiffness_sigma,
+        }
+        shifts = systematic_shifts(prob, Jn, r_blocks, sig_sys)
+        sys_sd = np.sqrt(sum(v**2 for v in shifts.values())) if shifts else np.zeros(n)
+        # roughness: parameters whose cost differs from the optimum's by less than twice the
+        # objective's jitter are indistinguishable (profile half-width of the quadratic model)
+        H = sum(J.T @ J for J in Jn if len(J))
+        rough = np.sqrt(2.0 * 2.0 * cost_jitter * np.clip(np.diag(np.linalg.pinv(H)), 0, None))
+        ci = np.full((n, 2), np.nan)
+        sd_log = steps.std(axis=0)
+        factors = []
+        for k, nm in enumerate(names):
+            fac = _small_sample_factor(_informing(Jn, strata, k))
+            factors.append(fac)
+            if nm in degenerate_names:
+                continue
+            q = np.percentile(steps[:, k], [2.5, 97.5]) * fac
+            half = np.sqrt(q**2 + (1.959964 * sys_sd[k]) ** 2 + rough[k] ** 2)
+            ci[k] = np.exp(x[k] + np.sign(q) * half)
+        budget = {
+            "relative_sd_bootstrap": sd_log.tolist(),
+            "small_sample_factor": factors,
+            "relative_sd_systematic": {k: np.abs(v).tolist() for k, v in shifts.items()},
+            "cost_jitter": cost_jitter,
+            "roughness_half_width": rough.tolist(),
+            "systematic_sigmas": {
+                k: (v if np.isscalar(v) else list(v)) for k, v in sig_sys.items()
+            },
+        }
+        scales = np.exp(x)
+        sigma = scales * np.sqrt(sd_log**2 + sys_sd**2)
+        m = len(r_all)
+        s2 = float(r_all @ r_all) / max(m - n, 1)
+        try:
+            sigma_iid = scales * np.sqrt(np.diag(s2 * np.linalg.inv(J_all[:, :n].T @ J_all[:, :n])))
+        except np.linalg.LinAlgError:
+            sigma_iid = np.full(n, np.nan)
+        corr = np.corrcoef(steps.T) if n > 1 else None
+        at_bound = [
+            nm
+            for nm, v in zip(names, x, strict=True)
+            if min(v - math.log(lo), math.log(hi) - v) < 1e-3
+        ]
+        if at_bound:
+            notes.append(f"at a bound (result unreliable): {at_bound}")
+        for dg in ident["degenerate"]:
+            notes.append(
+                "not identifiable from these sessions: "
+                + ", ".join(f"{w:+g} x log {k}" for k, w in dg["combination"].items())
+                + (f" ({dg['known_as']})" if dg.get("known_as") else "")
+                + f"; {dg['separate_by']}"
+            )
+        p = params_from_vector(names, scales)
+        before, after, vb, va = [], [], [], []
+        if errors:
+            p0 = params_from_vector(names, [float((x0 or {}).get(nm, 1.0)) for nm in names])
+            jobs = [
+                (s, rig_dict, q) for q in (p0, p) for s in list(sessions) + list(validate or [])
+            ]
+            res = pool.map(_session_errors_task, jobs)
+            k = len(sessions) + len(validate or [])
+            before, after = res[: len(sessions)], res[k : k + len(sessions)]
+            vb, va = res[len(sessions) : k], res[k + len(sessions) :]
+        seg_summary = {
+            "count": len(prob.segments),
+            "free": len(free_idx),
+            "contact": len(contact_idx),
+            "strata": {s: sizes[s] for s in sorted(sizes)},
+            "max_frames": max_segment_frames,
+        }
+        return FitResult(
+            names=names,
+            scales=scales,
+            sigma=sigma,
+            ci95=ci,
+            sigma_iid=sigma_iid,
+            params=p,
+            cost_before=cost_before,
+            cost_after=cost_after,
+            before=before,
+            after=after,
+            validation_before=vb,
+            validation_after=va,
+            observations=observations,
+            stages=stages,
+            identifiability=ident,
+            budget=budget,
+            segments=seg_summary,
+            evaluations=prob.evaluations,
+            simulated_s=prob.simulated_s,
+            seconds=time.perf_counter() - t_start,
+            success=bool(sol.success) and not at_bound,
+            message=str(sol.message),
+            notes=notes,
+            correlation=corr,
+            parallel=f"{pool.kind} ({pool.parallelism})",
+            cost_jitter=cost_jitter,
+        )
     finally:
-        if pool is not None:
-            pool.shutdown()
-    scales = np.exp(sol.x)
-    m, n = J.shape
-    s2 = float(sol.fun @ sol.fun) / max(m - n, 1)
-    try:
-        cov_log = s2 * np.linalg.inv(J.T @ J)
-        sd = np.sqrt(np.clip(np.diag(cov_log), 0, None))
-        corr = cov_log / np.outer(sd, sd)
-        sigma = scales * sd
-    except np.linalg.LinAlgError:
-        sigma, corr = np.full(n, np.nan), None
-        notes.append("J^T J is singular at the solution: parameters are not all identifiable")
-    at_bound = [
-        nm
-        for nm, x in zip(names, sol.x, strict=True)
-        if min(x - math.log(lo), math.log(hi) - x) < 1e-3
-    ]
-    if at_bound:
-        notes.append(f"at a bound (result unreliable): {at_bound}")
-    p = params_from_vector(names, scales)
-    after = [session_errors(s, rig_dict, p) for s in sessions]
-    vb = [session_errors(s, rig_dict, p_start) for s in validate or []]
-    va = [session_errors(s, rig_dict, p) for s in validate or []]
-    return FitResult(
-        names=names,
-        scales=scales,
-        sigma=sigma,
-        params=p,
-        cost_before=0.5 * float(r0 @ r0),
-        cost_after=float(sol.cost),
-        before=before,
-        after=after,
-        validation_before=vb,
-        validation_after=va,
-        nfev=nfev,
-        njev=int(sol.njev or 0),
-        seconds=time.perf_counter() - t0,
-        success=bool(sol.success),
-        message=str(sol.message),
-        notes=notes,
-        correlation=corr,
-    )
+        if own_pool:
+            pool.close()
 
 
 def write_fitted_rig(path, rig_dict: dict, result: FitResult, base_source: str = "") -> dict:
@@ -370,12 +1224,13 @@ def write_fitted_rig(path, rig_dict: dict, result: FitResult, base_source: str =
     d["name"] = f"{rig_dict.get('name', 'rig')}-fitted"
     rig_from_dict(d, str(path))  # never write a file that would not load
     head = [
-        f"# Fitted by ufsmm-sim fit from {len(result.before)} session(s); base rig {base_source}",
-        "# scale (1-sigma) relative to the base rig:",
+        f"# Fitted by ufsmm-sim fit from {len(result.before) or len(result.observations)} "
+        f"session(s); base rig {base_source}",
+        "# scale [95 % bootstrap interval] relative to the base rig:",
     ]
     head += [
-        f"#   {n}: {v:.5f} ({s:.5f})"
-        for n, v, s in zip(result.names, result.scales, result.sigma, strict=True)
+        f"#   {n}: {v:.5f} [{c[0]:.5f}, {c[1]:.5f}]"
+        for n, v, c in zip(result.names, result.scales, result.ci95, strict=True)
     ]
     head += [f"# note: {n}" for n in result.notes]
     Path(path).write_text("\n".join(head) + "\n" + yaml.safe_dump(d, sort_keys=False))

@@ -10,8 +10,9 @@ Conventions
   (``track_*``) when the session has them, else from the ground-truth columns (``truth_*``,
   twin-made sessions only). :attr:`SessionData.obs_source` says which; the caller may insist
   on one (``observe="track"`` raises if there are no tracker readings).
-* Twin parameters are multiplicative scales on a base rig mapping (:class:`TwinParams`,
-  :func:`apply_params`), so a fitted rig file keeps the base file's schema.
+* Twin parameters are multiplicative scales on a base rig mapping
+  (:class:`~ufsmm_sim.twin.params.TwinParams`, :func:`~ufsmm_sim.twin.params.apply_params`),
+  so a fitted rig file keeps the base file's schema.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ufsmm_sim.errors import ConfigError
+from ufsmm_sim.twin.params import TwinParams, apply_params, scaled_robot
 
 N_INIT_FRAMES = 5
 """Frames averaged (median) for the initial pose: the tracker's calibration frames, robot
@@ -31,53 +33,6 @@ at rest and undeformed (paper III-B)."""
 
 
 # ------------------------------------------------------------------------------ parameters
-@dataclass(frozen=True)
-class TwinParams:
-    """Identifiable twin parameters as scales on a base rig (1 = unchanged).
-
-    Attributes
-    ----------
-    ni_moment_scale : float
-        Multiplies the base rig's ``fitted.ni_moment_scale`` (the Ni body's volume).
-    coil_gain : tuple of 4 float
-        Multiply each coil's ``gain`` (order +x, -x, +y, -y).
-    drag_scale : float
-        Film drag scale; the base ``substrate.film_gap_m`` is divided by it (drag = mu A / h).
-    friction_scale : float
-        Multiplies ``substrate.friction``.
-    stiffness_scale : float
-        Multiplies both spring stiffnesses of the robot (optional; normally calibrated).
-    """
-
-    ni_moment_scale: float = 1.0
-    coil_gain: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
-    drag_scale: float = 1.0
-    friction_scale: float = 1.0
-    stiffness_scale: float = 1.0
-
-    def as_dict(self) -> dict:
-        return {
-            "ni_moment_scale": self.ni_moment_scale,
-            "coil_gain": list(self.coil_gain),
-            "drag_scale": self.drag_scale,
-            "friction_scale": self.friction_scale,
-            "stiffness_scale": self.stiffness_scale,
-        }
-
-
-def apply_params(rig_dict: dict, params: TwinParams) -> dict:
-    """A deep copy of a rig mapping with ``params`` applied (schema unchanged)."""
-    d = json.loads(json.dumps(rig_dict))  # deep copy of plain YAML data
-    for c, g in zip(d["coils"], params.coil_gain, strict=True):
-        c["gain"] = float(c.get("gain", 1.0)) * float(g)
-    d["substrate"]["film_gap_m"] = float(d["substrate"]["film_gap_m"]) / params.drag_scale
-    d["substrate"]["friction"] = float(d["substrate"]["friction"]) * params.friction_scale
-    fitted = dict(d.get("fitted") or {})
-    fitted["ni_moment_scale"] = float(fitted.get("ni_moment_scale", 1.0)) * params.ni_moment_scale
-    d["fitted"] = fitted
-    return d
-
-
 def load_rig_dict(path: str | Path | None) -> tuple[dict, str]:
     """Rig mapping and its source name (None: the shipped default rig)."""
     from ufsmm_sim.catalog import data_path, read_yaml, rig_from_dict
@@ -115,6 +70,12 @@ class SessionData:
         Part name -> pose at the start (truth_parts of frame 0, else the metadata scene).
     robot : Robot
     scene : SceneSpec
+    rig_file : str or None
+        The rig file named in the metadata, resolved against the session folder when
+        relative (None when it names no file).
+    source : str
+        ``meta.source``: ``"twin"`` or ``"rig"`` (a rig session has no ground truth and is
+        never compared or fitted against one).
     """
 
     path: Path
@@ -133,6 +94,7 @@ class SessionData:
     robot: object
     scene: object
     rig_file: str | None = None
+    source: str = "twin"
     has_frames: bool = True
     notes: list[str] = field(default_factory=list)
 
@@ -206,6 +168,18 @@ def _camera_from_meta(meta: dict):
     return load_rig(None).camera
 
 
+def _session_path(folder: Path, name) -> str | None:
+    """A path from session metadata: absolute, or relative to the session folder (how
+    :class:`~ufsmm_sim.session.SessionWriter` writes them). Names that are not files
+    (e.g. ``"hidden-rig"``) come back unchanged."""
+    if not isinstance(name, str) or not name:
+        return None
+    p = Path(name)
+    if not p.is_absolute() and (folder / p).exists():
+        return str((folder / p).resolve())
+    return name
+
+
 def load_session(path, observe: str = "auto", check_frames: bool = True) -> SessionData:
     """Read and validate a session folder for replay.
 
@@ -260,15 +234,24 @@ def load_session(path, observe: str = "auto", check_frames: bool = True) -> Sess
     has_truth = bool(np.all(np.isfinite(tr)) and np.all(np.isfinite(tf)))
     tok = col("track_ok")
     has_track = bool(np.any(tok == 1))
+    origin = str(meta.get("source", "twin"))
     if observe == "track" and not has_track:
-        raise ConfigError(f"{where}: observe='track' but the session has no tracker readings")
+        raise ConfigError(
+            f"{where}: observe='track' but the session has no tracker readings (run: "
+            "ufsmm-sim track SESSION_DIR --write-session)"
+        )
+    if observe == "truth" and origin != "twin":
+        raise ConfigError(
+            f"{where}: observe='truth' on a {origin} session: only twin-made sessions have "
+            "ground truth; a real session is compared and fitted against its tracker"
+        )
     if observe == "truth" and not has_truth:
         raise ConfigError(f"{where}: observe='truth' but the session has no ground truth")
     source = "track" if (observe == "track" or (observe == "auto" and has_track)) else "truth"
     if source == "truth" and not has_truth:
         raise ConfigError(
             f"{where}: no tracker readings and no ground truth; run the tracker on the frames "
-            "first (ufsmm-sim track) or let compare track them"
+            "first (ufsmm-sim track SESSION_DIR --write-session) or let compare track them"
         )
     if source == "track":
         px = np.stack([col("track_x_px"), col("track_y_px")], axis=1)
@@ -300,7 +283,7 @@ def load_session(path, observe: str = "auto", check_frames: bool = True) -> Sess
             parts0.update({k: tuple(v) for k, v in json.loads(raw_parts).items()})
         except (json.JSONDecodeError, AttributeError, TypeError) as exc:
             raise ConfigError(f"{where}: frame 0 truth_parts is not valid JSON ({exc})") from exc
-    rig_file = (meta.get("rig") or {}).get("file")
+    rig_file = _session_path(rd.path, (meta.get("rig") or {}).get("file"))
     return SessionData(
         path=rd.path,
         meta=meta,
@@ -318,6 +301,7 @@ def load_session(path, observe: str = "auto", check_frames: bool = True) -> Sess
         robot=robot,
         scene=scene,
         rig_file=rig_file,
+        source=origin,
         notes=notes,
     )
 
@@ -345,11 +329,51 @@ def make_twin(session: SessionData, rig_dict: dict, params: TwinParams, seed: in
     from ufsmm_sim.sim import SimBackend
 
     rig = rig_from_dict(apply_params(rig_dict, params), "replay rig")
-    robot = session.robot
-    if params.stiffness_scale != 1.0:
-        k = robot.k_N_per_m * params.stiffness_scale
-        robot = robot.with_stiffness(float(k[0]), float(k[1]))
+    robot = scaled_robot(session.robot, params)
     return SimBackend(robot=robot, rig=rig, seed=seed, scene=session.scene)
+
+
+def _frame_steps(session: SessionData, dt: float) -> np.ndarray:
+    """Physics steps from frame 0 to each frame (cumulative rounding: no drift)."""
+    steps = np.round((session.t_s - session.t_s[0]) / dt).astype(int)
+    bad = np.flatnonzero(np.diff(steps) < 1)
+    if len(bad):
+        i = int(bad[0])
+        raise ConfigError(
+            f"{session.path}: frames {i} and {i + 1} are less than one physics step ({dt} s) apart"
+        )
+    return steps
+
+
+def _advance(sim, session: SessionData, i: int, n_steps: int) -> bool:
+    """Apply frame ``i``'s command for ``n_steps`` physics steps; False if the twin diverged
+    or left the dish."""
+    try:
+        sim.set_currents(session.cmd_A[i])
+    except ValueError as exc:
+        raise ConfigError(
+            f"{session.path}: frame {i} command {session.cmd_A[i].tolist()} A is not "
+            f"allowed by the twin's rig ({exc})"
+        ) from exc
+    try:
+        sim.step(n_steps * sim.timestep_s)
+        x, y, _ = sim.robot_pose()
+        return math.hypot(x, y) <= sim.rig.dish.radius_m
+    except FloatingPointError:
+        return False
+
+
+def _place(sim, session: SessionData, pose, deflection_m=None) -> None:
+    """Reset the twin at ``pose`` with the session's initial part poses and, optionally,
+    a spring deflection (clipped to 98 % of the hard stops, where the tracker's noise may
+    put a reading taken at the stop)."""
+    try:
+        sim.reset(pose=tuple(float(v) for v in pose), parts=session.init_parts)
+    except (ValueError, KeyError) as exc:
+        raise ConfigError(f"{session.path}: cannot place the twin at {pose} ({exc})") from exc
+    if deflection_m is not None:
+        lim = 0.98 * sim.robot.deflection_limit_m
+        sim.set_deflection(np.clip(deflection_m, -lim, lim))
 
 
 def replay(
@@ -360,7 +384,7 @@ def replay(
     tracker=None,
     seed: int = 0,
 ) -> ReplayResult:
-    """Replay ``session``'s commands through the twin.
+    """Replay ``session``'s commands through the twin from its initial state (free run).
 
     Parameters
     ----------
@@ -385,50 +409,24 @@ def replay(
     tr_ok = np.zeros(n, dtype=bool) if tracker is not None else None
     tr_pose = np.full((n, 3), np.nan) if tracker is not None else None
     tr_force = np.full((n, 2), np.nan) if tracker is not None else None
-    dt = sim.timestep_s
-    t0 = session.t_s[0]
-    steps = np.round((session.t_s - t0) / dt).astype(int)
+    steps = _frame_steps(session, sim.timestep_s)
     diverged = None
     try:
-        try:
-            sim.reset(pose=session.init_pose, parts=session.init_parts)
-        except (ValueError, KeyError) as exc:
-            raise ConfigError(f"{session.path}: cannot place the initial state ({exc})") from exc
+        _place(sim, session, session.init_pose)
         for i in range(n):
-            if diverged is None:
-                st = sim.state()
-                pose[i] = st.robot_pose
-                force[i] = st.probe_force_N
-                if tracker is not None:
-                    rd = tracker.update(sim.grab_frame())
-                    if rd is not None and rd.ok:
-                        tr_ok[i] = True
-                        tr_pose[i] = (rd.x_m, rd.y_m, rd.theta_rad)
-                        tr_force[i] = (rd.fx_uN * 1e-6, rd.fy_uN * 1e-6)
-            else:
+            if diverged is not None:
                 pose[i], force[i] = pose[i - 1], force[i - 1]
                 continue
-            if i == n - 1:
-                break
-            try:
-                sim.set_currents(session.cmd_A[i])
-            except ValueError as exc:
-                raise ConfigError(
-                    f"{session.path}: frame {i} command {session.cmd_A[i].tolist()} A is not "
-                    f"allowed by the twin's rig ({exc})"
-                ) from exc
-            k = int(steps[i + 1] - steps[i])
-            if k < 1:
-                raise ConfigError(
-                    f"{session.path}: frames {i} and {i + 1} are less than one physics step "
-                    f"({dt} s) apart"
-                )
-            try:
-                sim.step(k * dt)
-                x, y, _ = sim.robot_pose()
-                if math.hypot(x, y) > sim.rig.dish.radius_m:
-                    raise FloatingPointError("robot left the dish")
-            except FloatingPointError:
+            st = sim.state()
+            pose[i] = st.robot_pose
+            force[i] = st.probe_force_N
+            if tracker is not None:
+                rd = tracker.update(sim.grab_frame())
+                if rd is not None and rd.ok:
+                    tr_ok[i] = True
+                    tr_pose[i] = (rd.x_m, rd.y_m, rd.theta_rad)
+                    tr_force[i] = (rd.fx_uN * 1e-6, rd.fy_uN * 1e-6)
+            if i < n - 1 and not _advance(sim, session, i, int(steps[i + 1] - steps[i])):
                 diverged = i + 1
     finally:
         sim.close()
@@ -441,6 +439,137 @@ def replay(
         tracked_force_N=tr_force,
         diverged_at=diverged,
     )
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A stretch of one session replayed on its own (multiple shooting).
+
+    Attributes
+    ----------
+    session : int
+        Index of the session in the list being fitted.
+    start, stop : int
+        The twin is placed at frame ``start`` and compared at frames ``start + 1 .. stop``
+        (inclusive).
+    restart : bool
+        True: placed on the observation of frame ``start`` (tracked pose and deflection);
+        False: the session's initial state (``start == 0``).
+    kind : str
+        ``"contact"`` when an observed force in the segment exceeds
+        :data:`CONTACT_FRACTION` of the robot's resolution, else ``"free"``.
+    coils : str
+        Which coils the segment drives, e.g. ``"+y"`` or ``"+x-x"`` (its stratum with
+        ``kind`` for the bootstrap).
+    """
+
+    session: int
+    start: int
+    stop: int
+    restart: bool
+    kind: str
+    coils: str
+
+    @property
+    def stratum(self) -> str:
+        return f"{self.kind}:{self.coils or 'off'}"
+
+
+COIL_NAMES = ("+x", "-x", "+y", "-y")
+
+CONTACT_FRACTION = 0.75
+"""A segment is in contact when a tracked force exceeds this share of the robot's (finer)
+resolution. The colour tracker reads up to ~0.6 resolution in free motion (blur, noise);
+a push, or a deflection held by static friction after one, reads more."""
+
+
+def split_segments(
+    session: SessionData, index: int = 0, max_frames: int = 24, min_frames: int = 3
+) -> tuple[list[Segment], list[str]]:
+    """Segments of a session for a multiple-shooting fit, and notes.
+
+    A new segment starts where the command changes and after every ``max_frames`` frames of
+    a constant command, provided the frame has a complete observation (tracked pose and
+    force; the tracker's calibration frames count as undeflected) and the scene has no
+    movable parts (whose poses mid-session nobody observes: such sessions are replayed as
+    one segment from their start). Segments shorter than ``min_frames`` join the previous one.
+    """
+    n = session.n
+    notes = []
+    complete = session.obs_ok & np.all(np.isfinite(session.obs_pose), axis=1)
+    can_restart = len(session.scene.parts) == 0
+    if not can_restart:
+        notes.append(
+            f"{session.path}: the scene has movable parts, whose poses are not observed "
+            "mid-session: replayed as one segment from the session start (free run)"
+        )
+    cuts = [0]
+    if can_restart:
+        last = 0
+        for i in range(1, n - 1):
+            changed = not np.array_equal(session.cmd_A[i], session.cmd_A[i - 1])
+            if (changed or i - last >= max_frames) and complete[i] and i - last >= min_frames:
+                if n - 1 - i >= min_frames:
+                    cuts.append(i)
+                    last = i
+    cuts.append(n - 1)
+    res = float(np.min(session.robot.resolution_N))
+    segs = []
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        f = session.obs_force_N[a + 1 : b + 1]
+        ok = session.obs_ok[a + 1 : b + 1]
+        contact = bool(np.any(np.hypot(*f[ok].T) > CONTACT_FRACTION * res)) if ok.any() else False
+        driven = np.any(np.abs(session.cmd_A[a:b]) > 0, axis=0)
+        coils = "".join(c for c, d in zip(COIL_NAMES, driven, strict=True) if d)
+        segs.append(
+            Segment(index, a, b, restart=a > 0, kind="contact" if contact else "free", coils=coils)
+        )
+    return segs, notes
+
+
+def replay_segments(
+    session: SessionData, rig_dict: dict, params: TwinParams, segments: list[Segment]
+) -> list[tuple[np.ndarray, np.ndarray, int | None]]:
+    """Replay each segment of ``session`` (physics only).
+
+    Returns
+    -------
+    list of (pose (m, 3), force_N (m, 2), diverged_at)
+        Twin pose and spring force at the segment's compared frames ``start + 1 .. stop``;
+        ``diverged_at`` is the frame where the twin diverged or left the dish (later samples
+        repeat the last state), else None.
+    """
+    sim = make_twin(session, rig_dict, params)
+    steps = _frame_steps(session, sim.timestep_s)
+    k_obs = session.robot.k_N_per_m  # the stiffness the tracker converted with
+    out = []
+    try:
+        for sg in segments:
+            if sg.restart:
+                _place(
+                    sim, session, session.obs_pose[sg.start], -session.obs_force_N[sg.start] / k_obs
+                )
+            else:
+                _place(sim, session, session.init_pose)
+            m = sg.stop - sg.start
+            pose, force = np.empty((m, 3)), np.empty((m, 2))
+            diverged = None
+            for j, i in enumerate(range(sg.start, sg.stop)):
+                if diverged is None and not _advance(sim, session, i, int(steps[i + 1] - steps[i])):
+                    diverged = i + 1
+                if diverged is None:
+                    st = sim.state()
+                    pose[j], force[j] = st.robot_pose, st.probe_force_N
+                else:
+                    pose[j], force[j] = (
+                        (pose[j - 1], force[j - 1])
+                        if j
+                        else (session.obs_pose[sg.start], session.obs_force_N[sg.start])
+                    )
+            out.append((pose, force, diverged))
+    finally:
+        sim.close()
+    return out
 
 
 def with_params(p: TwinParams, **changes) -> TwinParams:

@@ -1,0 +1,191 @@
+"""Identification experiments: coil-command plans that excite what ``fit`` identifies.
+
+A plan is a list of steps run against the *tracked* readings (never ground truth), so the
+same plan runs on the twin and on the rig, and adapts to a robot that is faster or slower
+than expected (the hidden drag and Ni moment span x4 either way in the documented prior):
+
+* :class:`Hold` ``(currents, seconds)``: fixed currents for a time (the tracker's
+  calibration frames at rest, a release after a push).
+* :class:`Pull` ``(currents, max_s, max_travel_m)``: free motion until the robot has moved
+  ``max_travel_m`` or ``max_s`` passed (keeps a fast robot in view and off the obstacles).
+* :class:`Push` ``(currents, hold_s, max_s)``: drive towards an obstacle until the tracked
+  force exceeds ``contact_N`` (default: twice the robot's resolution), then hold ``hold_s``.
+
+The field direction never swings by 90 degrees between steps (a diagonal pull is followed by
+a pull along one of its axes, never by the other diagonal): a soft magnet aligns with the
+field line either way round, and a robot left across the field turns one way or the other on
+the slightest difference (a bifurcation that no fit can follow).
+
+Why these steps (see :mod:`ufsmm_sim.twin.fit`): free pulls at two or more current levels
+per coil fix each coil's gain and the friction / drag / moment ratios; pushes against a fixed
+obstacle are the only data that see the common force scale (the spring is the force
+sensor), at two levels to separate the friction offset; a push's resting force carries a
+random static-friction offset, so several push events are averaged. Keep the push forces
+inside the robot's sensing range for the whole prior (x0.43-2 of the default magnetic force).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Hold:
+    currents_A: tuple[float, float, float, float]
+    seconds: float
+
+
+@dataclass(frozen=True)
+class Pull:
+    currents_A: tuple[float, float, float, float]
+    max_s: float
+    max_travel_m: float
+
+
+@dataclass(frozen=True)
+class Push:
+    currents_A: tuple[float, float, float, float]
+    hold_s: float
+    max_s: float
+
+
+class ExcitationPolicy:
+    """Turn a plan into per-frame commands from the tracker's readings.
+
+    ``policy(t_s, reading)`` returns the currents for the next frame interval, or None when
+    the plan is done.
+
+    Parameters
+    ----------
+    plan : list of Hold, Pull, Push
+    contact_N : float
+        Tracked force magnitude that counts as contact for :class:`Push`.
+    """
+
+    def __init__(self, plan, contact_N: float) -> None:
+        self.plan = list(plan)
+        self.contact_N = float(contact_N)
+        self._k = 0
+        self._t0: float | None = None
+        self._p0: np.ndarray | None = None
+        self._t_contact: float | None = None
+        self._last_pos: np.ndarray | None = None
+
+    def __call__(self, t_s: float, reading) -> tuple[float, ...] | None:
+        pos = None
+        if reading is not None and math.isfinite(getattr(reading, "x_m", math.nan)):
+            pos = np.array([reading.x_m, reading.y_m])
+            self._last_pos = pos
+        while self._k < len(self.plan):
+            step = self.plan[self._k]
+            if self._t0 is None:
+                self._t0, self._p0, self._t_contact = t_s, self._last_pos, None
+            dt = t_s - self._t0
+            if isinstance(step, Hold):
+                done = dt >= step.seconds - 1e-9
+            elif isinstance(step, Pull):
+                moved = (
+                    float(np.hypot(*(pos - self._p0)))
+                    if pos is not None and self._p0 is not None
+                    else 0.0
+                )
+                done = dt >= step.max_s - 1e-9 or moved >= step.max_travel_m
+            else:
+                ok = reading is not None and getattr(reading, "ok", False)
+                if (
+                    self._t_contact is None
+                    and ok
+                    and math.hypot(reading.fx_uN, reading.fy_uN) * 1e-6 > self.contact_N
+                ):
+                    self._t_contact = t_s
+                done = dt >= step.max_s - 1e-9 or (
+                    self._t_contact is not None and t_s - self._t_contact >= step.hold_s - 1e-9
+                )
+            if not done:
+                return tuple(float(c) for c in step.currents_A)
+            self._k += 1
+            self._t0 = None
+        return None
+
+
+def identification_plans(level: float = 1.0) -> dict[str, list]:
+    """Two plans for the shipped identification scene (:func:`identification_scene`) and a
+    held-out check, currents scaled by ``level``.
+
+    ``"wall"`` starts with the probe facing +y 0.25 mm from the wall: pushes with the +y coil
+    at two levels, free pulls with -y at two levels and +y, diagonal pulls. ``"post"`` starts
+    facing +x near the post: pushes with +x (the reference coil) at two levels, free pulls
+    with -x. ``"check"`` mixes both for a held-out session.
+    """
+
+    def c(*v):
+        return tuple(float(x) * level for x in v)
+
+    wall = [
+        Hold(c(0, 0, 0, 0), 0.15),
+        Push(c(0, 0, 0.8, 0), 0.25, 1.2),
+        Hold(c(0, 0, 1.1, 0), 0.3),
+        Hold(c(0, 0, 0, 0), 0.1),
+        Pull(c(0, 0, 0, 0.9), 0.35, 0.5e-3),
+        Pull(c(0, 0, 0, 0.6), 0.3, 0.3e-3),
+        Push(c(0, 0, 0.9, 0), 0.25, 1.2),
+        Hold(c(0, 0, 0, 0), 0.1),
+        Pull(c(0, 0, 0, 0.8), 0.35, 0.5e-3),
+        Pull(c(0.5, 0, 0, 0.5), 0.25, 0.3e-3),
+        Pull(c(0, 0, 0, 0.5), 0.15, 0.15e-3),
+        Pull(c(0, 0.5, 0, 0.5), 0.25, 0.3e-3),
+        Pull(c(0, 0, 0, 0.5), 0.2, 0.2e-3),
+        Push(c(0, 0, 1.0, 0), 0.25, 1.2),
+        Hold(c(0, 0, 0, 0), 0.1),
+    ]
+    post = [
+        Hold(c(0, 0, 0, 0), 0.15),
+        Push(c(0.8, 0, 0, 0), 0.25, 1.2),
+        Hold(c(1.1, 0, 0, 0), 0.3),
+        Hold(c(0, 0, 0, 0), 0.1),
+        Pull(c(0, 0.9, 0, 0), 0.35, 0.5e-3),
+        Pull(c(0, 0.6, 0, 0), 0.3, 0.3e-3),
+        Push(c(0.9, 0, 0, 0), 0.25, 1.2),
+        Hold(c(0, 0, 0, 0), 0.1),
+        Pull(c(0, 0.8, 0, 0), 0.35, 0.5e-3),
+        Pull(c(0, 0.5, 0.5, 0), 0.25, 0.3e-3),
+        Pull(c(0, 0.5, 0, 0), 0.15, 0.15e-3),
+        Pull(c(0, 0.5, 0, 0.5), 0.25, 0.3e-3),
+        Pull(c(0, 0.5, 0, 0), 0.2, 0.2e-3),
+        Push(c(1.0, 0, 0, 0), 0.25, 1.2),
+        Hold(c(0, 0, 0, 0), 0.1),
+    ]
+    check = [
+        Hold(c(0, 0, 0, 0), 0.15),
+        Push(c(0, 0, 0.85, 0), 0.3, 1.2),
+        Hold(c(0, 0, 0, 0), 0.1),
+        Pull(c(0, 0, 0, 0.8), 0.35, 0.4e-3),
+        Pull(c(0, 0.6, 0, 0.6), 0.3, 0.3e-3),
+        Pull(c(0, 0, 0, 0.5), 0.2, 0.2e-3),
+        Push(c(0, 0, 1.05, 0), 0.3, 1.2),
+        Hold(c(0, 0, 0, 0), 0.1),
+    ]
+    return {"wall": wall, "post": post, "check": check}
+
+
+def identification_scene():
+    """A wall across +y and a post on +x: fixed obstacles for pushes."""
+    from ufsmm_sim.scene import ObstacleSpec, SceneSpec
+
+    return SceneSpec(
+        obstacles=(
+            ObstacleSpec("wall", (3.0e-3, 200e-6), (0.0, 1.5e-3, 0.0)),
+            ObstacleSpec("post", (300e-6, 400e-6), (1.6e-3, -0.9e-3, 0.0)),
+        )
+    )
+
+
+IDENTIFICATION_STARTS = {
+    # probe front 0.6 mm ahead of the robot origin: 0.25 mm of free run before contact
+    "wall": (0.0, 0.55e-3, 0.0),
+    "post": (0.6e-3, -0.9e-3, -math.pi / 2),
+    "check": (-0.8e-3, 0.5e-3, 0.0),
+}
