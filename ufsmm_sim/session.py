@@ -73,6 +73,94 @@ def _num(v) -> str:
     return "" if math.isnan(v) else repr(v)
 
 
+TRACK_COLUMNS = tuple(c for c in COLUMNS if c.startswith("track_"))
+
+
+def track_fields(reading) -> list[str]:
+    """The ``track_*`` fields of one row from a tracker reading (empty when None)."""
+    if reading is None:
+        return [""] * len(TRACK_COLUMNS)
+    return [
+        str(int(bool(reading.ok))),
+        _num(reading.fx_uN),
+        _num(reading.fy_uN),
+        _num(reading.dx_um),
+        _num(reading.dy_um),
+        _num(reading.x_px),
+        _num(reading.y_px),
+        _num(math.degrees(reading.theta_rad)),
+    ]
+
+
+def write_session_tracks(path, readings: dict, tracker_name: str) -> None:
+    """Put tracker readings (``{row_index: reading}``) into a session's ``track_*`` columns
+    (rows not in ``readings`` are emptied) and record the tracker in ``meta.json``
+    (``tracked_by``). ``frames.csv`` is rewritten atomically (a temporary file renamed
+    over it)."""
+    rd = SessionReader(path)
+    csv_p = rd.path / "frames.csv"
+    tmp = csv_p.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for i, r in enumerate(rd.rows):
+            row = [r[c] for c in COLUMNS]
+            for c, v in zip(TRACK_COLUMNS, track_fields(readings.get(i)), strict=True):
+                row[COLUMNS.index(c)] = v
+            w.writerow(row)
+    tmp.replace(csv_p)
+    meta = dict(rd.meta)
+    meta["tracked_by"] = {
+        "tracker": tracker_name,
+        "software": f"ufsmm-sim {__version__}",
+        "created_unix_s": time.time(),
+    }
+    (rd.path / "meta.json").write_text(json.dumps(meta, indent=2))
+
+
+def track_session(path, tracker=None, *, write: bool = True, progress=None) -> dict:
+    """Run a tracker over a session's stored frames and (``write``) put its readings into
+    the ``track_*`` columns of ``frames.csv`` (rows without an image are left empty).
+
+    Parameters
+    ----------
+    path : str or Path
+        Session folder.
+    tracker : object, optional
+        ``update(frame) -> reading``; default: the colour tracker for the session's robot and
+        camera (from ``meta.json``).
+    write : bool
+        Rewrite ``frames.csv`` (atomically: a temporary file renamed over it) and record
+        the tracker in ``meta.json`` (``tracked_by``).
+
+    Returns
+    -------
+    dict
+        ``{"frames": n_tracked, "ok": n_ok, "readings": {row_index: reading}}``.
+    """
+    rd = SessionReader(path)
+    if tracker is None:
+        from ufsmm_sim.tracking.color import ColorTracker
+        from ufsmm_sim.twin.replay import _camera_from_meta, _robot_from_meta
+
+        tracker = ColorTracker(_robot_from_meta(rd.meta, str(rd.path)), _camera_from_meta(rd.meta))
+    index = {int(r["frame"]): i for i, r in enumerate(rd.rows)}
+    readings = {}
+    for n, frame in enumerate(rd.frames(), start=1):
+        readings[index[frame.index]] = tracker.update(frame)
+        if progress is not None:
+            progress(n)
+    if write:
+        write_session_tracks(
+            rd.path, readings, type(tracker).__module__ + "." + type(tracker).__name__
+        )
+    return {
+        "frames": len(readings),
+        "ok": sum(bool(r.ok) for r in readings.values()),
+        "readings": readings,
+    }
+
+
 class SessionWriter:
     """Write a session folder (see module docstring).
 
@@ -183,19 +271,7 @@ class SessionWriter:
         )
         meas = measured_A if measured_A is not None else cmd
         row = [self._n, repr(float(t)), name, *map(_num, cmd), *map(_num, meas)]
-        if reading is not None:
-            row += [
-                int(bool(reading.ok)),
-                _num(reading.fx_uN),
-                _num(reading.fy_uN),
-                _num(reading.dx_um),
-                _num(reading.dy_um),
-                _num(reading.x_px),
-                _num(reading.y_px),
-                _num(math.degrees(reading.theta_rad)),
-            ]
-        else:
-            row += [""] * 8
+        row += track_fields(reading)
         if state is not None and np.all(np.isfinite(state.robot_pose)):
             parts = {p.name: [float(v) for v in p.pose] for p in state.parts}
             row += [

@@ -18,8 +18,8 @@ def register(sub) -> None:
     p.add_argument(
         "--rig",
         default=None,
-        help="rig YAML for the twin, e.g. a fitted rig (default: the session's rig file "
-        "when readable, else the shipped default rig)",
+        help="rig YAML for the twin, e.g. a fitted rig (default: the shipped default rig; the "
+        "rig named in the session's metadata is never used silently)",
     )
     p.add_argument(
         "--no-tracker",
@@ -57,7 +57,10 @@ def run(args) -> int:
         seed=args.seed,
     )
     tm, fm = r["trajectory"], r["forces"]["session_vs_twin_true"]
-    print(f"session {r['session']}: {r['frames']} frames, twin rig {r['rig']['file']}")
+    print(
+        f"session {r['session']} ({r['observations']} observations): {r['frames']} frames; "
+        f"twin rig {r['rig']['file']} (chosen by {r['rig']['chosen_by']})"
+    )
     print(
         f"trajectory error RMS {tm['position_rms_um']:.1f} um (max {tm['position_max_um']:.1f}), "
         f"heading RMS {tm['heading_rms_deg']:.2f} deg"

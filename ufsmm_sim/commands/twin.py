@@ -51,6 +51,18 @@ def register(sub) -> None:
     p.add_argument(
         "--fps", type=float, default=None, help="camera rate for --record (default: rig camera fps)"
     )
+    p.add_argument(
+        "--scene",
+        default=None,
+        metavar="SCENARIO",
+        help="put the parts and obstacles of a scenario (a shipped name or a YAML file) in "
+        "the dish; they are recorded in the session's meta.json",
+    )
+    p.add_argument(
+        "--no-track",
+        action="store_true",
+        help="with --record: do not run the colour tracker on the frames (no track_* columns)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
 
@@ -65,7 +77,17 @@ def run(args) -> int:
 
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         raise ConfigError(f"--seconds must be > 0, got {args.seconds}")
-    sim = SimBackend(robot=args.robot, rig=args.rig, seed=args.seed)
+    scene = None
+    if args.scene is not None:
+        from pathlib import Path
+
+        from ufsmm_sim.scenario_spec import load_scenario, resolve_scenario_path
+
+        name = args.scene
+        if not Path(name).exists() and not name.endswith((".yaml", ".yml")):
+            name += ".yaml"  # a shipped scenario by its bare name
+        scene = load_scenario(resolve_scenario_path(name)).scene
+    sim = SimBackend(robot=args.robot, rig=args.rig, seed=args.seed, scene=scene)
     x, y, th = args.pose
     try:
         sim.reset(pose=(x * 1e-6, y * 1e-6, math.radians(th)))
@@ -75,12 +97,21 @@ def run(args) -> int:
     fps = args.fps or sim.rig.camera.fps
     period = sim.timestep_s * max(1, round(1 / fps / sim.timestep_s))
     recorder = None
+    tracker = None
     if args.record:
         from ufsmm_sim.session import SessionWriter
 
         recorder = SessionWriter(
-            args.record, sim=sim, source="twin", command=" ".join(["ufsmm-sim twin"])
+            args.record,
+            sim=sim,
+            source="twin",
+            command="ufsmm-sim twin",
+            meta={"scene_from": args.scene, "currents_A": list(args.currents)},
         )
+        if not args.no_track:
+            from ufsmm_sim.tracking.color import ColorTracker
+
+            tracker = ColorTracker(sim.robot, sim.rig.camera)
     k = sim.robot.k_N_per_m
     print(
         f"robot {sim.robot.robot_id} ({sim.robot.spring_colour}, Kx={k[0]:.3f} Ky={k[1]:.3f} N/m), "
@@ -97,7 +128,9 @@ def run(args) -> int:
         for i in range(n_frames + 1):
             st = sim.state()
             if recorder is not None:
-                recorder.write(sim.grab_frame(), st)
+                frame = sim.grab_frame()
+                reading = tracker.update(frame) if tracker is not None else None
+                recorder.write(frame, st, reading=reading)
             if st.t_s >= next_print - 1e-9:
                 px, py, pth = st.robot_pose
                 speed = float(np.hypot(*st.robot_vel[:2])) * 1e3

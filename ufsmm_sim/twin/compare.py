@@ -134,6 +134,29 @@ def force_metrics(t_s, fa, fb, ok, contact_threshold_N: float, max_lag_s: float 
     }
 
 
+def _load_tracking_if_needed(path, factory, notes: list[str]) -> SessionData:
+    """Load a session; a rig session without tracker readings is tracked first (in memory:
+    the session folder is not changed) when a tracker is available."""
+    from ufsmm_sim.session import SessionReader, track_session
+
+    meta = SessionReader(path).meta
+    try:
+        return load_session(path)
+    except ConfigError as exc:
+        if factory is None or meta.get("source") == "twin" or "no tracker readings" not in str(exc):
+            raise
+    from ufsmm_sim.twin.replay import _camera_from_meta, _robot_from_meta
+
+    trk = factory(_robot_from_meta(meta, str(path)), _camera_from_meta(meta))
+    tracks = track_session(path, trk, write=False)
+    notes.append(
+        f"the session had no tracker readings: the tracker ran on its {tracks['frames']} "
+        f"stored frames ({tracks['ok']} ok; not written back: ufsmm-sim track SESSION_DIR "
+        "--write-session does that)"
+    )
+    return load_session(path, tracks=tracks["readings"])
+
+
 def compare_session(
     session,
     out_dir=None,
@@ -153,8 +176,9 @@ def compare_session(
     out_dir : str or Path, optional
         Where ``report.md``, ``comparison.json`` and the PNG plots go (None: nothing written).
     rig : str or Path, optional
-        Rig file for the twin; default: the session's ``meta.rig.file`` when it exists, else
-        the shipped default rig. The result records which.
+        Rig file for the twin (e.g. a fitted rig); default: the shipped default rig, never
+        the rig named in the session's metadata (for a twin-made session that would be the
+        very rig that made it). The result records which rig was used and why.
     params : TwinParams, optional
         Extra scales on that rig.
     tracker_factory : callable, "default" or None
@@ -169,18 +193,24 @@ def compare_session(
         Everything in ``comparison.json``.
     """
     t0 = time.perf_counter()
-    sd: SessionData = session if isinstance(session, SessionData) else load_session(session)
-    notes: list[str] = list(sd.notes)
+    if tracker_factory == "default":
+        factory = default_tracker_factory()
+        tracker_state = "installed" if factory is not None else "not installed"
+    else:
+        factory = tracker_factory
+        tracker_state = "given" if factory is not None else "off"
+    pre_notes = []
+    if isinstance(session, SessionData):
+        sd = session
+    else:
+        sd = _load_tracking_if_needed(session, factory, pre_notes)
+    notes: list[str] = pre_notes + list(sd.notes)
     if rig is not None:
         rig_dict, rig_src = load_rig_dict(rig)
         rig_how = "--rig"
-    elif sd.rig_file and Path(sd.rig_file).is_file():
-        rig_dict, rig_src = load_rig_dict(sd.rig_file)
-        rig_how = "session metadata (meta.rig.file)"
     else:
         rig_dict, rig_src = load_rig_dict(None)
-        rig_how = "shipped default (session names no readable rig file)"
-    factory = default_tracker_factory() if tracker_factory == "default" else tracker_factory
+        rig_how = "shipped default (no --rig given)"
     from ufsmm_sim.catalog import rig_from_dict
 
     cam = rig_from_dict(rig_dict, rig_src).camera
@@ -204,15 +234,18 @@ def compare_session(
                 sess_force[i] = (rd.fx_uN * 1e-6, rd.fy_uN * 1e-6)
         sess_label = "session tracked (tracker run on the session's frames)"
     else:
-        sess_label = "session ground truth (no tracker readings and no tracker available)"
+        sess_label = "session ground truth (no tracker readings and no tracker run)"
         notes.append(
-            "the session has no tracker readings and no tracker is installed: the session "
-            "trace is its ground truth (twin-made session), not a tracked force"
+            "the session has no tracker readings and no tracker ran on its frames "
+            f"(tracker {tracker_state}): the session trace is its ground truth (twin-made "
+            "session), not a tracked force"
         )
-    if factory is None:
+    if factory is None and tracker_state == "not installed":
         notes.append(
             f"no tracker ({TRACKER_MODULE} not installed): the twin-tracked trace is missing"
         )
+    elif factory is None:
+        notes.append("tracking of the twin's frames is off (--no-tracker): physics only")
 
     # --- replay
     tracker = factory(sd.robot, cam) if factory is not None else None
@@ -258,6 +291,7 @@ def compare_session(
         "session_trace": sess_label,
         "observations": sd.obs_source,
         "tracker": None if factory is None else TRACKER_MODULE,
+        "tracker_state": tracker_state,
         "contact_threshold_uN": thr * 1e6,
         "trajectory": traj,
         "forces": forces,
@@ -397,7 +431,8 @@ def report_markdown(r: dict) -> str:
         f"- initial pose: ({r['initial_pose']['x_m'] * 1e6:.1f}, "
         f"{r['initial_pose']['y_m'] * 1e6:.1f}) um, "
         f"{math.degrees(ip['theta_rad']):.2f} deg, from {ip['source']}",
-        f"- session trace: {r['session_trace']}; tracker: {r['tracker'] or 'none installed'}",
+        f"- session trace: {r['session_trace']}; tracker: "
+        f"{r['tracker'] or r.get('tracker_state', 'none')}",
         f"- contact threshold: |F| > {thr:.2f} uN (default: 2 x the larger resolution)",
         "",
         "## Trajectory",

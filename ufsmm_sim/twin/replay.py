@@ -180,7 +180,9 @@ def _session_path(folder: Path, name) -> str | None:
     return name
 
 
-def load_session(path, observe: str = "auto", check_frames: bool = True) -> SessionData:
+def load_session(
+    path, observe: str = "auto", check_frames: bool = True, tracks: dict | None = None
+) -> SessionData:
     """Read and validate a session folder for replay.
 
     Parameters
@@ -191,6 +193,9 @@ def load_session(path, observe: str = "auto", check_frames: bool = True) -> Sess
         else ground truth.
     check_frames : bool
         Require every frame file (:class:`~ufsmm_sim.session.SessionReader` does).
+    tracks : dict, optional
+        ``{row_index: reading}`` replacing the ``track_*`` columns (a tracker just run on
+        the frames, :func:`ufsmm_sim.session.track_session` with ``write=False``).
 
     Raises
     ------
@@ -205,6 +210,11 @@ def load_session(path, observe: str = "auto", check_frames: bool = True) -> Sess
         raise ConfigError(f"observe must be auto, track or truth, got {observe!r}")
     rd = SessionReader(path)
     where = str(rd.path)
+    if tracks:
+        from ufsmm_sim.session import TRACK_COLUMNS, track_fields
+
+        for i, reading in tracks.items():
+            rd.rows[int(i)].update(zip(TRACK_COLUMNS, track_fields(reading), strict=True))
     try:
         t = rd.times()
         cmd = rd.commands()
