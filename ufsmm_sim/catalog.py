@@ -25,6 +25,8 @@ SPRING_COLOURS = ("light_red", "dark_red", "light_blue", "dark_blue")
 END_EFFECTORS = ("t_bar", "fork", "paddle")
 UM = 1e-6
 UN = 1e-6
+PIXEL_SIZE_M = 6.17e-6
+"""Camera pixel size at the sample, m (FACTS, Sec. III-B): Table I's resolution is K x this."""
 
 
 def shipped_dir(folder: str) -> Path:
@@ -168,7 +170,7 @@ class Robot:
     published_resolution_N: np.ndarray
     end_effector: str
     geometry: RobotGeometry
-    pixel_size_m: float = 6.17e-6
+    pixel_size_m: float = PIXEL_SIZE_M
 
     @property
     def deflection_limit_m(self) -> np.ndarray:
@@ -234,7 +236,7 @@ def _geometry() -> RobotGeometry:
 
 
 def robot_from_entry(
-    robot_id: int, entry: dict, where: str, pixel_size_m: float = 6.17e-6
+    robot_id: int, entry: dict, where: str, pixel_size_m: float = PIXEL_SIZE_M
 ) -> Robot:
     """Build a :class:`Robot` from one catalog mapping (as in ``robots.yaml`` or a
     calibration's catalog entry), validating every field."""
@@ -323,9 +325,23 @@ class CameraConfig:
 
 
 @dataclass(frozen=True)
+class Fitted:
+    """Identified values with no other home in the rig file (its ``fitted:`` section, written
+    by ``ufsmm-sim fit``; coil gains, film gap and friction are fitted in place).
+
+    Attributes
+    ----------
+    ni_moment_scale : float
+        Multiplies the Ni body's magnetic volume at fixed shape (its effective moment), > 0.
+    """
+
+    ni_moment_scale: float = 1.0
+
+
+@dataclass(frozen=True)
 class Rig:
     """A rig configuration: coils (a :class:`ufsmm_sim.magnetics.CoilSystem`), dish,
-    substrate contact, camera and simulation step. SI units."""
+    substrate contact, camera, simulation step and fitted values. SI units."""
 
     name: str
     coils: Any
@@ -334,7 +350,7 @@ class Rig:
     camera: CameraConfig
     timestep_s: float
     source: str = "<default>"
-    extra: dict = field(default_factory=dict)
+    fitted: Fitted = field(default_factory=Fitted)
 
 
 _RIG_KEYS = {"schema_version", "name", "coils", "dish", "substrate", "camera", "sim"}
@@ -395,8 +411,15 @@ def rig_from_dict(data: dict, source: str) -> Rig:
         camera=camera,
         timestep_s=dt,
         source=source,
-        extra={"fitted": data.get("fitted", {})},
+        fitted=_fitted(data.get("fitted"), f"{source}: fitted"),
     )
+
+
+def _fitted(d, where: str) -> Fitted:
+    if d is None:
+        return Fitted()
+    check_keys(d, where, set(), {"ni_moment_scale"})
+    return Fitted(**{k: positive(d, k, where) for k in d})
 
 
 def load_rig(path: str | Path | None = None) -> Rig:

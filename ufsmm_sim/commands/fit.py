@@ -3,6 +3,37 @@ rig file."""
 
 from __future__ import annotations
 
+import argparse
+
+from ufsmm_sim.commands import args as argtypes
+
+PARAMS = ("ni_moment_scale", "coil_gain", "drag_scale", "friction", "stiffness")
+BOUNDS = argtypes.Reals(("LO", "HI"), ("scale", "scale"), "0.2,5", gt=0, increasing=True)
+
+
+class RayAddress:
+    """Where Ray runs: ``auto`` (a running cluster), ``local`` (a private local instance) or
+    ``HOST:PORT`` of a cluster's head."""
+
+    kind = "ray address"
+
+    def allowed(self) -> str:
+        return "auto, local, or HOST:PORT of a Ray head node (e.g. 10.0.0.5:6379)"
+
+    def __call__(self, text: str) -> str:
+        t = text.strip()
+        if t in ("auto", "local"):
+            return t
+        host, _, port = t.rpartition(":")
+        if host and port.isdigit() and 0 < int(port) < 65536:
+            return t
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a Ray address; allowed: {self.allowed()}"
+        )
+
+    def __repr__(self) -> str:
+        return "RayAddress()"
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -16,18 +47,39 @@ def register(sub) -> None:
         "what would separate them, errors before/after, held-out sessions; writes the fitted "
         "rig YAML.",
     )
-    p.add_argument("sessions", nargs="+", metavar="SESSION_DIR")
+    session = argtypes.ExistingFolder("session folder")
+    p.add_argument(
+        "sessions", nargs="+", metavar="SESSION_DIR", type=session, help="sessions to fit"
+    )
     p.add_argument(
         "--params",
         default="ni_moment_scale,coil_gain,drag_scale,friction",
+        type=argtypes.Names(PARAMS),
         help="comma-separated: ni_moment_scale, coil_gain, drag_scale, friction, stiffness",
     )
-    p.add_argument("--out", required=True, help="fitted rig YAML to write")
-    p.add_argument("--rig", default=None, help="base rig YAML (default: the shipped default)")
-    p.add_argument("--validate", nargs="+", default=[], metavar="SESSION_DIR")
+    p.add_argument(
+        "--out",
+        required=True,
+        type=argtypes.OutputFile("fitted rig YAML"),
+        help="fitted rig YAML to write",
+    )
+    p.add_argument(
+        "--rig",
+        default=None,
+        type=argtypes.ExistingFile("rig YAML"),
+        help="base rig YAML (default: the shipped default)",
+    )
+    p.add_argument(
+        "--validate",
+        nargs="+",
+        default=[],
+        metavar="SESSION_DIR",
+        type=session,
+        help="held-out sessions scored before and after the fit",
+    )
     p.add_argument(
         "--ref-coil",
-        type=int,
+        type=argtypes.Int("coil index", ge=0, le=3),
         default=0,
         help="coil (0-3) whose gain is held when the Ni moment is fitted too (default 0)",
     )
@@ -38,18 +90,38 @@ def register(sub) -> None:
         help="observations: tracker columns (track), twin ground truth (truth, twin-made "
         "sessions only), or track when present (auto, default)",
     )
-    p.add_argument("--bounds", default="0.2,5", help="LO,HI bounds on every scale")
     p.add_argument(
-        "--max-iter", type=int, default=8, help="evaluations cap of each least-squares stage"
+        "--bounds",
+        default="0.2,5",
+        type=BOUNDS,
+        metavar=BOUNDS.metavar,
+        help="bounds on every scale, 0 < LO < HI (default 0.2,5)",
     )
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument(
+        "--max-iter",
+        type=argtypes.Int("evaluations", ge=1),
+        default=8,
+        help="function evaluations cap of each least-squares stage (default 8)",
+    )
+    p.add_argument(
+        "--workers",
+        type=argtypes.Int("processes", ge=1),
+        default=None,
+        help="local processes for the replays (default: all cores; 1: none)",
+    )
     p.add_argument(
         "--ray",
         default=None,
         metavar="ADDRESS",
-        help="run the replays on Ray: 'auto' (a running cluster), HOST:PORT, or 'local'",
+        type=RayAddress(),
+        help="run the replays on Ray: auto (a running cluster), HOST:PORT, or local",
     )
-    p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples")
+    p.add_argument(
+        "--bootstrap",
+        type=argtypes.Int("resamples", ge=100),
+        default=2000,
+        help="bootstrap resamples for the intervals (default 2000)",
+    )
     p.add_argument(
         "--no-stages",
         action="store_true",
@@ -57,19 +129,29 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--tracker-offset-px",
-        type=float,
+        type=argtypes.non_negative("px"),
         default=None,
-        help="1-sigma systematic deflection error of the tracker in contact (default 0.2)",
+        help="1-sigma systematic deflection error of the tracker in contact, px (default 0.2)",
     )
     p.add_argument(
         "--stiffness-sigma",
-        type=float,
+        type=argtypes.non_negative("relative"),
         default=None,
         help="relative 1-sigma error of the spring stiffness (default: 0 for twin sessions, "
         "Table I's 8-day drift for rig sessions)",
     )
-    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
-    p.add_argument("--report", default=None, help="also write the fit report as JSON here")
+    p.add_argument(
+        "--seed",
+        type=argtypes.non_negative_int("random seed"),
+        default=0,
+        help="bootstrap seed (default 0)",
+    )
+    p.add_argument(
+        "--report",
+        default=None,
+        type=argtypes.OutputFile("fit report JSON"),
+        help="also write the fit report as JSON here",
+    )
     p.set_defaults(func=run)
 
 
@@ -78,18 +160,10 @@ def run(args) -> int:
     import math
     from pathlib import Path
 
-    from ufsmm_sim.errors import ConfigError
     from ufsmm_sim.twin import fit, load_rig_dict, load_session, write_fitted_rig
 
-    try:
-        lo, hi = (float(v) for v in args.bounds.split(","))
-    except ValueError:
-        raise ConfigError(f"--bounds {args.bounds!r}: expected LO,HI") from None
-    if args.max_iter < 1:
-        raise ConfigError(f"--max-iter must be >= 1, got {args.max_iter}")
-    if args.bootstrap < 100:
-        raise ConfigError(f"--bootstrap must be >= 100 resamples, got {args.bootstrap}")
-    groups = [g.strip() for g in args.params.split(",") if g.strip()]
+    lo, hi = args.bounds
+    groups = args.params
     base, src = load_rig_dict(args.rig)
     train = [load_session(s, observe=args.observe) for s in args.sessions]
     val = [load_session(s, observe=args.observe) for s in args.validate]
@@ -114,6 +188,12 @@ def run(args) -> int:
         stiffness_sigma=args.stiffness_sigma,
         progress=progress,
     )
+    for f in (args.out, args.report):  # the argument types allow folders still to be made
+        if f:
+            Path(f).parent.mkdir(parents=True, exist_ok=True)
+    for f in (args.out, args.report):  # the argument types allow folders still to be made
+        if f:
+            Path(f).parent.mkdir(parents=True, exist_ok=True)
     write_fitted_rig(Path(args.out), base, res, base_source=src)
     print(
         f"fit of {len(train)} session(s) in {res.seconds:.1f} s: {res.evaluations} "
