@@ -31,8 +31,7 @@ ITEMS = [(s, 50 + 10 * s) for s in range(7)]
 
 def _expected():
     return [
-        {"seed": s, "mean": float(np.random.default_rng(s).normal(size=n).mean())}
-        for s, n in ITEMS
+        {"seed": s, "mean": float(np.random.default_rng(s).normal(size=n).mean())} for s, n in ITEMS
     ]
 
 

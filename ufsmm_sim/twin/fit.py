@@ -39,7 +39,7 @@ friction +11 % at cost 95 against 5.2 at the truth in the issue's case). Hence:
   the free-motion cost cannot change along this line.
 * **Stage C, joint polish**: trust-region least squares (scipy ``trf``, log parameters, forward
   differences with a 3 % step, larger than the stick-slip roughness) on all segments from
-  stage B's point, then one Gauss-Newton step with a central-difference Jacobian (5 % step).
+  stage B's point, then one Gauss-Newton step with a forward-difference Jacobian (5 % step).
 
 Sessions without both free and contact segments, or fits that do not include the Ni moment
 and the drag, go straight to stage C from the start; the identifiability report then says
@@ -164,15 +164,17 @@ def robust(r: np.ndarray, scale: float | None) -> np.ndarray:
     if scale is None:
         return r
     z = (r / scale) ** 2
-    return np.sign(r) * scale * np.sqrt(2.0 * (np.sqrt(1.0 + z) - 1.0))
+    # sqrt(1 + z) - 1 written as z / (sqrt(1 + z) + 1): no cancellation for small residuals
+    return np.sign(r) * scale * np.sqrt(2.0 * z / (np.sqrt(1.0 + z) + 1.0))
 
 
 def robust_slope(rt: np.ndarray, scale: float | None) -> np.ndarray:
     """``d robust(r) / dr`` as a function of the pseudo-residual ``rt = robust(r)``."""
     if scale is None:
         return np.ones_like(rt)
-    q = 1.0 + rt**2 / (2.0 * scale**2)  # = sqrt(1 + z)
-    z = q**2 - 1.0
+    a = rt**2 / (2.0 * scale**2)
+    q = 1.0 + a  # = sqrt(1 + z)
+    z = a * (q + 1.0)  # = q^2 - 1 without cancellation
     r = np.sign(rt) * scale * np.sqrt(z)
     with np.errstate(invalid="ignore", divide="ignore"):
         out = r / (rt * q)
@@ -496,47 +498,37 @@ def _parabola_min(grid: np.ndarray, cost: np.ndarray) -> float:
     return float(grid[j])
 
 
-def _central_jacobian(
-    prob, x, h: float, extra_names=()
-) -> tuple[list[np.ndarray], list[list[np.ndarray]]]:
-    """Per-segment residual blocks at ``x`` and per-segment central-difference Jacobian
-    blocks (log scales, step ``h``); ``extra_names`` adds columns for parameters held in the
-    fit (the reference coil's gain), evaluated on a widened problem."""
-    n = len(x)
-    xs = [x]
-    for k in range(n):
-        for sgn in (1.0, -1.0):
-            xk = np.array(x, float)
-            xk[k] += sgn * h
-            xs.append(xk)
-    blocks = prob.blocks(xs)
-    r0 = blocks[0]
-    J = [
-        np.stack(
-            [(blocks[1 + 2 * k][i] - blocks[2 + 2 * k][i]) / (2 * h) for k in range(n)], axis=1
-        )
-        if len(r0[i])
-        else np.zeros((0, n))
-        for i in range(len(r0))
-    ]
+def _jacobian(
+    prob, x, h: float, extra_names=(), central: bool = False
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per-segment residual blocks at ``x`` and per-segment finite-difference Jacobian blocks
+    (log scales, step ``h``, forward or central), in one parallel batch. ``extra_names`` adds
+    columns for parameters the fit holds (the reference coil's gain, at its base value), for
+    the identifiability report."""
+    names = prob.names + list(extra_names)
+    wide = prob
     if extra_names:
-        wide = FitProblem(
-            prob.sessions, prob.rig_dict, prob.names + list(extra_names), prob.weights, prob.pool
-        )
+        wide = FitProblem(prob.sessions, prob.rig_dict, names, prob.weights, prob.pool)
         wide.segments = prob.segments
-        xw = np.concatenate([x, np.zeros(len(extra_names))])
-        xs = []
-        for k in range(n, n + len(extra_names)):
-            for sgn in (1.0, -1.0):
-                xk = xw.copy()
-                xk[k] += sgn * h
-                xs.append(xk)
-        bw = wide.blocks(xs)
+    xw = np.concatenate([np.asarray(x, float), np.zeros(len(extra_names))])
+    n = len(names)
+    steps = [(k, sgn) for k in range(n) for sgn in ((1.0, -1.0) if central else (1.0,))]
+    xs = [xw] + [xw + sgn * h * np.eye(n)[k] for k, sgn in steps]
+    blocks = wide.blocks(xs)
+    if wide is not prob:
         prob.evaluations += wide.evaluations
         prob.simulated_s += wide.simulated_s
-        for i in range(len(r0)):
-            cols = [(bw[2 * e][i] - bw[2 * e + 1][i]) / (2 * h) for e in range(len(extra_names))]
-            J[i] = np.column_stack([J[i], *cols]) if len(r0[i]) else np.zeros((0, n + len(cols)))
+    r0 = blocks[0]
+    J = []
+    for i in range(len(r0)):
+        if not len(r0[i]):
+            J.append(np.zeros((0, n)))
+            continue
+        if central:
+            cols = [(blocks[1 + 2 * k][i] - blocks[2 + 2 * k][i]) / (2 * h) for k in range(n)]
+        else:
+            cols = [(blocks[1 + k][i] - r0[i]) / h for k in range(n)]
+        J.append(np.stack(cols, axis=1))
     return r0, J
 
 
@@ -1050,7 +1042,9 @@ def fit(
             log_stage("B: force scale", x, float(min(info["cost"])), t0, {"scan": info})
         # --- stage C: joint least squares on all segments
         t0 = time.perf_counter()
-        x, sol = _least_squares(prob, x, list(range(len(names))), None, 0.03, max_nfev, bounds)
+        x, sol = _least_squares(
+            prob, x, list(range(len(names))), None, 0.03, max_nfev, bounds, xtol=1e-2, ftol=3e-3
+        )
         log_stage(
             "C: joint",
             x,
@@ -1058,12 +1052,13 @@ def fit(
             t0,
             {"message": str(sol.message), "nfev": int(sol.nfev), "njev": int(sol.njev or 0)},
         )
-        # --- polish and uncertainty from a central-difference Jacobian
+        # --- polish and uncertainty from a Jacobian with a 5 % step (wider than the 3 % of the
+        # least-squares stages: it averages over more of the stick-slip roughness)
         t0 = time.perf_counter()
         gauge_extra = []
         if "ni_moment_scale" in names and ref_coil is not None and "coil_gain" in groups:
             gauge_extra = [f"coil_gain_{ref_coil}"]
-        r_blocks, J_blocks = _central_jacobian(prob, x, 0.05, gauge_extra)
+        r_blocks, J_blocks = _jacobian(prob, x, 0.05, gauge_extra)
         n = len(names)
         Jn = [J[:, :n] for J in J_blocks]
         strata = _strata(prob.segments)

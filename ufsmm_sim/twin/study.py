@@ -36,6 +36,8 @@ class DrawConfig:
         Bootstrap resamples.
     hidden : dict, optional
         Fixed hidden scales instead of a draw (``TwinParams`` fields).
+    staged, max_nfev :
+        Passed to :func:`~ufsmm_sim.twin.fit.fit` (``staged=False``: the joint fit alone).
     """
 
     seed: int
@@ -44,6 +46,8 @@ class DrawConfig:
     roi_px: int = 384
     n_boot: int = 2000
     hidden: dict | None = None
+    staged: bool = True
+    max_nfev: int = 8
 
 
 def record_identification_sessions(root, hidden, *, robot: int = 6, seed: int = 0, roi_px=384):
@@ -109,7 +113,16 @@ def identification_draw(cfg: DrawConfig) -> dict:
         t_rec = time.perf_counter() - t0
         train = [load_session(paths["wall"]), load_session(paths["post"])]
         held = load_session(paths["check"])
-    res = fit(train, base, workers=cfg.workers, n_boot=cfg.n_boot, seed=cfg.seed, errors=False)
+    res = fit(
+        train,
+        base,
+        workers=cfg.workers,
+        n_boot=cfg.n_boot,
+        seed=cfg.seed,
+        errors=False,
+        staged=cfg.staged,
+        max_nfev=cfg.max_nfev,
+    )
     prob = FitProblem(train, base, res.names)
     cost_truth = prob.cost(hidden)
     jit = np.random.default_rng(cfg.seed + 1).normal(0, 0.003, (3, len(res.names)))

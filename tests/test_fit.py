@@ -1,0 +1,262 @@
+"""The pieces of ``fit`` against independent expectations: the robust loss, the segment
+bootstrap against Monte Carlo, the identifiability report against an analytic null direction,
+the free-motion scale invariance stage B rests on, segmentation, the excitation policy, and
+the replays giving the same numbers inline, on a process pool and on Ray.
+
+The end-to-end claims (random hidden draws, interval coverage, the issue's local minimum,
+held-out RMSE, rig sessions) are in tests/test_fit_draws.py and tests/test_session_rig.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ufsmm_sim.twin.excite import ExcitationPolicy, Hold, Pull, Push
+from ufsmm_sim.twin.fit import (
+    FitProblem,
+    bootstrap_steps,
+    expand_params,
+    identifiability,
+    robust,
+    robust_slope,
+)
+from ufsmm_sim.twin.params import PRIOR, TwinParams, draw_params, params_from_vector
+from ufsmm_sim.twin.replay import load_rig_dict, load_session, replay_segments, split_segments
+
+ROBOT = 6
+
+
+# ---------------------------------------------------------------------------- robust loss
+def test_pseudo_residuals_square_to_the_soft_l1_loss():
+    f = 3.0
+    r = np.array([-50.0, -3.0, -0.1, 0.0, 1e-6, 0.5, 3.0, 40.0])
+    rho = 2 * f**2 * (np.sqrt(1 + (r / f) ** 2) - 1)  # scipy's soft_l1, scaled by f^2
+    assert np.allclose(robust(r, f) ** 2, rho, rtol=1e-12, atol=1e-15)
+    assert np.all(np.sign(robust(r, f)) == np.sign(r))
+    assert robust(r, None) is r
+    d = 1e-6
+    num = (robust(r + d, f) - robust(r - d, f)) / (2 * d)
+    assert np.allclose(robust_slope(robust(r, f), f), num, rtol=1e-5)
+
+
+# ------------------------------------------------------------------------------ bootstrap
+def _clustered_problem(rng, n_clusters=24, per=20, u_sd=1.0, e_sd=0.1):
+    """y = a + b x + u_cluster + e: a regression whose residuals share a random offset
+    within each cluster (as a push shares its static-friction offset)."""
+    x = rng.uniform(-1, 1, (n_clusters, per))
+    u = rng.normal(0, u_sd, (n_clusters, 1))
+    y = 1.0 + 2.0 * x + u + rng.normal(0, e_sd, x.shape)
+    return x, y
+
+
+def test_segment_bootstrap_matches_the_monte_carlo_spread_iid_does_not():
+    rng = np.random.default_rng(0)
+    est, boot_sd, iid_sd = [], [], []
+    for _ in range(60):
+        x, y = _clustered_problem(rng)
+        J = [np.column_stack([np.ones_like(xi), xi]) for xi in x]
+        beta = np.linalg.lstsq(np.concatenate(J), y.ravel(), rcond=None)[0]
+        r = [Ji @ beta - yi for Ji, yi in zip(J, y, strict=True)]
+        steps, full = bootstrap_steps(J, r, ["all"] * len(J), n_boot=400, seed=1)
+        assert np.allclose(full, 0, atol=1e-10)  # the estimate is already the optimum
+        est.append(beta[0])
+        boot_sd.append(steps[:, 0].std())
+        Ja, ra = np.concatenate(J), np.concatenate(r)
+        s2 = ra @ ra / (len(ra) - 2)
+        iid_sd.append(math.sqrt(s2 * np.linalg.inv(Ja.T @ Ja)[0, 0]))
+    mc = np.std(est)  # the true sampling spread of the intercept, ~ u_sd / sqrt(24) = 0.20
+    assert mc == pytest.approx(1 / math.sqrt(24), rel=0.25)
+    assert np.median(boot_sd) == pytest.approx(mc, rel=0.25)
+    assert np.median(iid_sd) < 0.3 * mc  # what the Gauss-Newton covariance alone reports
+
+
+# ------------------------------------------------------------------------- identifiability
+def test_identifiability_finds_the_gain_moment_gauge_and_names_the_tie_breakers():
+    """Below saturation log F = log Ni + 2 log g_k: a common factor on every gain trades
+    against the Ni moment, the null direction (2, -1, -1, -1, -1) / sqrt(8)."""
+    rng = np.random.default_rng(2)
+    names = ["ni_moment_scale", "coil_gain_0", "coil_gain_1", "coil_gain_2", "coil_gain_3"]
+    rows = []
+    for k in range(4):
+        for _ in range(30):
+            row = np.zeros(5)
+            row[0], row[1 + k] = 1.0, 2.0
+            rows.append(row * rng.uniform(5, 20))  # force / resolution per unit log
+    J = np.array(rows)
+    r = rng.normal(0, 0.2, len(J))
+    rep = identifiability(J, r, names)
+    assert rep["rank"] == 4 and len(rep["degenerate"]) == 1
+    d = rep["degenerate"][0]
+    assert d["known_as"] == "common coil gain vs Ni moment"
+    assert "Hall-probe" in d["separate_by"] and "saturat" in d["separate_by"]
+    v = np.array([d["combination"].get(n, 0.0) for n in names])
+    want = np.array([2.0, -1, -1, -1, -1])
+    assert abs(v @ want) / (np.linalg.norm(v) * np.linalg.norm(want)) > 0.999
+    # holding one gain (the reference coil) removes the gauge
+    assert identifiability(J[:, [0, 2, 3, 4]], r, [names[i] for i in (0, 2, 3, 4)])["rank"] == 4
+
+
+def test_identifiability_free_motion_only_leaves_the_force_scale_open():
+    """Without pushes only (F_mag - mu W) / c is seen: Ni, drag and friction scale together."""
+    names = ["ni_moment_scale", "drag_scale", "friction"]
+    rng = np.random.default_rng(3)
+    # speed residual per unit log: +F/c for Ni, -v for drag, -mu W / c for friction
+    J = np.array([[a, -(a - b), -b] for a, b in rng.uniform([5, 0.5], [9, 1.5], (200, 2))])
+    rep = identifiability(J, rng.normal(0, 0.1, 200), names)
+    assert [d["known_as"] for d in rep["degenerate"]] == [
+        "force scale (Ni moment, drag, friction together)"
+    ]
+    assert "push" in rep["degenerate"][0]["separate_by"]
+
+
+# ---------------------------------------------------------------------------- the twin
+@pytest.fixture(scope="module")
+def free_session(tmp_path_factory):
+    """A short truth-observed session: rest, two free pulls at two levels, a push on the
+    wall of the identification scene (robot 6)."""
+    from ufsmm_sim.twin import record_synthetic_session, schedule_commands
+    from ufsmm_sim.twin.excite import identification_scene
+
+    path = tmp_path_factory.mktemp("fitunit") / "s"
+    sched = [((0, 0, 0, 0), 0.1), ((0, 0, 0, 0.9), 0.3), ((0, 0, 0, 0.6), 0.2),
+             ((0, 0, 0.9, 0), 0.9)]  # fmt: skip
+    record_synthetic_session(
+        path,
+        schedule_commands(sched, 40.0),
+        robot=ROBOT,
+        scene=identification_scene(),
+        pose=(0.0, 0.55e-3, 0.0),
+        store_frames=False,
+        hidden=TwinParams(ni_moment_scale=0.9, drag_scale=1.2),
+    )
+    return load_session(path, observe="truth")
+
+
+def test_free_motion_is_invariant_under_the_common_force_scale(free_session):
+    """Overdamped motion: v = (F_mag - mu W) / c does not change when F_mag (Ni), c (drag)
+    and mu (friction) scale together; a push (the spring as force sensor) does. This is why
+    stage B scans that one direction on the contact segments."""
+    base, _ = load_rig_dict(None)
+    segs, _ = split_segments(free_session)
+    free = [g for g in segs if g.kind == "free" and g.coils]
+    push = [g for g in segs if g.kind == "contact"]
+    assert free and push
+    out = {}
+    for s in (1.0, 1.6):
+        p = TwinParams(ni_moment_scale=s, drag_scale=s, friction_scale=s)
+        out[s] = replay_segments(free_session, base, p, free + push)
+    for k, sg in enumerate(free):
+        a, b = out[1.0][k][0], out[1.6][k][0]
+        travel = np.hypot(*(a[-1, :2] - free_session.obs_pose[sg.start, :2]))
+        assert travel > 50e-6
+        # same path to 2 % of the distance travelled (probe drag and inertia break it weakly)
+        assert np.max(np.hypot(*(a[:, :2] - b[:, :2]).T)) < 0.02 * travel
+    f1 = np.abs(out[1.0][-1][1][-1, 1])
+    f16 = np.abs(out[1.6][-1][1][-1, 1])
+    assert f16 == pytest.approx(1.6 * f1, rel=0.1)  # the resting push force scales with s
+
+
+def test_segments_cut_at_command_changes_and_restart_on_observations(free_session):
+    segs, notes = split_segments(free_session, max_frames=8)
+    assert segs[0].start == 0 and not segs[0].restart and not notes
+    assert all(g.restart for g in segs[1:])
+    assert all(a.stop == b.start for a, b in zip(segs, segs[1:], strict=False))
+    assert segs[-1].stop == free_session.n - 1
+    changes = {i for i in range(1, free_session.n)
+               if not np.array_equal(free_session.cmd_A[i], free_session.cmd_A[i - 1])}  # fmt: skip
+    assert changes <= {g.start for g in segs}
+    assert max(g.stop - g.start for g in segs) <= 8 + 3
+    assert {g.kind for g in segs} == {"free", "contact"}
+    # movable parts: their mid-session poses are not observed, so no restarts
+    from ufsmm_sim.scene import PartSpec, SceneSpec
+
+    part = PartSpec("p", "square", (150e-6,), (2e-3, 2e-3, 0.0))
+    with_part = dataclasses.replace(free_session, scene=SceneSpec(parts=(part,)))
+    segs2, notes2 = split_segments(with_part)
+    assert len(segs2) == 1 and not segs2[0].restart and "movable parts" in notes2[0]
+
+
+def test_replays_agree_inline_on_a_pool_and_on_ray(free_session):
+    from ufsmm_sim.parallel import TaskPool
+
+    base, _ = load_rig_dict(None)
+    names, _ = expand_params(["drag_scale", "friction"], [free_session])
+    xs = [np.zeros(2), np.log([1.2, 0.8])]
+    ref = FitProblem([free_session], base, names).blocks(xs)
+    with TaskPool(workers=2) as pool:
+        got = FitProblem([free_session], base, names, pool=pool).blocks(xs)
+    for a, b in zip(ref, got, strict=True):
+        for ra, rb in zip(a, b, strict=True):
+            assert np.array_equal(ra, rb)  # bit-identical: a replay is a function of its inputs
+    try:
+        import ray  # noqa: F401
+    except ModuleNotFoundError:
+        pytest.skip("the Ray path needs the 'ray' package (pip install 'ufsmm-sim[ray]')")
+    with TaskPool(workers=2, ray_address="local") as pool:
+        got = FitProblem([free_session], base, names, pool=pool).blocks(xs)
+    for a, b in zip(ref, got, strict=True):
+        for ra, rb in zip(a, b, strict=True):
+            assert np.array_equal(ra, rb)
+
+
+def test_cost_of_the_truth_is_the_oracle_on_truth_observations(free_session):
+    """Observations from the twin itself (ground truth): the hidden parameters reproduce
+    them to the restart's rounding, and the objective is larger anywhere else."""
+    base, _ = load_rig_dict(None)
+    names, _ = expand_params(["ni_moment_scale", "drag_scale", "friction"], [free_session])
+    prob = FitProblem([free_session], base, names)
+    truth = TwinParams(ni_moment_scale=0.9, drag_scale=1.2)
+    c_truth = prob.cost(truth)
+    assert c_truth < 0.5
+    for p in (TwinParams(), TwinParams(ni_moment_scale=0.95, drag_scale=1.2),
+              TwinParams(ni_moment_scale=0.9, drag_scale=1.2, friction_scale=1.2)):  # fmt: skip
+        assert prob.cost(p) > c_truth + 1.0
+
+
+# ------------------------------------------------------------------------- parameters
+def test_prior_draws_stay_inside_the_documented_ranges():
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        p = draw_params(rng, ref_coil=0)
+        assert p.coil_gain[0] == 1.0
+        assert PRIOR["ni_moment_scale"][0] <= p.ni_moment_scale <= PRIOR["ni_moment_scale"][1]
+        assert PRIOR["drag_scale"][0] <= p.drag_scale <= PRIOR["drag_scale"][1]
+        assert PRIOR["friction"][0] <= p.friction_scale <= PRIOR["friction"][1]
+        assert all(PRIOR["coil_gain"][0] <= g <= PRIOR["coil_gain"][1] for g in p.coil_gain[1:])
+    names = ["ni_moment_scale", "coil_gain_2", "drag_scale", "friction"]
+    q = params_from_vector(names, [1.1, 0.9, 1.3, 0.7])
+    assert [q.scale_of(n) for n in names] == [1.1, 0.9, 1.3, 0.7]
+
+
+# ---------------------------------------------------------------------- excitation policy
+def _reading(x=0.0, y=0.0, f=0.0, ok=True):
+    return SimpleNamespace(ok=ok, x_m=x, y_m=y, fx_uN=0.0, fy_uN=f)
+
+
+def test_excitation_policy_holds_pulls_to_a_travel_and_pushes_until_contact():
+    plan = [Hold((0, 0, 0, 0), 0.05), Pull((0, 0, 0, 1.0), 1.0, 100e-6),
+            Push((0, 0, 1.0, 0), 0.05, 1.0)]  # fmt: skip
+    pol = ExcitationPolicy(plan, contact_N=2e-6)
+    t = 0.0
+    assert pol(t, _reading()) == (0, 0, 0, 0)
+    t += 0.025
+    assert pol(t, _reading()) == (0, 0, 0, 0)
+    t += 0.025  # hold done: the pull starts here
+    assert pol(t, _reading()) == (0, 0, 0, 1.0)
+    t += 0.025
+    assert pol(t, _reading(y=-60e-6)) == (0, 0, 0, 1.0)
+    t += 0.025
+    assert pol(t, _reading(y=-110e-6)) == (0, 0, 1.0, 0)  # travelled 110 um: push now
+    t += 0.025
+    assert pol(t, _reading(y=-50e-6, f=1.0)) == (0, 0, 1.0, 0)  # 1 uN: not contact yet
+    t += 0.025
+    assert pol(t, _reading(y=-40e-6, f=3.0)) == (0, 0, 1.0, 0)  # contact at this frame
+    t += 0.025
+    assert pol(t, _reading(y=-40e-6, f=3.0)) == (0, 0, 1.0, 0)
+    t += 0.025
+    assert pol(t, _reading(y=-40e-6, f=3.0)) is None  # held 0.05 s after contact: done

@@ -1,0 +1,110 @@
+"""``fit`` end to end on hidden parameters it never sees (issue 15).
+
+Each draw (:func:`ufsmm_sim.twin.study.identification_draw`): hidden scales drawn from the
+documented prior (:data:`ufsmm_sim.twin.params.PRIOR`: Ni moment x0.6-1.5, film gap x0.5-2,
+friction x0.5-1.5, every coil gain but the reference x0.85-1.15; log-uniform), robot 6, the
+wall and post sessions of :func:`ufsmm_sim.twin.excite.identification_plans` recorded on noisy
+frames and tracked by the colour tracker (the fit sees tracked pose and force only), the fit
+started from the default rig, and a held-out "check" session replayed free-running with the
+fitted rig.
+
+Oracles, all independent of the fit: the hidden truth, the objective's value at the truth
+(the fit must not be worse than it by more than the objective's own jitter there), and the
+robot's resolution (Table I: K x 6.17 um).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ufsmm_sim.parallel import map_tasks
+from ufsmm_sim.twin import default_tracker_factory
+from ufsmm_sim.twin.study import DrawConfig, identification_draw
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        default_tracker_factory() is None, reason="needs the colour tracker (ufsmm_sim.tracking)"
+    ),
+]
+
+N_DRAWS = 20
+ISSUE_HIDDEN = {  # issue 15's case: Ni x0.8, film gap x1.3, friction x1.25, one gain x0.93
+    "ni_moment_scale": 0.8,
+    "coil_gain": (1.0, 1.0, 0.93, 1.0),
+    "drag_scale": 1 / 1.3,
+    "friction_scale": 1.25,
+}
+
+
+def _table(recs) -> str:
+    lines = []
+    for r in recs:
+        errs = " ".join(f"{100 * e:+5.1f}" for e in r["rel_error"])
+        cov = "".join("." if c else "X" for c in r["covered"])
+        lines.append(
+            f"seed {r['seed']:2d} err% {errs} cover {cov} cost {r['cost_fit']:.1f}/"
+            f"{r['cost_truth']:.1f}+-{r['cost_truth_jitter']:.1f} held-out "
+            f"{r['heldout_rmse_uN']:.2f} uN, {r['fit_seconds']:.0f} s"
+        )
+    return "\n".join(lines)
+
+
+@pytest.fixture(scope="module")
+def draws():
+    # draws in parallel on every core, each fit inline: no nested pools
+    return map_tasks(identification_draw, [DrawConfig(seed=s) for s in range(N_DRAWS)])
+
+
+def test_random_draws_are_identified_within_5_percent(draws):
+    print(_table(draws))
+    names = draws[0]["names"]
+    assert names == [
+        "ni_moment_scale", "coil_gain_1", "coil_gain_2", "coil_gain_3", "drag_scale", "friction"
+    ]  # fmt: skip
+    # every parameter is identifiable from these sessions, in every draw
+    assert all(all(r["identifiable"]) for r in draws)
+    good = [r["seed"] for r in draws if np.all(np.abs(r["rel_error"]) < 0.05)]
+    assert len(good) >= 18, _table(draws)
+
+
+def test_95_percent_intervals_cover_the_truth(draws):
+    covered = np.array([r["covered"] for r in draws])  # (draws, parameters)
+    per_param = covered.sum(axis=0)
+    assert np.all(per_param >= 17), (per_param.tolist(), _table(draws))
+
+
+def test_fit_is_never_worse_than_the_truth_beyond_the_objectives_noise(draws):
+    """The global-optimum oracle: the fit's cost <= the cost at the hidden truth + 3 x the
+    objective's jitter there (its spread under 0.3 % perturbations of the truth: the twin's
+    stick-slip roughness). The fit of issue 15 stopped at 18 x the truth's cost."""
+    for r in draws:
+        assert r["cost_fit"] <= r["cost_truth"] + 3 * r["cost_truth_jitter"], _table([r])
+
+
+def test_heldout_force_rmse_is_below_the_resolution(draws):
+    for r in draws:
+        assert r["heldout_frames"] > 30
+        assert r["heldout_rmse_uN"] < r["resolution_uN"], _table([r])
+    # and the default rig was not already there
+    assert np.median([r["heldout_rmse_default_uN"] for r in draws]) > 1.0
+
+
+def test_the_issues_local_minimum_is_escaped():
+    """Issue 15's hidden values: the staged fit reaches the truth's cost; the same problem
+    fitted jointly from the default rig (what the first version did, here on segments and
+    with a larger evaluation budget than the staged fit used) stops in the Ni / drag /
+    friction valley far above it."""
+    r = identification_draw(DrawConfig(seed=100, hidden=ISSUE_HIDDEN, workers=2))
+    print(_table([r]))
+    assert np.all(np.abs(r["rel_error"]) < 0.05)
+    assert all(r["covered"])
+    assert r["cost_fit"] <= r["cost_truth"] + 3 * r["cost_truth_jitter"]
+    assert r["heldout_rmse_uN"] < r["resolution_uN"]
+    j = identification_draw(
+        DrawConfig(seed=100, hidden=ISSUE_HIDDEN, workers=2, staged=False, max_nfev=30)
+    )
+    assert j["evaluations"] > r["evaluations"]
+    assert j["cost_fit"] > 3 * j["cost_truth"]
+    assert max(abs(e) for e in j["rel_error"]) > 0.05
