@@ -260,3 +260,22 @@ def test_excitation_policy_holds_pulls_to_a_travel_and_pushes_until_contact():
     assert pol(t, _reading(y=-40e-6, f=3.0)) == (0, 0, 1.0, 0)
     t += 0.025
     assert pol(t, _reading(y=-40e-6, f=3.0)) is None  # held 0.05 s after contact: done
+
+
+@pytest.mark.parametrize("f_uN, gain", [(2.0, 2.0), (4.5, math.sqrt(8 / 4.5)), (40.0, 0.6)])
+def test_excitation_adapts_later_currents_to_the_first_push(f_uN, gain):
+    """gain = sqrt(target / F_first_push) (F ~ I^2 below saturation), clipped to 0.6-2 and
+    to the coil limit."""
+    plan = [Push((0, 0, 0.8, 0), 0.05, 1.0), Hold((0, 0, 1.1, 0), 0.1), Hold((0, 0, 2.0, 0), 0.1)]
+    pol = ExcitationPolicy(plan, contact_N=1e-6, target_N=8e-6, max_A=3.0)
+    t = 0.0
+    for _ in range(2):  # contact at t = 0, held until t = 0.05 s
+        assert pol(t, _reading(f=f_uN)) == (0, 0, 0.8, 0)
+        t += 0.025
+    got = pol(t, _reading(f=f_uN))
+    assert pol.gain == pytest.approx(gain)
+    assert got == pytest.approx((0, 0, 1.1 * gain, 0))
+    for _ in range(4):
+        t += 0.025
+        got = pol(t, _reading(f=f_uN))
+    assert got == pytest.approx((0, 0, min(3.0, 2.0 * gain), 0))  # never above max_A

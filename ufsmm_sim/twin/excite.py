@@ -63,16 +63,50 @@ class ExcitationPolicy:
     plan : list of Hold, Pull, Push
     contact_N : float
         Tracked force magnitude that counts as contact for :class:`Push`.
+    target_N : float, optional
+        Adapt the currents to the robot: when the plan's first :class:`Push` ends, every
+        later step's currents are multiplied by ``gain = sqrt(target_N / F)``, ``F`` the mean
+        tracked force of that push after contact (below saturation F ~ I^2), clipped to
+        ``gain_range`` and to ``max_A`` per coil. A weak robot (small Ni moment, strong
+        friction) then still pushes well above the tracker's ~0.2 px bias and moves in its
+        pulls; a strong one stays inside the sensing range and slow enough to track.
+    max_A : float
+        Per-coil current limit the adapted currents respect, A.
     """
 
-    def __init__(self, plan, contact_N: float) -> None:
+    def __init__(
+        self,
+        plan,
+        contact_N: float,
+        target_N: float | None = None,
+        max_A: float = 3.0,
+        gain_range: tuple[float, float] = (0.6, 2.0),
+    ) -> None:
         self.plan = list(plan)
         self.contact_N = float(contact_N)
+        self.target_N = None if target_N is None else float(target_N)
+        self.max_A = float(max_A)
+        self.gain_range = gain_range
+        self.gain = 1.0
+        self._adapted = target_N is None
+        self._push_forces: list[float] = []
         self._k = 0
         self._t0: float | None = None
         self._p0: np.ndarray | None = None
         self._t_contact: float | None = None
         self._last_pos: np.ndarray | None = None
+
+    def _currents(self, step) -> tuple[float, ...]:
+        c = np.asarray(step.currents_A, float) * self.gain
+        return tuple(float(v) for v in np.clip(c, -self.max_A, self.max_A))
+
+    def _adapt(self) -> None:
+        """After the first push: the gain that brings its force to ``target_N``."""
+        self._adapted = True
+        if self._push_forces:
+            f = float(np.mean(self._push_forces))
+            lo, hi = self.gain_range
+            self.gain = float(np.clip(math.sqrt(self.target_N / f), lo, hi)) if f > 0 else hi
 
     def __call__(self, t_s: float, reading) -> tuple[float, ...] | None:
         pos = None
@@ -95,17 +129,18 @@ class ExcitationPolicy:
                 done = dt >= step.max_s - 1e-9 or moved >= step.max_travel_m
             else:
                 ok = reading is not None and getattr(reading, "ok", False)
-                if (
-                    self._t_contact is None
-                    and ok
-                    and math.hypot(reading.fx_uN, reading.fy_uN) * 1e-6 > self.contact_N
-                ):
+                f = math.hypot(reading.fx_uN, reading.fy_uN) * 1e-6 if ok else math.nan
+                if self._t_contact is None and ok and f > self.contact_N:
                     self._t_contact = t_s
+                if self._t_contact is not None and ok and not self._adapted:
+                    self._push_forces.append(f)
                 done = dt >= step.max_s - 1e-9 or (
                     self._t_contact is not None and t_s - self._t_contact >= step.hold_s - 1e-9
                 )
+                if done and not self._adapted:
+                    self._adapt()
             if not done:
-                return tuple(float(c) for c in step.currents_A)
+                return self._currents(step)
             self._k += 1
             self._t0 = None
         return None

@@ -155,6 +155,18 @@ class Weights:
     heading_sigma_rad: float = math.radians(1.0)
     force_sigma_N: tuple[float, float] | None = None  # None: the robot's resolution
     robust_scale: float | None = 3.0
+    contact_per_segment: bool = True
+    """Weight a contact segment's frames by ``1 / sqrt(frames)``: a push comes to rest with
+    one static-friction offset shared by all its frames (in the twin too, where it jumps
+    between neighbouring parameter values), so its frames are one observation of the push
+    level, not dozens; weighted per frame they make the objective rough."""
+
+
+def segment_weight(sg: Segment, n_frames: int, w: Weights) -> float:
+    """Factor on a segment's residuals (:attr:`Weights.contact_per_segment`)."""
+    if w.contact_per_segment and sg.kind == "contact" and n_frames > 1:
+        return 1.0 / math.sqrt(n_frames)
+    return 1.0
 
 
 def robust(r: np.ndarray, scale: float | None) -> np.ndarray:
@@ -193,10 +205,18 @@ def segment_residuals(
     ok = s.obs_ok[sl]
     fs = np.asarray(w.force_sigma_N if w.force_sigma_N else s.robot.resolution_N)
     op, of = s.obs_pose[sl][ok], s.obs_force_N[sl][ok]
-    dpos = (pose[ok, :2] - op[:, :2]) / w.pos_sigma_m
+    # position: the displacement between successive observed frames (twin minus session),
+    # starting from the segment's start, where the twin was placed. A robot leaving rest
+    # breaks static friction a step earlier or later on the slightest change; absolute
+    # positions would carry that offset through the whole segment, displacements once.
+    p0 = np.asarray(s.obs_pose[sg.start] if sg.restart else s.init_pose, float)[:2]
+    tw = np.vstack([p0, pose[ok, :2]])
+    ob = np.vstack([p0, op[:, :2]])
+    dpos = (np.diff(tw, axis=0) - np.diff(ob, axis=0)) / w.pos_sigma_m
     dth = wrap_angle(pose[ok, 2] - op[:, 2]) / w.heading_sigma_rad
     df = (force[ok] - of) / fs
-    return robust(np.concatenate([dpos.ravel(), dth, df.ravel()]), w.robust_scale)
+    raw = np.concatenate([dpos.ravel(), dth, df.ravel()]) * segment_weight(sg, len(op), w)
+    return robust(raw, w.robust_scale)
 
 
 @dataclass(frozen=True)
@@ -372,11 +392,11 @@ class FitProblem:
         unit[contact] = of[contact] / mag[contact, None]
         pad = np.zeros(3 * len(of))
         k = s.robot.k_N_per_m
+        sw = segment_weight(sg, len(of), w)
         return {
-            "tracker_offset_px": np.concatenate(
-                [pad, (s.robot.pixel_size_m * k * unit / fs).ravel()]
-            ),
-            "stiffness": np.concatenate([pad, (-of / fs).ravel()]),
+            "tracker_offset_px": sw
+            * np.concatenate([pad, (s.robot.pixel_size_m * k * unit / fs).ravel()]),
+            "stiffness": sw * np.concatenate([pad, (-of / fs).ravel()]),
         }
 
     def x_of(self, params: TwinParams) -> np.ndarray:

@@ -38,6 +38,9 @@ class DrawConfig:
         Fixed hidden scales instead of a draw (``TwinParams`` fields).
     staged, max_nfev :
         Passed to :func:`~ufsmm_sim.twin.fit.fit` (``staged=False``: the joint fit alone).
+    observe : str
+        ``"auto"``: the tracked readings (the point); ``"truth"``: the twin's ground truth
+        (to separate the tracker's share of the error from the fit's).
     """
 
     seed: int
@@ -48,6 +51,7 @@ class DrawConfig:
     hidden: dict | None = None
     staged: bool = True
     max_nfev: int = 8
+    observe: str = "auto"
 
 
 def record_identification_sessions(root, hidden, *, robot: int = 6, seed: int = 0, roi_px=384):
@@ -69,12 +73,15 @@ def record_identification_sessions(root, hidden, *, robot: int = 6, seed: int = 
         raise RuntimeError("the identification sessions need the colour tracker")
     rob = load_robot(robot)
     contact = 2.0 * float(np.max(rob.resolution_N))
+    # the first push level at 35 % of the push axis' range: the strongest later push
+    # ((1.1 / 0.8)^2 = 1.9 x) stays under 70 % of it
+    target = 0.35 * float(rob.range_N[1])
     out = {}
     for k, (name, plan) in enumerate(identification_plans().items()):
         path = Path(root) / name
         record_synthetic_session(
             path,
-            ExcitationPolicy(plan, contact_N=contact),
+            ExcitationPolicy(plan, contact_N=contact, target_N=target),
             robot=robot,
             hidden=hidden,
             scene=identification_scene(),
@@ -111,8 +118,8 @@ def identification_draw(cfg: DrawConfig) -> dict:
             tmp, hidden, robot=cfg.robot, seed=cfg.seed, roi_px=cfg.roi_px
         )
         t_rec = time.perf_counter() - t0
-        train = [load_session(paths["wall"]), load_session(paths["post"])]
-        held = load_session(paths["check"])
+        train = [load_session(paths[k], observe=cfg.observe) for k in ("wall", "post")]
+        held = load_session(paths["check"], observe=cfg.observe)
     res = fit(
         train,
         base,
