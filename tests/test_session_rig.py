@@ -15,12 +15,14 @@ import csv
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from ufsmm_sim.catalog import data_path, load_robot
 from ufsmm_sim.cli import main
+from ufsmm_sim.errors import ConfigError
 from ufsmm_sim.rig.emulator import missing_tools
 from ufsmm_sim.twin import default_tracker_factory, load_session
 from ufsmm_sim.twin.excite import (
@@ -41,19 +43,23 @@ HIDDEN = TwinParams(
 )
 
 
-def _record_twin(path, plan: str):
+def _record_twin(path, plan: str, max_frames: int = 4000):
     from ufsmm_sim.twin import record_synthetic_session
 
     rob = load_robot(ROBOT)
+    contact = 2 * float(max(rob.resolution_N))
     record_synthetic_session(
         path,
-        ExcitationPolicy(identification_plans()[plan], contact_N=2 * float(max(rob.resolution_N))),
+        ExcitationPolicy(
+            identification_plans()[plan], contact_N=contact, target_N=0.35 * rob.range_N[1]
+        ),
         robot=ROBOT,
         hidden=HIDDEN,
         scene=identification_scene(),
         pose=IDENTIFICATION_STARTS[plan],
         seed=3,
         tracker_factory=default_tracker_factory(),
+        max_frames=max_frames,
     )
     with open(path / "frames.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -81,7 +87,10 @@ def _record_on_rig(port, frames_dir, commands, out):
     tracker = ColorTracker(robot, cam)
     # frames carry their media time (replay is not live): no frame-age check
     be = RigBackend(
-        port, camera=ReplayCamera(frames_dir), rig=rig_file, supervisor=Supervisor(math.inf)
+        port,
+        camera=ReplayCamera(frames_dir),
+        rig=rig_file,
+        supervisor=Supervisor(max_frame_age_s=math.inf),
     )
     try:
         with SessionWriter(
@@ -93,39 +102,43 @@ def _record_on_rig(port, frames_dir, commands, out):
             command="tests/test_session_rig.py rig recorder",
             meta={"camera_source": str(frames_dir)},
         ) as w:
-            for cmd in commands:
+            for i, cmd in enumerate(commands):
                 frame = be.grab_frame()
-                st = be.state()
-                w.write(frame, st, reading=tracker.update(frame), commanded_A=cmd,
-                        measured_A=st.currents_A)  # fmt: skip
+                # the board's measured currents every 10th frame (a STATUS round trip; the
+                # emulated board is slow on a loaded machine), the command otherwise
+                meas = be.state().currents_A if i % 10 == 0 else cmd
+                w.write(frame, reading=tracker.update(frame), commanded_A=cmd, measured_A=meas)
                 be.set_currents(cmd)
                 be.step(1 / cam.fps)
     finally:
         be.close()
 
 
-@pytest.fixture(scope="module")
-def rig_sessions(tmp_path_factory):
+def _rig_sessions(root, plans, max_frames=4000):
     from ufsmm_sim.rig.emulator import FirmwareEmulator
 
-    root = tmp_path_factory.mktemp("rigsess")
     emu = FirmwareEmulator()
     emu.start()
     try:
         out = {}
-        for plan in ("wall", "post"):
-            cmds = _record_twin(root / f"twin_{plan}", plan)
+        for plan in plans:
+            cmds = _record_twin(root / f"twin_{plan}", plan, max_frames)
             _record_on_rig(emu.port, root / f"twin_{plan}" / "frames", cmds, root / plan)
             out[plan] = root / plan
     finally:
         emu.stop()
-    out["root"] = root
     return out
 
 
-def test_rig_session_is_self_describing(rig_sessions):
-    meta = json.loads((rig_sessions["wall"] / "meta.json").read_text())
-    assert meta["source"] == "rig"
+@pytest.fixture(scope="module")
+def short_rig_session(tmp_path_factory):
+    """70 frames of the wall plan (rest, approach, the first push) through the rig."""
+    return _rig_sessions(tmp_path_factory.mktemp("rigshort"), ["wall"], max_frames=70)["wall"]
+
+
+def test_rig_session_is_self_describing(short_rig_session, tmp_path):
+    meta = json.loads((short_rig_session / "meta.json").read_text())
+    assert meta["source"] == "rig" and meta["n_frames"] == 70
     assert meta["robot"]["id"] == ROBOT and meta["robot"]["ky_N_per_m"] == pytest.approx(0.215)
     assert meta["camera"]["pixel_size_m"] == pytest.approx(6.17e-6)
     assert meta["rig"]["file"] == str(data_path("rig_default.yaml").resolve())
@@ -133,57 +146,85 @@ def test_rig_session_is_self_describing(rig_sessions):
     assert meta["rig"]["config"]["name"] == "default-rig"  # the rig file's content
     assert {o["name"] for o in meta["scene"]["obstacles"]} == {"wall", "post"}
     assert meta["software"].startswith("ufsmm-sim ") and "mujoco" in meta["versions"]
-    s = load_session(rig_sessions["wall"])
+    assert Path(meta["camera_source"]).is_absolute()
+    s = load_session(short_rig_session)
     assert s.source == "rig" and s.obs_source == "track" and s.truth_pose is None
-    with pytest.raises(Exception, match="only twin-made sessions have ground truth"):
-        load_session(rig_sessions["wall"], observe="truth")
+    with pytest.raises(ConfigError, match="only twin-made sessions have ground truth"):
+        load_session(short_rig_session, observe="truth")
+    out = str(tmp_path / "x.yaml")
+    assert main(["fit", str(short_rig_session), "--observe", "truth", "--out", out]) == 2
 
 
-def test_rig_session_is_compared_and_fitted_with_no_edits(rig_sessions, tmp_path):
-    wall, post = str(rig_sessions["wall"]), str(rig_sessions["post"])
-    assert main(["compare", wall, "--out", str(tmp_path / "c"), "--no-tracker"]) == 0
+def test_short_rig_session_is_compared_and_fitted_with_no_edits(short_rig_session, tmp_path):
+    s = str(short_rig_session)
+    assert main(["compare", s, "--out", str(tmp_path / "c"), "--no-tracker"]) == 0
     j = json.loads((tmp_path / "c" / "comparison.json").read_text())
     assert j["rig"]["chosen_by"].startswith("shipped default")
     assert j["observations"] == "track" and j["tracker_state"] == "off"
     assert not any("not installed" in n for n in j["notes"])
-    res = min(j["robot"]["resolution_uN"])
-    # the default rig is not the hidden one: its forces are off by more than a resolution
-    assert j["forces"]["session_vs_twin_true"]["rmse_uN"] > res
-    out = tmp_path / "rig_fitted.yaml"
-    rc = main(["fit", wall, post, "--out", str(out), "--report", str(tmp_path / "fit.json"),
-               "--workers", "2"])  # fmt: skip
+    rep = tmp_path / "fit.json"
+    rc = main(["fit", s, "--params", "drag_scale,friction", "--no-stages", "--max-iter", "3",
+               "--bootstrap", "200", "--workers", "1", "--out", str(tmp_path / "r.yaml"),
+               "--report", str(rep)])  # fmt: skip
     assert rc == 0
-    rep = json.loads((tmp_path / "fit.json").read_text())
-    assert all(o["force"].startswith("tracked") for o in rep["observations"])
-    got = {k: v["scale"] for k, v in rep["parameters"].items()}
-    for name, want in (("ni_moment_scale", 0.8), ("drag_scale", 1 / 1.3), ("friction", 1.25),
-                       ("coil_gain_2", 0.93), ("coil_gain_1", 1.0)):  # fmt: skip
-        assert got[name] == pytest.approx(want, rel=0.05), (name, got)
-    # a rig session's stiffness carries Table I's drift: it widens the force-scale intervals
-    assert rep["uncertainty_budget"]["systematic_sigmas"]["stiffness"][0] > 0.05
-    # the fitted rig brings the twin within the robot's resolution
-    assert main(["compare", wall, "--rig", str(out), "--out", str(tmp_path / "c2"),
-                 "--no-tracker"]) == 0  # fmt: skip
-    j2 = json.loads((tmp_path / "c2" / "comparison.json").read_text())
-    assert j2["rig"]["chosen_by"] == "--rig"
-    assert j2["forces"]["session_vs_twin_true"]["rmse_uN"] < res
+    r = json.loads(rep.read_text())
+    assert r["observations"][0]["force"].startswith("tracked")
+    assert r["observations"][0]["source"] == "rig"
+    # a rig session's stiffness carries Table I's drift (0.08 uN / 1.01 uN per pixel)
+    assert r["uncertainty_budget"]["systematic_sigmas"]["stiffness"][0] == pytest.approx(
+        0.08 / 1.0147, rel=0.01
+    )
 
 
-def test_rig_session_without_readings_is_tracked_then_fitted(rig_sessions, tmp_path):
-    s = shutil.copytree(rig_sessions["wall"], tmp_path / "wall")
+def test_rig_session_without_readings_is_tracked_then_fitted(short_rig_session, tmp_path):
     from ufsmm_sim.session import SessionReader, write_session_tracks
 
+    s = shutil.copytree(short_rig_session, tmp_path / "wall")
     write_session_tracks(s, {}, "nothing")  # empty the track_* columns
-    assert main(["fit", str(s), "--params", "friction", "--out", str(tmp_path / "x.yaml")]) == 2
-    # compare tracks the frames itself (in memory), fit needs them written
+    out = str(tmp_path / "x.yaml")
+    assert main(["fit", str(s), "--params", "friction", "--out", out]) == 2
+    # compare tracks the frames itself (in memory); with --no-tracker it cannot
     assert main(["compare", str(s), "--no-tracker", "--out", str(tmp_path / "c")]) == 2
     assert main(["compare", str(s), "--out", str(tmp_path / "c")]) == 0
-    n = len(SessionReader(s))
+    j = json.loads((tmp_path / "c" / "comparison.json").read_text())
+    assert any("tracker ran on its 70 stored frames" in n for n in j["notes"])
+    rd = SessionReader(s)  # compare wrote nothing back into the session
+    assert len(rd) == 70 and all(r["track_ok"] == "" for r in rd.rows)
     assert main(["track", str(s), "--write-session"]) == 0
     meta = json.loads((s / "meta.json").read_text())
     assert meta["tracked_by"]["tracker"].endswith("ColorTracker")
     sd = load_session(s)
-    assert sd.n == n and sd.obs_source == "track" and sd.obs_ok.sum() > 0.8 * n
+    ref = load_session(short_rig_session)
+    assert sd.obs_source == "track"
+    # the same tracker on the same frames: the same readings as the rig recorder took
+    assert np.array_equal(sd.obs_ok, ref.obs_ok)
+    assert np.allclose(sd.obs_force_N[sd.obs_ok], ref.obs_force_N[ref.obs_ok], atol=1e-12)
     rc = main(["fit", str(s), "--params", "drag_scale,friction", "--no-stages", "--max-iter",
-               "3", "--bootstrap", "200", "--workers", "1", "--out", str(tmp_path / "y.yaml")])  # fmt: skip
+               "3", "--bootstrap", "200", "--workers", "1", "--out", out])  # fmt: skip
     assert rc == 0
+
+
+@pytest.mark.slow
+def test_rig_sessions_are_fitted_to_the_hidden_values(tmp_path_factory, tmp_path):
+    """The wall and post identification sessions through the rig: ``fit`` recovers issue
+    15's hidden values within 5 % and the fitted rig brings ``compare`` under the robot's
+    resolution."""
+    ses = _rig_sessions(tmp_path_factory.mktemp("rigfull"), ["wall", "post"])
+    wall, post = str(ses["wall"]), str(ses["post"])
+    out, rep = tmp_path / "rig_fitted.yaml", tmp_path / "fit.json"
+    rc = main(["fit", wall, post, "--out", str(out), "--report", str(rep), "--workers", "2"])
+    assert rc == 0
+    r = json.loads(rep.read_text())
+    assert all(o["force"].startswith("tracked") for o in r["observations"])
+    got = {k: v["scale"] for k, v in r["parameters"].items()}
+    for name, want in (("ni_moment_scale", 0.8), ("drag_scale", 1 / 1.3), ("friction", 1.25),
+                       ("coil_gain_2", 0.93), ("coil_gain_1", 1.0), ("coil_gain_3", 1.0)):  # fmt: skip
+        assert got[name] == pytest.approx(want, rel=0.05), (name, got)
+        lo, hi = r["parameters"][name]["ci95"]
+        assert lo <= want <= hi, (name, lo, hi)
+    for name in (wall, post):
+        assert main(["compare", name, "--rig", str(out), "--out", str(tmp_path / "c"),
+                     "--no-tracker"]) == 0  # fmt: skip
+        j = json.loads((tmp_path / "c" / "comparison.json").read_text())
+        assert j["rig"]["chosen_by"] == "--rig"
+        assert j["forces"]["session_vs_twin_true"]["rmse_uN"] < min(j["robot"]["resolution_uN"])

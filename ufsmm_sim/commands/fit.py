@@ -215,6 +215,8 @@ def run(args) -> int:
     for d in deg:
         print(f"  undetermined: {d['combination']} ({d.get('known_as') or 'unknown'})")
         print(f"    separate by: {d['separate_by']}")
+    for d in res.identifiability.get("weak", []):
+        print(f"  weakly determined (sd {100 * d['sd_log']:.0f} %): {d['combination']}")
     for tag, b, a in (
         ("train", res.before, res.after),
         ("validate", res.validation_before, res.validation_after),

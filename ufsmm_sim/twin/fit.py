@@ -719,7 +719,13 @@ def _direction(template: dict, names: list[str]) -> np.ndarray:
 
 
 def identifiability(
-    J: np.ndarray, r: np.ndarray, names: list[str], *, threshold: float = 1.0
+    J: np.ndarray,
+    r: np.ndarray,
+    names: list[str],
+    *,
+    threshold: float = 1.0,
+    boot_steps: np.ndarray | None = None,
+    weak: float = 0.05,
 ) -> dict:
     """Degenerate parameter combinations from the Fisher information ``J^T J``.
 
@@ -731,8 +737,14 @@ def identifiability(
         Residuals (for the noise scale ``s^2 = |r|^2 / (m - n)``).
     names : list of str
     threshold : float
-        A direction whose standard deviation (log scale, i.i.d. noise) exceeds this is
-        degenerate (1.0: the data cannot tell a factor e from 1).
+        A direction whose standard deviation (log scale) exceeds this is degenerate (1.0: the
+        data cannot tell a factor e from 1).
+    boot_steps : ndarray (n_boot, n), optional
+        Bootstrap deviations (:func:`bootstrap_steps`); each direction's standard deviation
+        is then the larger of the i.i.d. one and the bootstrap's along it.
+    weak : float
+        Directions with a standard deviation above this (but under ``threshold``) are listed
+        as ``weak``.
 
     Returns
     -------
@@ -748,8 +760,22 @@ def identifiability(
     lam = np.clip(lam, 0.0, None)
     with np.errstate(divide="ignore"):
         sd = np.sqrt(s2 / lam)
-    degenerate = []
+    if boot_steps is not None and len(boot_steps):
+        sd = np.maximum(sd, (boot_steps @ V).std(axis=0))
+    degenerate, weak_dirs = [], []
     for k in range(n):
+        if weak < sd[k] <= threshold:
+            v = V[:, k] / np.max(np.abs(V[:, k]))
+            weak_dirs.append(
+                {
+                    "combination": {
+                        nm: round(float(w), 3)
+                        for nm, w in zip(names, v, strict=True)
+                        if abs(w) > 0.15
+                    },
+                    "sd_log": float(sd[k]),
+                }
+            )
         if not sd[k] > threshold:
             continue
         v = V[:, k] / np.max(np.abs(V[:, k]))
@@ -781,6 +807,7 @@ def identifiability(
         ],
         "rank": int(np.sum(~(sd > threshold))),
         "degenerate": degenerate,
+        "weak": weak_dirs,
     }
 
 
@@ -1039,6 +1066,7 @@ def fit(
             # to x4 and a least-squares start there costs several iterations
             dd = np.array([1.0 if n == "drag_scale" else 0.0 for n in names])
             x, info_a = _scan(prob, x, dd, free_idx, bounds, span=(0.25, 4.0), n_coarse=7)
+            info_a.pop("per_segment_cost")
             x, sol = _least_squares(
                 prob, x, active, free_idx, 0.03, min(max_nfev, 6), bounds, xtol=1e-2, ftol=1e-3
             )
@@ -1047,7 +1075,12 @@ def fit(
                 x,
                 float(sol.cost),
                 t0,
-                {"message": str(sol.message), "nfev": int(sol.nfev), "njev": int(sol.njev or 0)},
+                {
+                    "message": str(sol.message),
+                    "nfev": int(sol.nfev),
+                    "njev": int(sol.njev or 0),
+                    "drag_scan": info_a,
+                },
             )
             # --- stage B: the force scale on the contact segments
             t0 = time.perf_counter()
@@ -1100,8 +1133,11 @@ def fit(
         log_stage("polish + uncertainty", x, cost_after, t0, {"gauss_newton_step_taken": polished})
         J_all = np.concatenate(J_blocks) if J_blocks else np.zeros((0, n))
         r_all = np.concatenate(r_blocks) if r_blocks else np.zeros(0)
-        ident = identifiability(J_all, r_all, names + gauge_extra)
-        ident_fit = identifiability(J_all[:, :n], r_all, names)
+        steps_wide = steps
+        if gauge_extra:
+            steps_wide, _ = bootstrap_steps(J_blocks, r_blocks, strata, n_boot=n_boot, seed=seed)
+        ident = identifiability(J_all, r_all, names + gauge_extra, boot_steps=steps_wide)
+        ident_fit = identifiability(J_all[:, :n], r_all, names, boot_steps=steps)
         # intervals: bootstrap percentiles, widened for the number of segments each parameter
         # depends on; none for parameters on a degenerate direction
         degenerate_names = set()
