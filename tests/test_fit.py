@@ -1,7 +1,7 @@
 """The pieces of ``fit`` against independent expectations: the robust loss, the segment
 bootstrap against Monte Carlo, the identifiability report against an analytic null direction,
 the free-motion scale invariance stage B rests on, segmentation, the excitation policy, and
-the replays giving the same numbers inline, on a process pool and on Ray.
+the replays giving the same numbers inline, on a process pool and on Ray (slow: a Ray start).
 
 The end-to-end claims (random hidden draws, interval coverage, the issue's local minimum,
 held-out RMSE, rig sessions) are in tests/test_fit_draws.py and tests/test_session_rig.py.
@@ -181,27 +181,35 @@ def test_segments_cut_at_command_changes_and_restart_on_observations(free_sessio
     assert len(segs2) == 1 and not segs2[0].restart and "movable parts" in notes2[0]
 
 
-def test_replays_agree_inline_on_a_pool_and_on_ray(free_session):
+def _blocks_on(session, pool):
+    base, _ = load_rig_dict(None)
+    names, _ = expand_params(["drag_scale", "friction"], [session])
+    xs = [np.zeros(2), np.log([1.2, 0.8])]
+    return FitProblem([session], base, names, pool=pool).blocks(xs)
+
+
+def _identical(a, b):
+    pairs = [(ra, rb) for xa, xb in zip(a, b, strict=True) for ra, rb in zip(xa, xb, strict=True)]
+    return len(pairs) > 0 and all(np.array_equal(ra, rb) for ra, rb in pairs)
+
+
+def test_replays_agree_inline_and_on_a_process_pool(free_session):
     from ufsmm_sim.parallel import TaskPool
 
-    base, _ = load_rig_dict(None)
-    names, _ = expand_params(["drag_scale", "friction"], [free_session])
-    xs = [np.zeros(2), np.log([1.2, 0.8])]
-    ref = FitProblem([free_session], base, names).blocks(xs)
+    ref = _blocks_on(free_session, None)
     with TaskPool(workers=2) as pool:
-        got = FitProblem([free_session], base, names, pool=pool).blocks(xs)
-    for a, b in zip(ref, got, strict=True):
-        for ra, rb in zip(a, b, strict=True):
-            assert np.array_equal(ra, rb)  # bit-identical: a replay is a function of its inputs
-    try:
-        import ray  # noqa: F401
-    except ModuleNotFoundError:
-        pytest.skip("the Ray path needs the 'ray' package (pip install 'ufsmm-sim[ray]')")
+        # bit-identical: a replay is a pure function of its inputs
+        assert _identical(ref, _blocks_on(free_session, pool))
+
+
+@pytest.mark.slow
+def test_replays_agree_on_ray(free_session):
+    pytest.importorskip("ray", reason="the Ray path needs the 'ray' package (ufsmm-sim[ray])")
+    from ufsmm_sim.parallel import TaskPool
+
     with TaskPool(workers=2, ray_address="local") as pool:
-        got = FitProblem([free_session], base, names, pool=pool).blocks(xs)
-    for a, b in zip(ref, got, strict=True):
-        for ra, rb in zip(a, b, strict=True):
-            assert np.array_equal(ra, rb)
+        assert pool.kind == "ray"
+        assert _identical(_blocks_on(free_session, None), _blocks_on(free_session, pool))
 
 
 def test_cost_of_the_truth_is_the_oracle_on_truth_observations(free_session):
@@ -262,10 +270,12 @@ def test_excitation_policy_holds_pulls_to_a_travel_and_pushes_until_contact():
     assert pol(t, _reading(y=-40e-6, f=3.0)) is None  # held 0.05 s after contact: done
 
 
-@pytest.mark.parametrize("f_uN, gain", [(2.0, 2.0), (4.5, math.sqrt(8 / 4.5)), (40.0, 0.6)])
+@pytest.mark.parametrize(
+    "f_uN, gain", [(2.0, math.sqrt(8.7 / 2.7)), (4.5, math.sqrt(8.7 / 5.2)), (40.0, 0.6)]
+)
 def test_excitation_adapts_later_currents_to_the_first_push(f_uN, gain):
-    """gain = sqrt(target / F_first_push) (F ~ I^2 below saturation), clipped to 0.6-2 and
-    to the coil limit."""
+    """The spring reads F_mag - mu W and F_mag ~ I^2: gain^2 = (target + f0) / (F + f0),
+    f0 = 0.7 uN, clipped to 0.6-2 and to the coil limit."""
     plan = [Push((0, 0, 0.8, 0), 0.05, 1.0), Hold((0, 0, 1.1, 0), 0.1), Hold((0, 0, 2.0, 0), 0.1)]
     pol = ExcitationPolicy(plan, contact_N=1e-6, target_N=8e-6, max_A=3.0)
     t = 0.0
@@ -279,3 +289,12 @@ def test_excitation_adapts_later_currents_to_the_first_push(f_uN, gain):
         t += 0.025
         got = pol(t, _reading(f=f_uN))
     assert got == pytest.approx((0, 0, min(3.0, 2.0 * gain), 0))  # never above max_A
+
+
+def test_excitation_gives_a_robot_that_never_touched_the_largest_gain():
+    plan = [Push((0, 0, 0.8, 0), 0.05, 0.1), Hold((0, 0, 1.0, 0), 0.1)]
+    pol = ExcitationPolicy(plan, contact_N=1e-6, target_N=8e-6, max_A=3.0)
+    for k in range(4):  # 0.5 uN, below the contact threshold, until the push times out
+        got = pol(k * 0.025, _reading(f=0.5))
+    assert got == (0, 0, 0.8, 0)
+    assert pol(0.1, _reading(f=0.5)) == pytest.approx((0, 0, 2.0, 0)) and pol.gain == 2.0

@@ -31,6 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+FRICTION_GUESS_N = 0.7e-6
+"""A typical friction force of a robot on the floor (~mu W: 0.4 x its ~2 uN apparent weight),
+for the current adaptation only (what the fit identifies is not this)."""
+
 
 @dataclass(frozen=True)
 class Hold:
@@ -101,12 +105,20 @@ class ExcitationPolicy:
         return tuple(float(v) for v in np.clip(c, -self.max_A, self.max_A))
 
     def _adapt(self) -> None:
-        """After the first push: the gain that brings its force to ``target_N``."""
+        """After the first push: the gain that brings its force to ``target_N``.
+
+        The spring reads ``F_mag - mu W`` at rest and ``F_mag`` goes with I^2 (below
+        saturation), so ``gain^2 = (target + f0) / (F + f0)`` with ``f0`` =
+        :data:`FRICTION_GUESS_N`; a push that never reached contact (a weak robot held by
+        friction) gets the largest gain."""
         self._adapted = True
-        if self._push_forces:
-            f = float(np.mean(self._push_forces))
-            lo, hi = self.gain_range
-            self.gain = float(np.clip(math.sqrt(self.target_N / f), lo, hi)) if f > 0 else hi
+        lo, hi = self.gain_range
+        if not self._push_forces:
+            self.gain = hi
+            return
+        f = float(np.mean(self._push_forces))
+        g2 = (self.target_N + FRICTION_GUESS_N) / (max(f, 0.0) + FRICTION_GUESS_N)
+        self.gain = float(np.clip(math.sqrt(g2), lo, hi))
 
     def __call__(self, t_s: float, reading) -> tuple[float, ...] | None:
         pos = None
@@ -134,6 +146,8 @@ class ExcitationPolicy:
                     self._t_contact = t_s
                 if self._t_contact is not None and ok and not self._adapted:
                     self._push_forces.append(f)
+                if self._t_contact is None and ok and not self._adapted and dt >= step.max_s - 1e-9:
+                    self._push_forces.append(f)  # no contact: what the push reached
                 done = dt >= step.max_s - 1e-9 or (
                     self._t_contact is not None and t_s - self._t_contact >= step.hold_s - 1e-9
                 )

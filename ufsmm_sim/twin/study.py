@@ -72,10 +72,11 @@ def record_identification_sessions(root, hidden, *, robot: int = 6, seed: int = 
     if factory is None:
         raise RuntimeError("the identification sessions need the colour tracker")
     rob = load_robot(robot)
-    contact = 2.0 * float(np.max(rob.resolution_N))
-    # the first push level at 35 % of the push axis' range: the strongest later push
-    # ((1.1 / 0.8)^2 = 1.9 x) stays under 70 % of it
-    target = 0.35 * float(rob.range_N[1])
+    # contact: a tracked force above the tracker's noise in motion (0.6 resolution)
+    contact = 0.75 * float(np.min(rob.resolution_N))
+    # the first push level at 30 % of the push axis' range: the strongest later push
+    # ((1.1 / 0.8)^2 = 1.9 x) stays under ~60 % of it
+    target = 0.30 * float(rob.range_N[1])
     out = {}
     for k, (name, plan) in enumerate(identification_plans().items()):
         path = Path(root) / name
