@@ -13,11 +13,16 @@ Objective (multiple shooting)
 Each session is cut into segments (:func:`~ufsmm_sim.twin.replay.split_segments`: at every
 command change and every 24 frames); each segment is replayed on its own from the *observed*
 state at its first frame (tracked pose and spring deflection), physics only, and compared at
-its other frames: position error / ``pos_sigma_m`` (one pixel), heading error /
-``heading_sigma_rad`` (1 degree), spring force error per robot axis / the robot's resolution.
-The cost is half the sum of squares. A free-running replay of a whole session (the first
-version) turns a small parameter error into a different contact history later on; short
-segments keep every residual a smooth, local function of the parameters.
+its other frames: the displacement between successive frames / ``pos_sigma_m`` (one pixel),
+heading error / ``heading_sigma_rad`` (1 degree), spring force error per robot axis / the
+robot's resolution (:func:`segment_residuals`). A contact segment's residuals are weighted
+by ``1 / sqrt(frames)`` (one observation of a push level), and all pass a soft-L1 robust
+loss (:func:`robust`, scale 3). The cost is half the sum of squares of the pseudo-residuals.
+Why these choices: a free-running replay of a whole session (the first version) turns a
+small parameter error into a different contact history later on; absolute positions carry
+the random step at which a robot at rest breaks static friction through a whole segment;
+and a push's frames share one resting offset. Each made the objective rough (its jitter
+under 0.3 % parameter changes fell from ~6 to ~0.7 with displacements).
 
 Why staged (the local minimum of issue 15)
 ------------------------------------------
@@ -54,11 +59,18 @@ Uncertainty and identifiability
   the i.i.d. Gauss-Newton covariance ``s^2 (J^T J)^-1`` (also reported, ``sigma_iid``)
   understates the error many times over; resampling whole segments does not assume
   independence within them. Intervals are percentile intervals in log space, widened by the
-  small-sample factor ``t(0.975, n-1) / 1.96 * sqrt(n / (n-1))`` of the smallest stratum a
-  parameter depends on.
+  small-sample factor ``t(0.975, N-S) / 1.96 * sqrt(N / (N-S))`` for the ``N`` segments in
+  ``S`` strata that inform a parameter, and combined in quadrature with
+  (a) systematic errors of the observations propagated through the Gauss-Newton response
+  (:func:`systematic_shifts`: the tracker's deflection bias in contact,
+  :data:`TRACKER_OFFSET_SIGMA_PX`; a rig session's stiffness drift, :data:`STIFFNESS_DRIFT_N`)
+  and (b) the objective's roughness: the cost is evaluated 0.3 % away from the solution, and
+  parameters whose cost differs by less than twice that jitter are indistinguishable (the
+  profile half-width ``sqrt(4 jitter (J^T J)^-1_kk)``).
 * **Identifiability**: eigen-decomposition of the Fisher information ``J^T J`` (log scales,
-  weighted residuals) including the reference coil's gain; directions with a relative
-  standard deviation above 100 % are degenerate, and each is matched against the known
+  weighted residuals) including the reference coil's gain; a direction's standard deviation
+  is the larger of the i.i.d. and the bootstrap one; above 100 % it is degenerate (above 5 %
+  weak), and each degenerate one is matched against the known
   degeneracies (common coil gain vs Ni moment below saturation; Ni / drag / friction scale
   without pushes; friction vs force at a single current level; stiffness vs forces) with the
   measurement that would separate it.
@@ -66,8 +78,9 @@ Uncertainty and identifiability
 Cost
 ----
 One evaluation replays every segment once (the sessions' length of physics, ~0.07 s per
-simulated second per core here); evaluations of a stage run in parallel
-(:mod:`ufsmm_sim.parallel`: all cores, or Ray).
+simulated second per core on a quiet machine here); a fit takes ~80-110 evaluations
+(A ~45, B 15, C ~25, polish and uncertainty 14), those of one stage in one parallel batch
+(:mod:`ufsmm_sim.parallel`: all cores, or Ray). ``benchmarks/bench_fit.py`` times it.
 """
 
 from __future__ import annotations
