@@ -293,6 +293,9 @@ def _run(sc: Scenario, be, out_dir: Path, opt: _Options) -> RunResult:
             writer = SessionWriter(
                 out_dir / "session",
                 sim=be if be.has_truth else None,
+                robot=robot,
+                rig=rig,
+                scene=sc.scene,
                 source="twin" if be.has_truth else "rig",
                 meta={
                     "scenario": sc.name,

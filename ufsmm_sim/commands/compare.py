@@ -31,13 +31,14 @@ def register(sub) -> None:
         "--rig",
         default=None,
         type=argtypes.ExistingFile("rig YAML"),
-        help="rig YAML for the twin, e.g. a fitted rig (default: the session's rig file "
-        "when readable, else the shipped default rig)",
+        help="rig YAML for the twin, e.g. a fitted rig (default: the shipped default rig; the "
+        "rig named in the session's metadata is never used silently)",
     )
     p.add_argument(
         "--no-tracker",
         action="store_true",
-        help="physics only: no rendering or tracking of the twin's frames (fast)",
+        help="physics only: no rendering or tracking of the twin's frames (fast); a session "
+        "without tracker readings then needs 'ufsmm-sim track SESSION --write-session' first",
     )
     p.add_argument(
         "--contact-threshold-uN",
@@ -70,7 +71,10 @@ def run(args) -> int:
         seed=args.seed,
     )
     tm, fm = r["trajectory"], r["forces"]["session_vs_twin_true"]
-    print(f"session {r['session']}: {r['frames']} frames, twin rig {r['rig']['file']}")
+    print(
+        f"session {r['session']} ({r['observations']} observations): {r['frames']} frames; "
+        f"twin rig {r['rig']['file']} (chosen by {r['rig']['chosen_by']})"
+    )
     print(
         f"trajectory error RMS {tm['position_rms_um']:.1f} um (max {tm['position_max_um']:.1f}), "
         f"heading RMS {tm['heading_rms_deg']:.2f} deg"

@@ -3,10 +3,36 @@ rig file."""
 
 from __future__ import annotations
 
+import argparse
+
 from ufsmm_sim.commands import args as argtypes
 
 PARAMS = ("ni_moment_scale", "coil_gain", "drag_scale", "friction", "stiffness")
 BOUNDS = argtypes.Reals(("LO", "HI"), ("scale", "scale"), "0.2,5", gt=0, increasing=True)
+
+
+class RayAddress:
+    """Where Ray runs: ``auto`` (a running cluster), ``local`` (a private local instance) or
+    ``HOST:PORT`` of a cluster's head."""
+
+    kind = "ray address"
+
+    def allowed(self) -> str:
+        return "auto, local, or HOST:PORT of a Ray head node (e.g. 10.0.0.5:6379)"
+
+    def __call__(self, text: str) -> str:
+        t = text.strip()
+        if t in ("auto", "local"):
+            return t
+        host, _, port = t.rpartition(":")
+        if host and port.isdigit() and 0 < int(port) < 65536:
+            return t
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a Ray address; allowed: {self.allowed()}"
+        )
+
+    def __repr__(self) -> str:
+        return "RayAddress()"
 
 
 def register(sub) -> None:
@@ -14,9 +40,12 @@ def register(sub) -> None:
         "fit",
         help="identify Ni moment, coil gains, drag and friction from sessions",
         description="Fit the twin's unknown parameters (scales on the base rig) to one or "
-        "more sessions by least squares on trajectory and force discrepancy (physics-only "
-        "replays), report values, 1-sigma uncertainty and errors before/after, score held-out "
-        "sessions, and write the fitted rig YAML.",
+        "more sessions: multiple-shooting replays of the sessions' segments, staged (free "
+        "motion, then the force scale from pushes on a grid, then a joint least-squares "
+        "polish). Reports values with 95 %% intervals (segment bootstrap + systematic tracker "
+        "error + objective roughness), which combinations the sessions leave undetermined and "
+        "what would separate them, errors before/after, held-out sessions; writes the fitted "
+        "rig YAML.",
     )
     session = argtypes.ExistingFolder("session folder")
     p.add_argument(
@@ -58,8 +87,8 @@ def register(sub) -> None:
         "--observe",
         choices=("auto", "track", "truth"),
         default="auto",
-        help="observations: tracker columns (track), twin ground truth (truth), or track when "
-        "present (auto, default)",
+        help="observations: tracker columns (track), twin ground truth (truth, twin-made "
+        "sessions only), or track when present (auto, default)",
     )
     p.add_argument(
         "--bounds",
@@ -71,14 +100,51 @@ def register(sub) -> None:
     p.add_argument(
         "--max-iter",
         type=argtypes.Int("evaluations", ge=1),
-        default=40,
-        help="least-squares evaluations cap (default 40)",
+        default=8,
+        help="function evaluations cap of each least-squares stage (default 8)",
     )
     p.add_argument(
         "--workers",
         type=argtypes.Int("processes", ge=1),
         default=None,
-        help="processes (default: CPUs)",
+        help="local processes for the replays (default: all cores; 1: none)",
+    )
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        type=RayAddress(),
+        help="run the replays on Ray: auto (a running cluster), HOST:PORT, or local",
+    )
+    p.add_argument(
+        "--bootstrap",
+        type=argtypes.Int("resamples", ge=100),
+        default=2000,
+        help="bootstrap resamples for the intervals (default 2000)",
+    )
+    p.add_argument(
+        "--no-stages",
+        action="store_true",
+        help="skip the staged start (free motion, force-scale grid): joint fit from 1 only",
+    )
+    p.add_argument(
+        "--tracker-offset-px",
+        type=argtypes.non_negative("px"),
+        default=None,
+        help="1-sigma systematic deflection error of the tracker in contact, px (default 0.2)",
+    )
+    p.add_argument(
+        "--stiffness-sigma",
+        type=argtypes.non_negative("relative"),
+        default=None,
+        help="relative 1-sigma error of the spring stiffness (default: 0 for twin sessions, "
+        "Table I's 8-day drift for rig sessions)",
+    )
+    p.add_argument(
+        "--seed",
+        type=argtypes.non_negative_int("random seed"),
+        default=0,
+        help="bootstrap seed (default 0)",
     )
     p.add_argument(
         "--report",
@@ -91,6 +157,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     import json
+    import math
     from pathlib import Path
 
     from ufsmm_sim.twin import fit, load_rig_dict, load_session, write_fitted_rig
@@ -100,6 +167,10 @@ def run(args) -> int:
     base, src = load_rig_dict(args.rig)
     train = [load_session(s, observe=args.observe) for s in args.sessions]
     val = [load_session(s, observe=args.observe) for s in args.validate]
+
+    def progress(stage, evaluations, cost):
+        print(f"  {stage:<22} {evaluations:4d} evaluations, cost {cost:.2f}", flush=True)
+
     res = fit(
         train,
         base,
@@ -108,18 +179,44 @@ def run(args) -> int:
         bounds=(lo, hi),
         max_nfev=args.max_iter,
         workers=args.workers,
+        ray_address=args.ray,
         ref_coil=args.ref_coil,
+        n_boot=args.bootstrap,
+        seed=args.seed,
+        staged=not args.no_stages,
+        tracker_offset_sigma_px=args.tracker_offset_px,
+        stiffness_sigma=args.stiffness_sigma,
+        progress=progress,
     )
+    for f in (args.out, args.report):  # the argument types allow folders still to be made
+        if f:
+            Path(f).parent.mkdir(parents=True, exist_ok=True)
     for f in (args.out, args.report):  # the argument types allow folders still to be made
         if f:
             Path(f).parent.mkdir(parents=True, exist_ok=True)
     write_fitted_rig(Path(args.out), base, res, base_source=src)
     print(
-        f"fit of {len(train)} session(s) in {res.seconds:.1f} s, {res.nfev} replays: {res.message}"
+        f"fit of {len(train)} session(s) in {res.seconds:.1f} s: {res.evaluations} "
+        f"evaluations, {res.simulated_s:.0f} s of physics replayed on {res.parallel}"
     )
-    print(f"{'parameter':<16} {'scale':>8} {'sigma':>8}")
-    for n, v, s in zip(res.names, res.scales, res.sigma, strict=True):
-        print(f"{n:<16} {v:8.4f} {s:8.4f}")
+    for o in res.observations:
+        print(f"observations {o['session']} ({o['source']}): {o['force']}")
+    print(f"base rig: {src}; cost {res.cost_before:.1f} -> {res.cost_after:.2f}")
+    print(f"{'parameter':<16} {'scale':>8} {'95 % interval':>20} {'sigma (iid GN)':>15}")
+    for n, v, c, si in zip(res.names, res.scales, res.ci95, res.sigma_iid, strict=True):
+        iv = "not identifiable" if not all(map(math.isfinite, c)) else f"[{c[0]:.4f}, {c[1]:.4f}]"
+        print(f"{n:<16} {v:8.4f} {iv:>20} {si:15.5f}")
+    deg = res.identifiability.get("degenerate", [])
+    print(
+        f"identifiability: {res.identifiability.get('rank')} of "
+        f"{len(res.identifiability.get('names', []))} directions determined "
+        f"(parameters {', '.join(res.identifiability.get('names', []))})"
+    )
+    for d in deg:
+        print(f"  undetermined: {d['combination']} ({d.get('known_as') or 'unknown'})")
+        print(f"    separate by: {d['separate_by']}")
+    for d in res.identifiability.get("weak", []):
+        print(f"  weakly determined (sd {100 * d['sd_log']:.0f} %): {d['combination']}")
     for tag, b, a in (
         ("train", res.before, res.after),
         ("validate", res.validation_before, res.validation_after),
@@ -133,6 +230,12 @@ def run(args) -> int:
     for n in res.notes:
         print(f"note: {n}")
     if args.report:
-        Path(args.report).write_text(json.dumps(res.to_dict(), indent=1))
+        Path(args.report).write_text(json.dumps(_finite(res.to_dict()), indent=1))
     print(f"fitted rig: {args.out}")
     return 0
+
+
+def _finite(v):
+    from ufsmm_sim.twin.compare import _finite as f
+
+    return f(v)

@@ -69,6 +69,18 @@ def register(sub) -> None:
         default=0,
         help="noise seed (default 0)",
     )
+    p.add_argument(
+        "--scene",
+        default=None,
+        type=argtypes.ScenarioFile(),
+        help="put the parts and obstacles of a scenario (a shipped name or a YAML file) in the "
+        "dish; with --record they go into the session's meta.json",
+    )
+    p.add_argument(
+        "--no-track",
+        action="store_true",
+        help="with --record: do not run the colour tracker on the frames (no track_* columns)",
+    )
     p.set_defaults(func=run)
 
 
@@ -80,7 +92,12 @@ def run(args) -> int:
     from ufsmm_sim.errors import ConfigError
     from ufsmm_sim.sim import SimBackend
 
-    sim = SimBackend(robot=args.robot, rig=args.rig, seed=args.seed)
+    scene = None
+    if args.scene is not None:
+        from ufsmm_sim.scenario_spec import load_scenario
+
+        scene = load_scenario(args.scene).scene
+    sim = SimBackend(robot=args.robot, rig=args.rig, seed=args.seed, scene=scene)
     x, y, th = args.pose
     check_pose_in_dish(args.pose, sim.rig.dish.radius_m)
     try:
@@ -91,12 +108,21 @@ def run(args) -> int:
     fps = args.fps or sim.rig.camera.fps
     period = sim.timestep_s * max(1, round(1 / fps / sim.timestep_s))
     recorder = None
+    tracker = None
     if args.record:
         from ufsmm_sim.session import SessionWriter
 
         recorder = SessionWriter(
-            args.record, sim=sim, source="twin", command=" ".join(["ufsmm-sim twin"])
+            args.record,
+            sim=sim,
+            source="twin",
+            command="ufsmm-sim twin",
+            meta={"scene_file": args.scene, "currents_A": list(args.currents)},
         )
+        if not args.no_track:
+            from ufsmm_sim.tracking.color import ColorTracker
+
+            tracker = ColorTracker(sim.robot, sim.rig.camera)
     k = sim.robot.k_N_per_m
     print(
         f"robot {sim.robot.robot_id} ({sim.robot.spring_colour}, Kx={k[0]:.3f} Ky={k[1]:.3f} N/m), "
@@ -113,7 +139,9 @@ def run(args) -> int:
         for i in range(n_frames + 1):
             st = sim.state()
             if recorder is not None:
-                recorder.write(sim.grab_frame(), st)
+                frame = sim.grab_frame()
+                reading = tracker.update(frame) if tracker is not None else None
+                recorder.write(frame, st, reading=reading)
             if st.t_s >= next_print - 1e-9:
                 px, py, pth = st.robot_pose
                 speed = float(np.hypot(*st.robot_vel[:2])) * 1e3
