@@ -424,13 +424,27 @@ def _add_part(
             **attrs,
         )
     else:
+        from ufsmm_sim.convex import convex_pieces
+
         v = p.outline_m()
         v = v - _polygon_centroid(v)
-        verts = np.concatenate([np.c_[v, np.zeros(len(v))], np.c_[v, np.full(len(v), t)]])
-        ET.SubElement(asset, "mesh", name=f"mesh_{p.name}", vertex=_mm(verts.ravel()))
-        ET.SubElement(
-            body, "geom", name=f"part_{p.name}_geom", type="mesh", mesh=f"mesh_{p.name}", **attrs
-        )
+        # MuJoCo meshes collide as their convex hull: a non-convex part (an L) is its convex
+        # pieces, one mesh each (a convex polygon is one piece, named as before)
+        pieces = convex_pieces(v)
+        for k, piece in enumerate(pieces):
+            sfx = "" if len(pieces) == 1 else f"_{k}"
+            verts = np.concatenate(
+                [np.c_[piece, np.zeros(len(piece))], np.c_[piece, np.full(len(piece), t)]]
+            )
+            ET.SubElement(asset, "mesh", name=f"mesh_{p.name}{sfx}", vertex=_mm(verts.ravel()))
+            ET.SubElement(
+                body,
+                "geom",
+                name=f"part_{p.name}_geom{sfx}",
+                type="mesh",
+                mesh=f"mesh_{p.name}{sfx}",
+                **attrs,
+            )
     return c_lin
 
 

@@ -28,13 +28,13 @@ import numpy as np
 
 from ufsmm_sim import __version__
 from ufsmm_sim.control.actuation import ActuationConfig, Actuator
-from ufsmm_sim.control.autopilot import Autopilot, AutopilotSettings, PressTask, PushTask
+from ufsmm_sim.control.autopilot import Autopilot, AutopilotSettings
 from ufsmm_sim.control.limiter import ForceLimiter
 from ufsmm_sim.control.loop import BASELINE_FRAMES, ClosedLoop, camera_period_s
 from ufsmm_sim.control.scripted import ScriptedCommands
 from ufsmm_sim.control.view import TrackingView
-from ufsmm_sim.geometry import film_drag_N_s_m, robot_shape
-from ufsmm_sim.pixels import view_half_extent_m
+from ufsmm_sim.geometry import film_drag_N_s_m
+from ufsmm_sim.outcome import run_failure_reasons
 from ufsmm_sim.scenario_spec import Scenario
 from ufsmm_sim.sinks import LOG_COLUMNS, ForceStats, LogSink, SessionSink, ShadowSink, VideoSink
 
@@ -62,6 +62,8 @@ SUMMARY_KEYS = (
     "tracker_hz",
     "seed",
     "version",
+    "failure_reasons",
+    "attempts",
 )
 SESSION_FRAME_STRIDE = 16
 """Lossless full frames are rendered and stored every 16th frame (2.5 Hz): PNG of a noisy
@@ -138,30 +140,7 @@ def make_controller(sc: Scenario, settings: AutopilotSettings):
     """The scenario's controller: the autopilot on its tasks, or the scripted replay."""
     if sc.controller.type == "scripted":
         return ScriptedCommands.from_csv(sc.controller.commands)
-    tasks = []
-    for t in sc.tasks:
-        if t.kind == "push":
-            tasks.append(PushTask(t.part, t.goal_m, t.tolerance_m))
-        else:
-            tasks.append(PressTask(t.goal_m, t.heading_rad, t.force_N, t.repeat))
-    radii = {p.name: float(np.max(np.hypot(*p.outline_m().T))) * 0.75 for p in sc.scene.parts}
-    robot = sc.robot_config
-    return Autopilot(
-        tasks,
-        robot.geometry.probe_front_y,
-        radii,
-        settings,
-        obstacles=[o.pose[:2] for o in sc.scene.obstacles],
-        drag_centre_m=robot_shape(robot).drag_centre_m,
-        workspace_m=_workspace(sc),
-    )
-
-
-def _workspace(sc: Scenario):
-    """Camera view less the robot's half-length on each side: the robot stays in sight."""
-    hx, hy = view_half_extent_m(sc.rig_config.camera)
-    margin = sc.robot_config.geometry.height * 0.6
-    return ((-(hx - margin), hx - margin), (-(hy - margin), hy - margin))
+    return Autopilot.for_scenario(sc, settings)
 
 
 def run_scenario(
@@ -301,8 +280,20 @@ def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, sha
     placed = all(placement[k] <= tol[k] for k in placement)
     violations = stats.violations
     frames = len(stats.t_s)
+    scored_on = "twin truth" if be.has_truth else "tracked force and detected parts (rig: no truth)"
+    reasons = run_failure_reasons(
+        ctrl,
+        placement,
+        tol,
+        violations,
+        sc.threshold_N * 1e6,
+        sc.threshold_axis,
+        stats.max_true_uN() if be.has_truth else stats.max_tracked_uN(),
+        float(st.t_s),
+        scored_on,
+    )
     summary = {
-        "success": bool(placed and violations == 0 and ctrl.done),
+        "success": bool(placed and violations == 0 and ctrl.done and not reasons),
         "placement_error_um": {k: round(v, 2) for k, v in placement.items()},
         "max_tracked_force_uN": stats.max_tracked_uN(),
         "max_true_force_uN": stats.max_true_uN(),
@@ -314,18 +305,18 @@ def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, sha
         "tracker_hz": round(frames / loop.perception_s, 1) if loop.perception_s > 0 else None,
         "seed": seed,
         "version": __version__,
+        "failure_reasons": reasons,
+        "attempts": list(getattr(ctrl, "attempts", [])),
         # more than the contract asks:
         "scenario": sc.name,
         "guiding": guiding,
-        "tasks_done": getattr(ctrl, "task_i", None),
+        "tasks_done": getattr(ctrl, "tasks_done", getattr(ctrl, "task_i", None)),
         "tasks_total": len(sc.tasks),
         "frames": frames,
         "tracking_lost_frames": stats.lost_frames,
         "threshold_axis": sc.threshold_axis,
         "backend": backend_name,
-        "scored_on": "twin truth"
-        if be.has_truth
-        else "tracked force and detected parts (rig: no truth)",
+        "scored_on": scored_on,
     }
     if shadow_sink is not None:
         summary["shadow"] = shadow_sink.summary()

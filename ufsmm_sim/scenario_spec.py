@@ -421,7 +421,7 @@ def load_scenario(path: str | Path) -> Scenario:
     ck.mapping(cam, ("camera",), set(), {"effects"})
     out = data.get("outputs") or {}
     ck.mapping(out, ("outputs",), set(), {"video", "session"})
-    return Scenario(
+    sc = Scenario(
         path=path,
         name=str(data["name"]),
         description=str(data.get("description", "")),
@@ -450,3 +450,7 @@ def load_scenario(path: str | Path) -> Scenario:
         },
         raw=data,
     )
+    from ufsmm_sim.scenario_checks import check_geometry
+
+    check_geometry(sc, ck.fail)
+    return sc

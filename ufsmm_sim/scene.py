@@ -24,7 +24,9 @@ class PartSpec:
     name : str
     shape : str
         ``square`` (size = (side,)), ``rectangle`` (size = (width, height)), ``disk``
-        (size = (diameter,), e.g. a cell), ``polygon`` (``vertices``: convex, CCW, part frame).
+        (size = (diameter,), e.g. a cell), ``polygon`` (``vertices``: a simple polygon in the
+        part frame, convex or not, e.g. a triangle or an L-part; the model builds a
+        non-convex one from convex pieces).
     size_m : tuple of float
     pose : tuple of float
         ``(x_m, y_m, theta_rad)`` on the dish.
@@ -61,10 +63,11 @@ class PartSpec:
             v = np.asarray(self.vertices_m, dtype=float)
             if v.ndim != 2 or v.shape[0] < 3 or v.shape[1] != 2 or not np.all(np.isfinite(v)):
                 raise ConfigError(f"{where}: polygon needs >= 3 finite (x, y) vertices")
-            e1, e2 = np.roll(v, -1, 0) - v, np.roll(v, -2, 0) - np.roll(v, -1, 0)
-            cross = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-            if not (np.all(cross > 0) or np.all(cross < 0)):
-                raise ConfigError(f"{where}: polygon vertices must form a convex polygon")
+            if not _is_simple(v):
+                raise ConfigError(
+                    f"{where}: polygon vertices must form a simple polygon (convex, or not, "
+                    "like an L-part; no crossing edges, no zero-length edges)"
+                )
 
     def outline_m(self) -> np.ndarray:
         """Footprint outline in the part frame, shape (k, 2), metres (disk: 32-gon)."""
@@ -78,8 +81,9 @@ class PartSpec:
             t = np.linspace(0, 2 * np.pi, 32, endpoint=False)
             return self.size_m[0] / 2 * np.stack([np.cos(t), np.sin(t)], 1)
         v = np.asarray(self.vertices_m, dtype=float)
-        a, b = v[1] - v[0], v[2] - v[1]
-        return v if a[0] * b[1] - a[1] * b[0] > 0 else v[::-1]
+        # counter-clockwise by the signed area (a local turn misleads at a reflex vertex)
+        x, y = v.T
+        return v if np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)) > 0 else v[::-1]
 
     @property
     def area_m2(self) -> float:
@@ -106,6 +110,33 @@ class PartSpec:
     @property
     def mass_kg(self) -> float:
         return self.area_m2 * self.thickness_m * self.density_kg_m3
+
+
+def _is_simple(v: np.ndarray) -> bool:
+    """Whether the closed polyline ``v`` (k, 2) is a simple polygon: non-zero edges, no two
+    non-adjacent edges touching, non-zero area."""
+    n = len(v)
+    e = np.roll(v, -1, 0) - v
+    if np.any(np.hypot(*e.T) == 0):
+        return False
+    x, y = v.T
+    if abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) == 0:
+        return False
+
+    def cross(o, a, b) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    for i in range(n):
+        a, b = v[i], v[(i + 1) % n]
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue  # adjacent through the closing edge
+            c, d = v[j], v[(j + 1) % n]
+            d1, d2 = cross(a, b, c), cross(a, b, d)
+            d3, d4 = cross(c, d, a), cross(c, d, b)
+            if d1 * d2 <= 0 and d3 * d4 <= 0:
+                return False
+    return True
 
 
 @dataclass(frozen=True)

@@ -1,36 +1,61 @@
-"""Force-guided autopilot: plans and executes pushes from what the camera sees.
+"""Force-guided autopilot that checks its own work: plan, route, push, back off, verify.
 
 The paper's operator drove the robot by hand and watched a force readout that turned red
-above a threshold. The autopilot does that job: for each task it plans an approach behind
-the part on the line to its goal, aligns, pushes while steering the part onto the line, and
-backs off; it closes the loop on the **tracked** force (never the twin's truth) and, with
-guiding on, scales its pull down as the tracked force nears the threshold and releases it
-above ``stop_fraction`` of it (that is the loop's :class:`~ufsmm_sim.control.limiter.ForceLimiter`,
-shared with the console). It sees only an :class:`~ufsmm_sim.control.controller.Observation`:
-the tracked robot pose and spring force, and the detected part poses, exactly as the rig
-provides them.
+above a threshold. The autopilot does that job from what the camera sees (an
+:class:`~ufsmm_sim.control.controller.Observation`: the tracked robot pose and spring force,
+the detected part poses; never the twin's truth), and its pulls pass through the loop's
+guiding limiter like every controller's.
 
-Everything is SI; the robot is overdamped (velocity ~ pull / drag), so the controller
-commands *forces* through a velocity-like proportional law with a friction floor.
+Per push task, one *attempt* is:
+
+1. **plan** a push (:func:`~ufsmm_sim.control.pushing.plan_push`: a fixed straight line from
+   the part's detected pose to its goal, with a sideways offset if the robot needs one, or
+   two pushes through an intermediate point) and a **route** to the approach pose behind the
+   part (:class:`~ufsmm_sim.control.planner.Planner`: the robot's real outline among the
+   parts' and obstacles' convex outlines; the pushed part is an obstacle too, so the robot
+   never drives through it to reach its far side);
+2. **travel** the route's legs (turn in place, drive straight with a pure-pursuit steer onto
+   the leg), then **align** to the push heading;
+3. **push** along the fixed line: the push direction aims at a point a fixed look-ahead
+   beyond the part *on the line* (so it never swings round near the goal), the heading is
+   trimmed to keep the probe on the part, the speed drops near contact and the goal;
+4. **back off** straight and **verify**: the task is done only when the *detected* part stays
+   within tolerance of its goal over the whole verification window with the robot clear.
+
+A part that slips off the probe, a push or a leg that makes no progress for
+``stall_time_s`` (pressed into something), or a failed verification ends the attempt: the
+robot backs off and re-plans from the new detections, up to ``max_attempts``; then the task
+fails with a reason (:attr:`Autopilot.failure_reasons`) and the next task starts. A plan
+that cannot exist (no push reaches the goal, no clear route) is reported the same way, with
+what blocks it. :attr:`Autopilot.attempts` counts attempts per task.
+
+Press tasks (the transport's control pushes) route to a start pose before the pressed face,
+press up to the force (kept below the threshold with guiding), hold, release, ``repeat``
+times.
+
+Everything is SI; the robot is overdamped (velocity ~ pull / drag), so the autopilot commands
+forces through a velocity-like proportional law with a friction floor.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ufsmm_sim.control.controller import ForceRequest, Observation, heading_of, push_axis, wrap
+from ufsmm_sim.control.planner import Footprint, Leg, NoRoute, Planner, PlannerSettings
+from ufsmm_sim.control.pushing import NoPush, PartShape, PushSegment, PushSettings, plan_push
 
 ALIGN_PULL_N = 0.6e-6
-"""Pull along the wanted heading while aligning: below static friction, so the robot turns
-on the spot (the field's torque beats friction by ~20x at this force)."""
+"""Pull along the wanted heading while turning in place: below static friction, so the robot
+turns on the spot (the actuator's rotation mode; the field's torque beats friction ~20x)."""
 
 
-def _rot(theta: float) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, -s], [s, c]])
+def _wrap90(a: float) -> float:
+    """Angle wrapped to [-pi/4, pi/4)."""
+    return (a + math.pi / 4) % (math.pi / 2) - math.pi / 4
 
 
 @dataclass(frozen=True)
@@ -58,7 +83,7 @@ class PressTask:
 
 @dataclass
 class AutopilotSettings:
-    """Controller gains and limits (SI). Defaults suit robots 2-3 in the default rig."""
+    """Controller gains and limits (SI). Defaults suit the Table I robots in the default rig."""
 
     travel_speed_m_s: float = 1.5e-3
     push_speed_m_s: float = 0.6e-3
@@ -69,36 +94,57 @@ class AutopilotSettings:
     max_pull_N: float = 20e-6
     position_tol_m: float = 25e-6
     final_zone_m: float = 70e-6
-    """Within this distance of a target the robot stops turning towards it."""
-    heading_tol_rad: float = math.radians(6)
+    """Within this distance of a leg's end the robot stops steering and closes the rest
+    along its axis."""
+    heading_tol_rad: float = math.radians(4)
+    turn_timeout_s: float = 3.0
     clearance_m: float = 120e-6
-    """Gap kept between the probe front and a part while approaching it."""
-    lateral_tol_m: float = 90e-6
-    """A part this far off the probe's centre line is re-approached."""
-    retreat_m: float = 350e-6
-    max_retreat_m: float = 1.2e-3
-    sweep_radius_m: float = 0.93e-3
-    """Probe tip to drag centre (0.82 mm) plus half a part's diagonal."""
-    lead_in_m: float = 400e-6
+    """Probe-to-part gap within which a push counts as being in contact."""
+    pursuit_m: float = 0.4e-3
+    """Look-ahead of the leg-following steer."""
+    push_lookahead_m: float = 1.0e-3
+    """Look-ahead on the push line of the pushed part's steer."""
     steer_length_m: float = 1.2e-3
-    """Heading correction per lateral probe error while pushing (rad per m^-1): turning
-    about the drag centre already swings the tip ~0.8 mm/rad, so anything shorter than
-    ~1.6 mm overshoots."""
-    waypoint_radius_m: float = 250e-6
-    """Length of the straight run-in along the push line before the approach point."""
-    avoid_radius_m: float = 820e-6
-    """Robot-centre to part-centre distance kept while travelling (half the robot's
-    diagonal plus a part)."""
+    """Heading trim per sideways probe error while pushing (rad per m^-1): turning about the
+    drag centre already swings the tip ~0.8 mm/rad, so anything shorter than ~1.6 mm
+    overshoots."""
+    max_steer_rad: float = 0.35
+    back_off_m: float = 250e-6
+    back_off_speed_m_s: float = 0.4e-3
+    verify_s: float = 0.45
+    """Verification window after backing off (covers a full frame: one every 16 frames)."""
+    stall_time_s: float = 2.0
+    stall_progress_m: float = 25e-6
+    max_attempts: int = 4
     guiding: bool = True
     """Slow down near contacts and keep control pushes below the threshold (the loop's
     limiter then also caps and scales every pull)."""
     threshold_N: float = 3e-6
+    planner: PlannerSettings = field(default_factory=PlannerSettings)
+    push: PushSettings = field(default_factory=PushSettings)
 
 
-@dataclass
-class _Goto:
-    target: np.ndarray
-    heading: float
+class PartPoses:
+    """The detected part poses with their headings made continuous.
+
+    The detector's heading is the minimum-area rectangle's, known mod 90 degrees; each
+    update takes the equivalent nearest to the last estimate, starting from the scene's
+    poses, so a rectangle keeps its long side (parts turn far less than 45 degrees between
+    frames)."""
+
+    def __init__(self, start: dict[str, tuple[float, float, float]]) -> None:
+        self.poses = {k: np.array(v, dtype=float) for k, v in start.items()}
+
+    def update(self, detected: dict) -> dict[str, np.ndarray]:
+        for name, pose in detected.items():
+            p = np.asarray(pose, dtype=float)
+            last = self.poses.get(name)
+            if last is None:
+                self.poses[name] = p.copy()
+                continue
+            th = last[2] + _wrap90(p[2] - last[2])
+            self.poses[name] = np.array([p[0], p[1], th])
+        return self.poses
 
 
 class Autopilot:
@@ -107,52 +153,99 @@ class Autopilot:
     Parameters
     ----------
     tasks : list of PushTask / PressTask
-    probe_front_m : float
-        Robot-frame y of the probe front at zero deflection.
-    drag_centre_m : (float, float)
-        Robot-frame point the robot turns about (its footprint centroid, where the film drag
-        acts): travel targets are given for it, so a turn on the spot does not move them.
-    workspace_m : ((x0, x1), (y0, y1))
-        Where the drag centre may travel (the camera's view less the robot's size, so the
-        robot stays in sight).
-    part_radius_m : dict
-        name -> half extent of each part along a push (for planning contact).
+    footprint : Footprint
+        The robot's outline (:meth:`Footprint.of_robot`).
+    shapes : dict
+        Part name -> :class:`PartShape`.
+    part_poses : dict
+        Part name -> start pose ``(x, y, theta)`` (the scene's: what the operator knows).
+    obstacles : dict
+        Fixed obstacle name -> convex polygon (k, 2), dish frame.
+    view_m : ((x0, x1), (y0, y1))
+        The camera's view at the dish (the robot stays inside it).
     settings : AutopilotSettings
+
+    Attributes
+    ----------
+    failure_reasons : list of str
+        One line per failed task (empty on success).
+    attempts : list of int
+        Attempts per task (0 for tasks not reached).
+    log : list of str
+        Events (phase changes, re-plans, failures), in order.
     """
 
     def __init__(
         self,
         tasks,
-        probe_front_m: float,
-        part_radius_m: dict[str, float],
+        footprint: Footprint,
+        shapes: dict[str, PartShape],
+        part_poses: dict[str, tuple[float, float, float]],
+        obstacles: dict[str, np.ndarray],
+        view_m,
         settings: AutopilotSettings | None = None,
-        obstacles: list | None = None,
-        drag_centre_m: tuple[float, float] = (0.0, 0.0),
-        workspace_m: tuple[tuple[float, float], tuple[float, float]] = (
-            (-3e-3, 3e-3),
-            (-2.4e-3, 2.4e-3),
-        ),
     ) -> None:
         self.tasks = list(tasks)
-        self.front = probe_front_m
-        self.part_r = dict(part_radius_m)
+        self.fp = footprint
+        self.shapes = dict(shapes)
+        self.parts = PartPoses(part_poses)
+        self.fixed = {k: np.asarray(v, dtype=float) for k, v in obstacles.items()}
         self.s = settings or AutopilotSettings()
-        self.obstacles = obstacles or []
-        self.drag_centre = np.asarray(drag_centre_m, dtype=float)
-        self.bounds = workspace_m
+        self.planner = Planner(footprint, view_m, self.s.planner)
         self.task_i = 0
         self.phase = "plan"
         self.phase_t0 = 0.0
-        self._goto: _Goto | None = None
-        self._waypoints: list[np.ndarray] = []
-        self._press_count = 0
         self.log: list[str] = []
+        self.failure_reasons: list[str] = []
+        self.attempts = [0] * len(self.tasks)
         self.done = not self.tasks
+        self._legs: list[Leg] = []
+        self._leg_i = 0
+        self._leg_phase = "turn"
+        self._final_heading = 0.0
+        self._segments: list[PushSegment] = []
+        self._issue = ""
+        self._after_back_off = "plan"
+        self._mark = (0.0, 0.0)  # (t, progress) of the stall detector
+        self._back_from = np.zeros(2)
+        self._verify_ok = True
+        self._press_count = 0
+        self._mark_contact = False
+        self._continuing = False
+
+    @classmethod
+    def for_scenario(cls, sc, settings: AutopilotSettings) -> Autopilot:
+        """The autopilot of a validated :class:`~ufsmm_sim.scenario_spec.Scenario`: its tasks,
+        the robot's footprint, the parts' shapes and start poses, the obstacles' boxes and
+        the camera's view (what the operator knows before the run)."""
+        from ufsmm_sim.pixels import view_half_extent_m
+
+        tasks = []
+        for t in sc.tasks:
+            if t.kind == "push":
+                tasks.append(PushTask(t.part, t.goal_m, t.tolerance_m))
+            else:
+                tasks.append(PressTask(t.goal_m, t.heading_rad, t.force_N, t.repeat))
+        hx, hy = view_half_extent_m(sc.rig_config.camera)
+        return cls(
+            tasks,
+            Footprint.of_robot(sc.robot_config),
+            {p.name: PartShape.of_spec(p) for p in sc.scene.parts},
+            {p.name: p.pose for p in sc.scene.parts},
+            {o.name: obstacle_polygon(o) for o in sc.scene.obstacles},
+            ((-hx, hx), (-hy, hy)),
+            settings,
+        )
 
     # --------------------------------------------------------------------------- public
     @property
     def current_task(self):
         return self.tasks[self.task_i] if self.task_i < len(self.tasks) else None
+
+    @property
+    def tasks_done(self) -> int:
+        """Tasks finished and verified (processed minus failed)."""
+        return self.task_i - len(self.failure_reasons)
 
     def describe(self) -> str:
         t = self.current_task
@@ -163,11 +256,15 @@ class Autopilot:
 
     def act(self, obs: Observation) -> ForceRequest:
         """Force request (dish frame, N) with the wanted heading (rad) for this frame."""
+        th = float(obs.robot_pose[2])
         if self.done or not obs.robot_ok:
-            # no lock: stop pulling (the runner's supervisor zeroes the coils if it lasts)
-            return ForceRequest.zero(float(obs.robot_pose[2]))
+            return ForceRequest.zero(th)
+        parts = self.parts.update(obs.parts)
         task = self.current_task
-        f, hd = self._push(task, obs) if task.kind == "push" else self._press(task, obs)
+        if task.kind == "push":
+            f, hd = self._push_task(task, obs, parts)
+        else:
+            f, hd = self._press_task(task, obs, parts)
         return ForceRequest(np.asarray(f, dtype=float), float(hd))
 
     # ---------------------------------------------------------------------------- phases
@@ -177,137 +274,355 @@ class Autopilot:
         self.phase = phase
         self.phase_t0 = t
 
+    def _note(self, t: float, msg: str) -> None:
+        self.log.append(f"{t:7.3f} s  {self.describe()}: {msg}")
+
     def _next_task(self, t: float) -> None:
         self.task_i += 1
-        self._waypoints = []
+        self._segments = []
+        self._issue = ""
         self.phase = "plan"
         self.phase_t0 = t
         if self.task_i >= len(self.tasks):
             self.done = True
-            self.log.append(f"{t:7.3f} s  all tasks done")
+            ok = len(self.tasks) - len(self.failure_reasons)
+            self.log.append(f"{t:7.3f} s  all tasks processed ({ok}/{len(self.tasks)} done)")
 
-    def _push(self, task: PushTask, obs: Observation):
-        """plan -> approach (to a lead-in point behind the part on its push line) -> align
-        (turn on the spot there) -> push (drive along the line, steering the probe onto it,
-        then push the part to the goal) -> retreat; back_off and re-plan when the part slips
-        off the probe.
+    def _fail(self, t: float, why: str) -> None:
+        task = self.current_task
+        what = (
+            f"push {task.part} to ({task.goal_m[0] * 1e6:.0f}, {task.goal_m[1] * 1e6:.0f}) um"
+            if task.kind == "push"
+            else f"press at ({task.target_m[0] * 1e6:.0f}, {task.target_m[1] * 1e6:.0f}) um"
+        )
+        n = self.attempts[self.task_i]
+        reason = f"task {self.task_i + 1} ({what}) failed after {n} attempt(s): {why}"
+        self.failure_reasons.append(reason)
+        self.log.append(f"{t:7.3f} s  {reason}")
+        self._next_task(t)
 
-        The robot turns about its drag centre (the footprint centroid, ~0.2 mm behind the
-        footprint centre), so its probe tip swings ~0.8 mm per radian: the turn is done far
-        from the part, and steering while pushing is gentle (``steer_length_m``)."""
+    def _retry(self, t: float, why: str, back_off: bool = True) -> None:
+        """End this attempt (``why``): back off, then plan again (or fail when out of
+        attempts)."""
+        self._issue = why
+        self._note(t, f"{why}: back off and re-plan")
+        self._segments = []
+        if back_off:
+            self._start_back_off(t, "plan")
+        else:
+            self._set("plan", t)
+
+    def _start_back_off(self, t: float, then: str) -> None:
+        self._after_back_off = then
+        self._back_from = None
+        self._set("back_off", t)
+
+    def _obstacles(self, parts: dict) -> dict[str, np.ndarray]:
+        """Every convex outline the robot must keep clear of: fixed obstacles and parts."""
+        polys = dict(self.fixed)
+        for name, pose in parts.items():
+            if name in self.shapes:
+                polys[name] = self.shapes[name].at(pose)
+        return polys
+
+    def centre(self, pose) -> np.ndarray:
+        """Drag-centre position of a tracked robot pose."""
+        return self.fp.centre_of(pose)
+
+    # ------------------------------------------------------------------------ push tasks
+    def _push_task(self, task: PushTask, obs: Observation, parts: dict):
         s = self.s
-        pose = obs.robot_pose
-        xy, th = pose[:2], float(pose[2])
-        part = obs.parts.get(task.part)
-        if part is None:
+        t = obs.t_s
+        th = float(obs.robot_pose[2])
+        if task.part not in parts:
+            self._fail(t, f"part {task.part} is not in the scene")
             return np.zeros(2), th
-        p = np.asarray(part[:2], dtype=float)
-        goal = np.asarray(task.goal_m, dtype=float)
-        to_goal = goal - p
-        dist_goal = float(np.hypot(*to_goal))
-        r = self.part_r.get(task.part, 75e-6)
         if self.phase == "plan":
-            if dist_goal <= task.tolerance_m * 0.6:
-                self._set("retreat", obs.t_s)
-            else:
-                u = to_goal / dist_goal
-                lead_in = p - u * (r + s.clearance_m + self.front + s.lead_in_m)
-                # where the drag centre must be so the turn there leaves the origin at lead_in
-                centre = lead_in + _rot(heading_of(u)) @ self.drag_centre
-                self._waypoints = self._route(
-                    self._centre(pose), centre, exclude=task.part, parts=obs.parts
-                )
-                self._goto = _Goto(centre, heading_of(u))
-                self._set("approach", obs.t_s)
-        if self.phase == "approach":
+            return self._plan_push(task, obs, parts)
+        if self.phase in ("travel", "align"):
             f, hd, arrived = self._travel(obs)
             if arrived:
-                self._set("align", obs.t_s)
+                self._set("push", t)
+                self._mark = (t, -math.inf)
+                self._mark_contact = False
             return f, hd
-        if self.phase == "align":
-            # rotation only (the actuator's rotation mode): holding position here would need
-            # pulls across the axis, whose weak field stalls the turn short of the heading
-            if abs(wrap(th - heading_of(to_goal))) < s.heading_tol_rad:
-                self._set("push", obs.t_s)
-            elif obs.t_s - self.phase_t0 > 3.0:
-                self._set("plan", obs.t_s)
-            return ALIGN_PULL_N * push_axis(heading_of(to_goal)), heading_of(to_goal)
         if self.phase == "push":
-            u = to_goal / dist_goal
-            n = np.array([u[1], -u[0]])
-            a = push_axis(th)
-            tip = xy + a * self.front
-            lateral = float((tip - p) @ n)  # probe tip off the push line (+: to the line's right)
-            ahead = float((p - tip) @ u)  # part centre ahead of the tip along the line
-            if dist_goal <= task.tolerance_m * 0.5 or ahead < -r:
-                self._set("retreat", obs.t_s)
-                return np.zeros(2), th
-            near = ahead < r + 0.5 * s.clearance_m
-            if near and abs(lateral) > s.lateral_tol_m:
-                self.log.append(
-                    f"{obs.t_s:7.3f} s  part {task.part} off the probe (lateral "
-                    f"{lateral * 1e6:.0f} um, ahead {ahead * 1e6:.0f} um): re-plan"
-                )
-                self._set("back_off", obs.t_s)
-                return np.zeros(2), th
-            hd = heading_of(u) + float(np.clip(lateral / s.steer_length_m, -0.35, 0.35))
-            # with guiding the pilot slows down where contact forces arise (at the part and
-            # near the goal); without it, like the paper's unguided operator, it does not
-            speed = s.push_speed_m_s
-            if near and s.guiding:
-                speed = min(speed, max(0.15e-3, dist_goal / 0.5))
-            pull = min(speed * s.drag_N_s_m + s.friction_N, s.max_pull_N)
-            return pull * push_axis(hd), hd
+            return self._push(task, obs, parts)
         if self.phase == "back_off":
-            if obs.t_s - self.phase_t0 > 0.6:
-                self._set("plan", obs.t_s)
-                return np.zeros(2), th
-            return -(s.friction_N + 0.3e-3 * s.drag_N_s_m) * push_axis(th), th
-        if self.phase == "retreat":
-            # back straight out until a turn on the spot cannot sweep the robot into a part
-            # (the turn sweeps a disc of ``sweep_radius_m`` about the drag centre)
-            t = obs.t_s - self.phase_t0
-            clear = self._sweep_clear(pose, obs.parts)
-            if (t > s.retreat_m / 0.5e-3 and clear) or t > s.max_retreat_m / 0.5e-3:
-                self._next_task(obs.t_s)
-                return np.zeros(2), th
-            return -(s.friction_N + 0.5e-3 * s.drag_N_s_m) * push_axis(th), th
+            return self._back_off(obs)
+        if self.phase == "verify":
+            p = parts[task.part][:2]
+            err = float(np.hypot(*(p - np.asarray(task.goal_m))))
+            if err > task.tolerance_m:
+                self._verify_ok = False
+                self._issue = (
+                    f"after backing off the part is {err * 1e6:.0f} um from its goal "
+                    f"(tolerance {task.tolerance_m * 1e6:.0f} um)"
+                )
+            if t - self.phase_t0 >= s.verify_s:
+                if self._verify_ok:
+                    self._note(t, f"verified: {task.part} within {err * 1e6:.0f} um of its goal")
+                    self._next_task(t)
+                else:
+                    self._note(t, self._issue + ": re-plan")
+                    self._set("plan", t)
+            return np.zeros(2), th
         raise RuntimeError(f"unknown phase {self.phase}")
 
-    def _sweep_clear(self, pose, parts: dict) -> bool:
-        c = self._centre(pose)
-        return all(
-            np.hypot(*(np.asarray(v[:2]) - c)) > self.s.sweep_radius_m for v in parts.values()
-        )
-
-    def _press(self, task: PressTask, obs: Observation):
-        s = self.s
+    def _plan_push(self, task: PushTask, obs: Observation, parts: dict):
+        t = obs.t_s
         th = float(obs.robot_pose[2])
-        a_goal = push_axis(task.heading_rad)
-        target = np.asarray(task.target_m, dtype=float)
-        if self.phase == "plan":
-            start = target - a_goal * (self.front + s.clearance_m + 100e-6)
-            start = start + _rot(task.heading_rad) @ self.drag_centre
-            self._waypoints = self._route(
-                self._centre(obs.robot_pose), start, exclude=None, parts={}
+        if not self._segments:
+            # a new attempt, or the rest of one after an intermediate push
+            if not self._continuing:
+                if self.attempts[self.task_i] >= self.s.max_attempts:
+                    self._fail(t, f"not placed within tolerance; last: {self._issue}")
+                    return np.zeros(2), th
+                self.attempts[self.task_i] += 1
+            self._continuing = False
+            pose = parts[task.part]
+            goal = np.asarray(task.goal_m, dtype=float)
+            if float(np.hypot(*(pose[:2] - goal))) <= 0.5 * task.tolerance_m:
+                self._verify_ok = True
+                self._set("verify", t)
+                return np.zeros(2), th
+            obstacles = self._obstacles(parts)
+            self.planner.set_obstacles(obstacles)
+            others = {k: v for k, v in obstacles.items() if k != task.part}
+            try:
+                self._segments = plan_push(
+                    self.planner, task.part, self.shapes[task.part], pose, goal, others, self.s.push
+                )
+            except NoPush as exc:
+                return self._plan_failed(t, th, f"{task.part}: {exc}")
+        seg = self._segments[0]
+        self.planner.set_obstacles(self._obstacles(parts))
+        start = (*self.centre(obs.robot_pose), th)
+        goal_pose = (*seg.approach_centre(self.fp.front_m), seg.heading)
+        try:
+            route = self.planner.route(start, goal_pose)
+        except NoRoute as exc:
+            self._segments = []
+            return self._plan_failed(t, th, f"no route to the push start behind {task.part}: {exc}")
+        self._start_route(route, t)
+        self._note(
+            t,
+            f"attempt {self.attempts[self.task_i]}: push {len(self._segments)} segment(s), "
+            f"offset {seg.offset_m * 1e6:.0f} um, route of {len(route.legs)} leg(s)"
+            + (" (searched)" if route.searched else ""),
+        )
+        return np.zeros(2), th
+
+    def _plan_failed(self, t: float, th: float, why: str):
+        self._issue = why
+        self._note(t, why)
+        if self.attempts[self.task_i] >= self.s.max_attempts:
+            self._fail(t, why)
+        else:
+            # detections move and the robot's own pose limits routes: back off and try again
+            self._start_back_off(t, "plan")
+        return np.zeros(2), th
+
+    def _start_route(self, route, t: float) -> None:
+        self._legs = list(route.legs)
+        self._leg_i = 0
+        self._leg_phase = "turn"
+        self._final_heading = route.final_heading
+        self._set("travel", t)
+        self._leg_t0 = t
+        self._mark = (t, -math.inf)
+
+    def _push(self, task: PushTask, obs: Observation, parts: dict):
+        s = self.s
+        t = obs.t_s
+        pose = obs.robot_pose
+        th = float(pose[2])
+        seg = self._segments[0]
+        shape = self.shapes[task.part]
+        u, n = seg.direction, seg.normal
+        p = parts[task.part][:2]
+        along = float((p - seg.start) @ u)
+        c = self.centre(pose)
+        tip = c + push_axis(th) * self.fp.front_m
+        ahead = float((p - tip) @ u)  # part centre ahead of the probe front along the line
+        lateral = float((tip - p) @ n) - seg.offset_m  # probe off its place beside the part
+        goal = np.asarray(task.goal_m, dtype=float)
+        end_err = float(np.hypot(*(p - seg.end)))
+        contact = ahead < seg.contact_m + 0.5 * s.clearance_m
+        if seg.final and float(np.hypot(*(p - goal))) <= 0.35 * task.tolerance_m:
+            self._start_back_off(t, "verify")
+            return np.zeros(2), th
+        if along >= seg.length_m - (0.0 if seg.final else max(task.tolerance_m, 50e-6)):
+            if seg.final:
+                self._start_back_off(t, "verify")
+            else:
+                # re-plan the rest from where the part is now
+                self._segments = []
+                self._continuing = True
+                self._start_back_off(t, "plan")
+            return np.zeros(2), th
+        if ahead < -shape.radius_m:
+            self._retry(t, f"part {task.part} is behind the probe ({ahead * 1e6:.0f} um)")
+            return np.zeros(2), th
+        slip = self.fp.probe_half_width_m + 0.5 * _half_width(shape, parts[task.part][2], n)
+        if contact and abs(lateral) > slip:
+            self._retry(
+                t,
+                f"part {task.part} slipped off the probe (sideways {lateral * 1e6:.0f} um)",
             )
-            self._goto = _Goto(start, task.heading_rad)
-            self._set("approach", obs.t_s)
-        if self.phase == "approach":
+            return np.zeros(2), th
+        # stall: no progress along the line (the part's once the probe is on it, else the
+        # probe's own) for stall_time_s
+        progress = along if contact else float(tip @ u)
+        if contact != self._mark_contact:
+            self._mark_contact = contact
+            self._mark = (t, -math.inf)
+        t0, best = self._mark
+        if best == -math.inf or progress > best + s.stall_progress_m:
+            self._mark = (t, progress)
+        elif t - t0 > s.stall_time_s:
+            what = "the part" if contact else "the run-in to the part"
+            self._retry(
+                t,
+                f"push of {task.part} stalled {end_err * 1e6:.0f} um from "
+                f"{'its goal' if seg.final else 'the intermediate point'} ({what} made no "
+                f"progress for {s.stall_time_s:g} s; tracked force "
+                f"{np.hypot(*obs.force_N) * 1e6:.1f} uN)",
+            )
+            if seg.final and contact:
+                self._after_back_off = "verify"
+            return np.zeros(2), th
+        # steer the part onto the fixed line (aim at a point a fixed look-ahead beyond it on
+        # the line), then trim the heading to keep the probe in its place beside the part
+        target = seg.start + u * (along + s.push_lookahead_m)
+        hd = heading_of(target - p) + lateral / s.steer_length_m
+        lim = min(s.max_steer_rad, seg.max_steer_rad)
+        hd = seg.heading + float(np.clip(wrap(hd - seg.heading), -lim, lim))
+        speed = s.push_speed_m_s
+        if s.guiding and (contact or ahead < seg.contact_m + s.clearance_m):
+            speed = min(speed, max(0.15e-3, end_err / 0.5))
+        pull = min(speed * s.drag_N_s_m + s.friction_N, s.max_pull_N)
+        return pull * push_axis(hd), hd
+
+    def _back_off(self, obs: Observation):
+        """Back straight out (no turn: a turn could sweep the probe into what it touched)."""
+        s = self.s
+        t = obs.t_s
+        th = float(obs.robot_pose[2])
+        c = self.centre(obs.robot_pose)
+        if self._back_from is None:
+            self._back_from = c.copy()
+        moved = float(np.hypot(*(c - self._back_from)))
+        if moved >= s.back_off_m or t - self.phase_t0 > 2.5 * s.back_off_m / s.back_off_speed_m_s:
+            nxt = self._after_back_off
+            if nxt == "verify":
+                self._verify_ok = True
+            self._set(nxt, t)
+            return np.zeros(2), th
+        pull = s.friction_N + s.back_off_speed_m_s * s.drag_N_s_m
+        return -pull * push_axis(th), th
+
+    # --------------------------------------------------------------------------- travel
+    def _travel(self, obs: Observation):
+        """Follow the route's legs, then turn to its final heading; returns (force, heading,
+        arrived). A leg that makes no progress for ``stall_time_s`` ends the attempt."""
+        s = self.s
+        t = obs.t_s
+        th = float(obs.robot_pose[2])
+        c = self.centre(obs.robot_pose)
+        if self._leg_i >= len(self._legs):
+            self.phase = "align"
+            if abs(wrap(th - self._final_heading)) < s.heading_tol_rad:
+                return np.zeros(2), th, True
+            if t - self._leg_t0 > s.turn_timeout_s:
+                self._note(
+                    t,
+                    f"final turn stalled {math.degrees(wrap(th - self._final_heading)):.0f} deg short",
+                )
+                return np.zeros(2), th, True
+            return ALIGN_PULL_N * push_axis(self._final_heading), self._final_heading, False
+        leg = self._legs[self._leg_i]
+        if self._leg_phase == "turn":
+            err = wrap(th - leg.heading)
+            if abs(err) < s.heading_tol_rad or t - self._leg_t0 > s.turn_timeout_s:
+                if abs(err) >= s.heading_tol_rad:
+                    self._note(t, f"turn stalled {math.degrees(err):.0f} deg short")
+                self._leg_phase = "drive"
+                self._mark = (t, -math.inf)
+            else:
+                return ALIGN_PULL_N * push_axis(leg.heading), leg.heading, False
+        d = leg.end - leg.start
+        L = float(np.hypot(*d))
+        if L < 1e-9:
+            self._next_leg(t)
+            return np.zeros(2), th, False
+        u = d / L
+        along = float((c - leg.start) @ u)
+        remaining = L - along
+        sign = -1.0 if leg.reverse else 1.0
+        a = push_axis(th)
+        if remaining < s.final_zone_m:
+            e = leg.end - c
+            ax = float(e @ a)
+            if abs(ax) < s.position_tol_m or remaining < -s.final_zone_m:
+                self._next_leg(t)
+                return np.zeros(2), th, False
+            pull = min(s.travel_speed_m_s * 0.3, abs(ax) / 0.25) * s.drag_N_s_m + s.friction_N
+            return math.copysign(pull, ax) * a, th, False
+        t0, best = self._mark
+        if along > best + s.stall_progress_m or best == -math.inf:
+            self._mark = (t, along)
+        elif t - t0 > s.stall_time_s:
+            self._retry(t, f"travel stalled {remaining * 1e6:.0f} um before the end of a leg")
+            return np.zeros(2), th, False
+        look = min(remaining, s.pursuit_m)
+        target = leg.start + u * (along + look)
+        hd = heading_of(target - c) + (math.pi if leg.reverse else 0.0)
+        hd = leg.heading + float(np.clip(wrap(hd - leg.heading), -s.max_steer_rad, s.max_steer_rad))
+        v = min(s.travel_speed_m_s, remaining / 0.3)
+        pull = v * s.drag_N_s_m + s.friction_N
+        return sign * pull * push_axis(hd), hd, False
+
+    def _next_leg(self, t: float) -> None:
+        self._leg_i += 1
+        self._leg_phase = "turn"
+        self._leg_t0 = t
+        self._mark = (t, -math.inf)
+
+    # ----------------------------------------------------------------------- press tasks
+    def _press_task(self, task: PressTask, obs: Observation, parts: dict):
+        s = self.s
+        t = obs.t_s
+        th = float(obs.robot_pose[2])
+        if self.phase == "plan":
+            if self.attempts[self.task_i] >= s.max_attempts:
+                self._fail(t, f"could not reach the press start; last: {self._issue}")
+                return np.zeros(2), th
+            self.attempts[self.task_i] += 1
+            u = push_axis(task.heading_rad)
+            target = np.asarray(task.target_m, dtype=float)
+            start_c = target - u * (self.fp.front_m + s.clearance_m + 100e-6)
+            self.planner.set_obstacles(self._obstacles(parts))
+            try:
+                route = self.planner.route(
+                    (*self.centre(obs.robot_pose), th), (*start_c, task.heading_rad)
+                )
+            except NoRoute as exc:
+                return self._plan_failed(t, th, f"no route to the press start: {exc}")
+            self._start_route(route, t)
+            return np.zeros(2), th
+        if self.phase in ("travel", "align"):
             f, hd, arrived = self._travel(obs)
             if arrived:
-                self._set("align", obs.t_s)
+                self._set("press", t)
             return f, hd
-        if self.phase == "align":
-            g = self._goto
-            if abs(wrap(th - g.heading)) < s.heading_tol_rad:
-                self._set("press", obs.t_s)
-            return ALIGN_PULL_N * push_axis(g.heading), g.heading
+        if self.phase == "back_off":
+            return self._back_off(obs)
         if self.phase == "press":
             fy = float(obs.force_N[1])
             goal_force = self._press_goal(task)
-            if fy >= 0.95 * goal_force or obs.t_s - self.phase_t0 > 4.0:
-                self._set("hold", obs.t_s)
+            if fy >= 0.95 * goal_force or t - self.phase_t0 > 4.0:
+                self._set("hold", t)
             pull = (
                 s.friction_N
                 + 0.4e-3 * s.drag_N_s_m
@@ -317,26 +632,21 @@ class Autopilot:
             pull = min(pull, 1.3 * goal_force + s.friction_N, s.max_pull_N)
             return pull * push_axis(task.heading_rad), task.heading_rad
         if self.phase == "hold":
-            if obs.t_s - self.phase_t0 > task.hold_s:
-                self._set("release", obs.t_s)
+            if t - self.phase_t0 > task.hold_s:
+                self._set("release", t)
             pull = min(self._press_goal(task) + s.friction_N, s.max_pull_N)
             return pull * push_axis(task.heading_rad), task.heading_rad
         if self.phase == "release":
-            if obs.t_s - self.phase_t0 > 0.6:
+            if t - self.phase_t0 > 0.6:
                 self._press_count += 1
                 if self._press_count >= task.repeat:
                     self._press_count = 0
-                    self._next_task(obs.t_s)
+                    self._next_task(t)
                 else:
-                    self._set("press", obs.t_s)
+                    self._set("press", t)
                 return np.zeros(2), th
             return -(s.friction_N + 0.4e-3 * s.drag_N_s_m) * push_axis(th), th
         raise RuntimeError(f"unknown phase {self.phase}")
-
-    # --------------------------------------------------------------------------- helpers
-    def _centre(self, pose) -> np.ndarray:
-        """Dish position of the drag centre for a tracked pose."""
-        return np.asarray(pose[:2], dtype=float) + _rot(float(pose[2])) @ self.drag_centre
 
     def _press_goal(self, task: PressTask) -> float:
         """The control push's force: as asked, or with guiding kept below the threshold."""
@@ -345,116 +655,15 @@ class Autopilot:
             return min(task.force_N, 0.7 * s.threshold_N)
         return task.force_N
 
-    def _travel(self, obs: Observation):
-        """Follow the waypoints to the goto target; returns (force, heading, arrived).
 
-        The robot can only be pulled along its long axis, so it turns to face (or back
-        along) the direction of travel; within ``final_zone_m`` of the last target it stops
-        turning and only closes the error along its axis (the lateral remainder, at most
-        the zone, is what the align and push phases steer out).
-        """
-        s = self.s
-        xy, th = self._centre(obs.robot_pose), float(obs.robot_pose[2])
-        g = self._goto
-        # waypoints are coarse detour points: drop one once near it (the next leg, or the
-        # run-in line's pursuit, takes over), so the robot never turns back to "hit" it
-        while self._waypoints and np.hypot(*(self._waypoints[0] - xy)) < s.waypoint_radius_m:
-            self._waypoints.pop(0)
-        target = self._waypoints[0] if self._waypoints else g.target
-        final = not self._waypoints
-        e = g.target - xy if final else target - xy
-        d = float(np.hypot(*e))
-        if final and d < s.final_zone_m:
-            a = push_axis(th)
-            along = float(e @ a)
-            if abs(along) < s.position_tol_m:
-                return np.zeros(2), th, True
-            pull = min(s.travel_speed_m_s * 0.3, abs(along) / 0.25) * s.drag_N_s_m + s.friction_N
-            return math.copysign(pull, along) * a, th, False
-        e = target - xy
-        hd = heading_of(e)
-        v = min(s.travel_speed_m_s, d / 0.3)
-        # pull only once roughly facing the way: a soft magnet turns in ~ms, moves in ~s
-        facing = abs(math.sin(wrap(hd - th))) < 0.5
-        pull = (v * s.drag_N_s_m + s.friction_N) if facing else 0.5 * s.friction_N
-        return e / max(d, 1e-12) * pull, hd, False
+def _half_width(shape: PartShape, theta: float, n) -> float:
+    """The part's smaller extent either side of its centre along ``n``."""
+    return min(shape.support(theta, n), shape.support(theta, -np.asarray(n)))
 
-    def _route(self, start, goal, exclude: str | None, parts: dict) -> list[np.ndarray]:
-        """Waypoints from ``start`` to ``goal`` for the drag centre, keeping
-        ``avoid_radius_m`` from every part centre (but ``exclude``'s, approached on purpose)
-        and fixed obstacle, inside the workspace bounds: A* on a 50 um grid, then shortcut
-        to the fewest straight legs (line of sight). Returns ``[goal]`` when the straight
-        line is free; if no path exists it still returns ``[goal]`` (and logs it)."""
-        centres = [np.asarray(v[:2], dtype=float) for k, v in parts.items() if k != exclude]
-        centres += [np.asarray(o, dtype=float) for o in self.obstacles]
-        start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
-        R = self.s.avoid_radius_m
-        # a centre the start or goal itself sits close to cannot be avoided: shrink its disc
-        radii = [min(R, 0.9 * np.hypot(*(start - c)), 0.9 * np.hypot(*(goal - c))) for c in centres]
 
-        def free(a, b) -> bool:
-            ab = b - a
-            L2 = float(ab @ ab)
-            for c, r in zip(centres, radii, strict=True):
-                t = 0.0 if L2 < 1e-18 else float(np.clip((c - a) @ ab / L2, 0, 1))
-                if np.hypot(*(a + t * ab - c)) < r:
-                    return False
-            return True
+def obstacle_polygon(o) -> np.ndarray:
+    """A fixed obstacle's box (:class:`~ufsmm_sim.scene.ObstacleSpec`) as a polygon (4, 2)."""
+    from ufsmm_sim import convex as cv
 
-        if free(start, goal):
-            return [goal]
-        step = 50e-6
-        (x0, x1), (y0, y1) = self.bounds
-        nx, ny = int((x1 - x0) / step) + 1, int((y1 - y0) / step) + 1
-        xs, ys = x0 + step * np.arange(nx), y0 + step * np.arange(ny)
-        blocked = np.zeros((nx, ny), bool)
-        for c, r in zip(centres, radii, strict=True):
-            blocked |= (xs[:, None] - c[0]) ** 2 + (ys[None, :] - c[1]) ** 2 < r * r
-
-        def cell(pt):
-            return (
-                int(np.clip(round((pt[0] - x0) / step), 0, nx - 1)),
-                int(np.clip(round((pt[1] - y0) / step), 0, ny - 1)),
-            )
-
-        s_c, g_c = cell(start), cell(goal)
-        blocked[s_c] = blocked[g_c] = False
-        import heapq
-
-        dist = {s_c: 0.0}
-        prev: dict = {}
-        heap = [(0.0, s_c)]
-        moves = [(dx, dy, math.hypot(dx, dy)) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy]
-        while heap:
-            _, cur = heapq.heappop(heap)
-            if cur == g_c:
-                break
-            for dx, dy, w in moves:
-                nb = (cur[0] + dx, cur[1] + dy)
-                if not (0 <= nb[0] < nx and 0 <= nb[1] < ny) or blocked[nb]:
-                    continue
-                nd = dist[cur] + w
-                if nd < dist.get(nb, math.inf):
-                    dist[nb] = nd
-                    prev[nb] = cur
-                    h = math.hypot(nb[0] - g_c[0], nb[1] - g_c[1])
-                    heapq.heappush(heap, (nd + h, nb))
-        if g_c not in dist:
-            self.log.append("route: no free path around the parts; going straight")
-            return [goal]
-        path = [g_c]
-        while path[-1] != s_c:
-            path.append(prev[path[-1]])
-        pts = [np.array([xs[i], ys[j]]) for i, j in reversed(path)]
-        pts[0], pts[-1] = start, goal
-        # shortcut: from each kept point jump to the farthest visible one
-        out, k = [], 0
-        while k < len(pts) - 1:
-            far = k + 1
-            for m in range(len(pts) - 1, k, -1):
-                if free(pts[k], pts[m]):
-                    far = m
-                    break
-            out.append(pts[far])
-            k = far
-        return out
+    w, h = o.size_m[0] / 2, o.size_m[1] / 2
+    return cv.transform(np.array([[-w, -h], [w, -h], [w, h], [-w, h]]), o.pose)

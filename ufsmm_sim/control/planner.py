@@ -1,0 +1,602 @@
+"""Routing in the robot's configuration space (x, y, heading) among parts and obstacles.
+
+The robot can only be pulled along its long axis (a soft magnet follows the field axis), so
+it travels in straight *legs* driven forwards (probe first) or backwards at the heading of
+the leg, and changes heading by turning on the spot about its drag centre (the footprint
+centroid, where the film drag acts). A route is a list of :class:`Leg` s; between legs, and
+at the end, the robot turns in place.
+
+The model is exact where it matters and conservative elsewhere:
+
+* **The robot** is its real outline as convex pieces (:class:`Footprint`): the frame with the
+  spring window (parts must never enter it) as one rectangle, and the probe's stem and
+  end-effector boxes, all relative to the drag centre. Nothing is a disc.
+* **Obstacles** are convex polygons in the dish frame: fixed obstacles' boxes and the parts'
+  convex outlines (an L-part's hull), at their detected poses.
+* **A leg is clear** when every piece, swept along it (the hull of the piece at both ends,
+  exact for a translation), keeps ``margin`` from every obstacle (separating axes, see
+  :mod:`ufsmm_sim.convex`) and the outline stays inside the camera's view.
+* **A turn is clear** when the pieces at headings sampled every :data:`TURN_SAMPLE_RAD` along
+  the shorter arc keep ``margin + R * step / 2`` (``R`` the footprint's largest distance from
+  the drag centre: no point of the robot moves further than that between two samples).
+
+Search: a lattice over (cell, heading bin) (cells of ``cell_m``, ``n_headings`` bins), with
+moves forwards and backwards along the bin's heading and turns of one bin, whose free cells
+are computed exactly per (obstacle, piece, heading) as an intersection of separating-axis
+slabs (a cell centre ``c`` is blocked by obstacle ``O`` and piece ``P`` at heading
+``theta`` iff every axis of ``O`` and of ``P(theta)`` sees their projections overlap), solved
+with Dijkstra (:func:`scipy.sparse.csgraph.dijkstra`). The lattice path is then shortened to
+the fewest straight legs that pass the exact checks above (any angle), and the result is
+verified leg by leg and turn by turn before it is returned. So a gap the robot fits through
+heading-on is used (tested with a corridor of robot width + 2 x 35 um), and a narrower one is
+refused here, at planning time, with a reason.
+
+All lengths SI (m), angles rad. Poses here are *drag-centre* poses ``(cx, cy, theta)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ufsmm_sim import convex as cv
+from ufsmm_sim.control.controller import heading_of, push_axis, wrap
+
+TURN_SAMPLE_RAD = math.radians(3.0)
+"""Heading step at which a turn in place is checked."""
+
+
+class NoRoute(Exception):
+    """No clear route; ``str(exc)`` says why (what blocks, where)."""
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The robot's outline as convex pieces in the robot frame *relative to its drag centre*
+    (heading 0: push axis +y), SI.
+
+    Attributes
+    ----------
+    pieces : tuple of ndarray, each (k, 2)
+        Convex polygons, counter-clockwise.
+    names : tuple of str
+        What each piece is (``body``, ``probe_stem``, ...).
+    drag_centre_m : ndarray, shape (2,)
+        The drag centre in the robot frame (robot origin -> drag centre).
+    front_m : float
+        Probe front (y, undeflected) relative to the drag centre.
+    probe_half_width_m : float
+        Half width of the probe's contact face.
+    radius_m : float
+        Largest distance of any outline point from the drag centre (turn sweep).
+    """
+
+    pieces: tuple[np.ndarray, ...]
+    names: tuple[str, ...]
+    drag_centre_m: np.ndarray
+    front_m: float
+    probe_half_width_m: float
+    radius_m: float
+
+    @classmethod
+    def of_robot(cls, robot) -> Footprint:
+        """From the robot's geometry (:func:`ufsmm_sim.geometry.robot_shape`): the frame's
+        boxes (rear plate, rails) and everything between them (spring window, Ni body,
+        probe disc) as one rectangle, and each probe box (stem, bar or fork prongs)."""
+        from ufsmm_sim.geometry import robot_shape
+
+        shape = robot_shape(robot)
+        dc = np.asarray(shape.drag_centre_m, dtype=float)
+        body = cv.hull(np.concatenate([b.corners_xy() for b in shape.frame]))
+        pieces, names = [body - dc], ["body"]
+        for b in shape.probe:
+            pieces.append(cv.ccw(b.corners_xy()) - dc)
+            names.append(b.name)
+        eff = robot.geometry.end_effectors[robot.end_effector]
+        r = max(float(np.max(np.hypot(*p.T))) for p in pieces)
+        return cls(
+            pieces=tuple(pieces),
+            names=tuple(names),
+            drag_centre_m=dc,
+            front_m=float(shape.probe_front_m - dc[1]),
+            probe_half_width_m=float(eff["width_um"]) / 2,
+            radius_m=r,
+        )
+
+    def at(self, centre, theta: float) -> list[np.ndarray]:
+        """The pieces in the dish frame with the drag centre at ``centre``, heading ``theta``."""
+        pose = (float(centre[0]), float(centre[1]), float(theta))
+        return [cv.transform(p, pose) for p in self.pieces]
+
+    def centre_of(self, pose) -> np.ndarray:
+        """Drag-centre position (2,) of a robot-origin pose ``(x, y, theta)``."""
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        d = self.drag_centre_m
+        return np.array([pose[0] + c * d[0] - s * d[1], pose[1] + s * d[0] + c * d[1]])
+
+    def origin_of(self, centre, theta: float) -> np.ndarray:
+        """Robot-origin position (2,) for a drag centre at ``centre`` and heading ``theta``."""
+        c, s = math.cos(theta), math.sin(theta)
+        d = self.drag_centre_m
+        return np.array([centre[0] - (c * d[0] - s * d[1]), centre[1] - (s * d[0] + c * d[1])])
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One straight leg of the drag centre from ``start`` to ``end`` at ``heading``, driven
+    backwards (motion along minus the push axis) when ``reverse``."""
+
+    start: np.ndarray
+    end: np.ndarray
+    heading: float
+    reverse: bool = False
+
+    @property
+    def length_m(self) -> float:
+        return float(np.hypot(*(self.end - self.start)))
+
+
+@dataclass
+class Route:
+    """Legs from the start pose to the goal pose; the robot ends turning to ``final_heading``."""
+
+    legs: list[Leg]
+    final_heading: float
+    searched: bool = False
+    """Whether the lattice search was needed (no direct route)."""
+
+    @property
+    def length_m(self) -> float:
+        return sum(leg.length_m for leg in self.legs)
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Margins and lattice of the planner (SI).
+
+    Attributes
+    ----------
+    margin_m : float
+        Clearance kept from every obstacle along legs and turns (covers tracking and
+        path-following errors).
+    lattice_extra_m : float
+        Extra clearance on the lattice (so its cell-rounded paths pass the exact checks).
+    view_margin_m : float
+        The robot's outline stays this far inside the camera's view.
+    cell_m : float
+        Lattice cell.
+    n_headings : int
+        Heading bins of the lattice.
+    turn_cost_m_per_rad : float
+        Cost of turning, as an equivalent length per radian.
+    reverse_cost : float
+        Cost factor of driving backwards.
+    """
+
+    margin_m: float = 40e-6
+    lattice_extra_m: float = 15e-6
+    view_margin_m: float = 60e-6
+    cell_m: float = 50e-6
+    n_headings: int = 32
+    turn_cost_m_per_rad: float = 0.3e-3
+    reverse_cost: float = 1.3
+
+
+@dataclass
+class _Obstacle:
+    name: str
+    poly: np.ndarray
+    centre: np.ndarray
+    radius: float
+
+
+@dataclass
+class Planner:
+    """Routes for one robot among a set of convex obstacles inside the camera's view.
+
+    Parameters
+    ----------
+    footprint : Footprint
+    view_m : ((x0, x1), (y0, y1))
+        The camera's view at the dish, m (the outline stays ``view_margin_m`` inside).
+    settings : PlannerSettings
+    """
+
+    footprint: Footprint
+    view_m: tuple[tuple[float, float], tuple[float, float]]
+    settings: PlannerSettings = field(default_factory=PlannerSettings)
+    obstacles: list[_Obstacle] = field(default_factory=list)
+
+    def set_obstacles(self, polygons: dict[str, np.ndarray]) -> None:
+        """Replace the obstacles: name -> convex polygon (k, 2), dish frame."""
+        self.obstacles = []
+        for name, poly in polygons.items():
+            p = cv.hull(poly)
+            c, r = cv.bounding_circle(p)
+            self.obstacles.append(_Obstacle(name, p, c, r))
+
+    # ---------------------------------------------------------------------- exact checks
+    def _near(self, centre, reach: float, ignore) -> list[_Obstacle]:
+        return [
+            o
+            for o in self.obstacles
+            if o.name not in ignore and np.hypot(*(o.centre - centre)) < o.radius + reach
+        ]
+
+    def outside_view(self, polys) -> bool:
+        (x0, x1), (y0, y1) = self.view_m
+        m = self.settings.view_margin_m
+        for p in polys:
+            if (
+                p[:, 0].min() < x0 + m
+                or p[:, 0].max() > x1 - m
+                or p[:, 1].min() < y0 + m
+                or p[:, 1].max() > y1 - m
+            ):
+                return True
+        return False
+
+    def pose_blocker(self, centre, theta: float, margin=None, ignore=()) -> str | None:
+        """What the robot at drag centre ``centre``, heading ``theta`` comes within ``margin``
+        of (an obstacle's name, or ``"the edge of the camera view"``), or None."""
+        m = self.settings.margin_m if margin is None else margin
+        polys = self.footprint.at(centre, theta)
+        if self.outside_view(polys):
+            return "the edge of the camera view"
+        for o in self._near(np.asarray(centre), self.footprint.radius_m + m, ignore):
+            if any(cv.overlap(p, o.poly, m) for p in polys):
+                return o.name
+        return None
+
+    def leg_blocker(self, a, b, theta: float, margin=None, ignore=()) -> str | None:
+        """What the robot swept from drag centre ``a`` to ``b`` at ``theta`` hits, or None."""
+        m = self.settings.margin_m if margin is None else margin
+        pa, pb = self.footprint.at(a, theta), self.footprint.at(b, theta)
+        if self.outside_view(pa) or self.outside_view(pb):
+            return "the edge of the camera view"
+        swept = [cv.hull(np.concatenate([u, v])) for u, v in zip(pa, pb, strict=True)]
+        mid = (np.asarray(a) + np.asarray(b)) / 2
+        reach = self.footprint.radius_m + float(np.hypot(*(np.asarray(b) - a))) / 2 + m
+        for o in self._near(mid, reach, ignore):
+            if any(cv.overlap(p, o.poly, m) for p in swept):
+                return o.name
+        return None
+
+    def turn_blocker(self, centre, th0: float, th1: float, margin=None, ignore=()) -> str | None:
+        """What a turn in place from ``th0`` to ``th1`` (the shorter way) sweeps into."""
+        m = self.settings.margin_m if margin is None else margin
+        d = wrap(th1 - th0)
+        n = max(1, math.ceil(abs(d) / TURN_SAMPLE_RAD))
+        grow = self.footprint.radius_m * abs(d) / n / 2 if abs(d) > 1e-9 else 0.0
+        for i in range(n + 1):
+            hit = self.pose_blocker(centre, th0 + d * i / n, m + grow, ignore)
+            if hit is not None:
+                return hit
+        return None
+
+    # ----------------------------------------------------------------------------- route
+    def route(self, start, goal, ignore=(), escape: bool = True) -> Route:
+        """A clear route from drag-centre pose ``start = (cx, cy, theta)`` to ``goal``.
+
+        Tries, in order, a direct leg (forwards or backwards, turning at both ends), a leg to
+        an entry point behind the goal on its heading then a forward run-in, and the lattice
+        search. ``ignore`` names obstacles to leave out. With ``escape``, obstacles the robot
+        already comes within the margin of at the start are checked with margin 0 on the
+        first leg (it may leave a contact it is in, never go deeper).
+
+        Raises
+        ------
+        NoRoute
+            With the reason (what blocks the goal pose, or that the lattice has no path).
+        """
+        s = self.settings
+        start = (float(start[0]), float(start[1]), float(start[2]))
+        goal = (float(goal[0]), float(goal[1]), float(goal[2]))
+        blocked_goal = self.pose_blocker(goal[:2], goal[2], ignore=ignore)
+        if blocked_goal is not None:
+            raise NoRoute(
+                f"the goal pose ({goal[0] * 1e6:.0f}, {goal[1] * 1e6:.0f}) um at "
+                f"{math.degrees(goal[2]):.0f} deg is not clear: the robot would come within "
+                f"{s.margin_m * 1e6:.0f} um of {blocked_goal}"
+            )
+        self._escape = set()
+        if escape:
+            polys = self.footprint.at(start[:2], start[2])
+            self._escape = {
+                o.name
+                for o in self.obstacles
+                if o.name not in ignore and any(cv.overlap(p, o.poly, s.margin_m) for p in polys)
+            }
+        a, b = np.array(start[:2]), np.array(goal[:2])
+        # cheap candidates first: straight out of the start along its heading (backwards or
+        # forwards, no turn where it stands), a direct leg, an entry point behind the goal
+        u_s, u_g = push_axis(start[2]), push_axis(goal[2])
+        exits = [[]] + [[a - d * u_s] for d in (0.3e-3, 0.6e-3)]
+        exits += [[a + d * u_s] for d in (0.3e-3,)]
+        entries = [[]] + [[b - d * u_g] for d in (0.3e-3, 0.6e-3, 1.0e-3, 1.5e-3)]
+        for entry in entries:
+            for ex in exits:
+                pts = [a, *ex, *entry, b]
+                heads = [None] + [start[2]] * len(ex) + [goal[2]] * len(entry)
+                r = self._smooth(pts, heads, start[2], goal[2], ignore)
+                if r is not None:
+                    return Route(r, goal[2])
+        pts, heads = self._lattice(start, goal, ignore)
+        r = self._smooth(pts, heads, start[2], goal[2], ignore)
+        if r is None:
+            raise NoRoute("the lattice path does not pass the exact clearance checks")
+        return Route(r, goal[2], searched=True)
+
+    def _margin_ignore(self, first: bool, ignore) -> tuple:
+        return tuple(ignore) + (tuple(self._escape) if first else ())
+
+    def _leg_ok(self, a, b, th, ignore, first: bool) -> bool:
+        if self.leg_blocker(a, b, th, ignore=self._margin_ignore(first, ignore)) is not None:
+            return False
+        if first and self._escape:
+            # the obstacles the start touches: no deeper than now (margin 0)
+            names = tuple(o.name for o in self.obstacles if o.name not in self._escape)
+            return self.leg_blocker(a, b, th, margin=0.0, ignore=tuple(ignore) + names) is None
+        return True
+
+    def _turn_ok(self, c, th0, th1, ignore, first: bool) -> bool:
+        if abs(wrap(th1 - th0)) < 1e-6:
+            return True
+        if first and self._escape:
+            # no turn while touching: the turn's sweep is unpredictable
+            return False
+        return self.turn_blocker(c, th0, th1, ignore=ignore) is None
+
+    def _smooth(self, pts, heads, th_start, th_goal, ignore) -> list[Leg] | None:
+        """Fewest legs through ``pts`` (greedy: from each point the farthest one reachable by
+        one clear leg whose end still allows the original continuation). ``heads[i]`` is the
+        original heading of the leg leaving ``pts[i]`` (None: free); returns None when some
+        step has no clear leg."""
+        n = len(pts) - 1
+        legs: list[Leg] = []
+        i, th_in = 0, th_start
+        w = self.settings
+        while i < n:
+            best = None
+            for j in range(n, i, -1):
+                d = pts[j] - pts[i]
+                if float(np.hypot(*d)) < 1e-9:
+                    best = (0.0, None, j)
+                    break
+                th_next = th_goal if j == n else heads[j]
+                cands = []
+                for rev in (False, True):
+                    th = wrap(heading_of(d) + (math.pi if rev else 0.0))
+                    cost = float(np.hypot(*d)) * (w.reverse_cost if rev else 1.0)
+                    cost += w.turn_cost_m_per_rad * abs(wrap(th - th_in))
+                    if th_next is not None:
+                        cost += w.turn_cost_m_per_rad * abs(wrap(th_next - th))
+                    cands.append((cost, th, rev))
+                for cost, th, rev in sorted(cands):
+                    first = i == 0
+                    if not self._turn_ok(pts[i], th_in, th, ignore, first):
+                        continue
+                    if not self._leg_ok(pts[i], pts[j], th, ignore, first):
+                        continue
+                    if th_next is not None and not self._turn_ok(
+                        pts[j], th, th_next, ignore, False
+                    ):
+                        continue
+                    best = (cost, Leg(pts[i].copy(), pts[j].copy(), th, rev), j)
+                    break
+                if best is not None:
+                    break
+            if best is None:
+                return None
+            _, leg, j = best
+            if leg is not None:
+                legs.append(leg)
+                th_in = leg.heading
+            i = j
+        if not self._turn_ok(pts[n], th_in, th_goal, ignore, not legs):
+            return None
+        return legs
+
+    # --------------------------------------------------------------------------- lattice
+    def _grid(self):
+        s = self.settings
+        (x0, x1), (y0, y1) = self.view_m
+        h = s.cell_m
+        # the drag centre stays at least the body's inradius about it inside the view
+        body = self.footprint.pieces[0]
+        inset = max(0.0, float(np.min(np.sum(cv.normals(body) * body, 1))))
+        xs = np.arange(x0 + inset, x1 - inset + 1e-12, h)
+        ys = np.arange(y0 + inset, y1 - inset + 1e-12, h)
+        return xs, ys
+
+    def _blocked_maps(self, thetas, margin: float, xs, ys, ignore) -> np.ndarray:
+        """Bool (len(thetas), nx, ny): the robot at each cell centre and heading comes within
+        ``margin`` of an obstacle or leaves the view (exact per cell: separating axes)."""
+        thetas = np.asarray(thetas, dtype=float)
+        nk, nx, ny = len(thetas), len(xs), len(ys)
+        out = np.zeros((nk, nx, ny), bool)
+        (vx0, vx1), (vy0, vy1) = self.view_m
+        vm = self.settings.view_margin_m
+        h = self.settings.cell_m
+        c, s = np.cos(thetas), np.sin(thetas)
+        rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (K, 2, 2)
+        pieces = []
+        for p in self.footprint.pieces:
+            pk = np.einsum("kab,vb->kva", rot, p)  # (K, v, 2)
+            e = np.roll(pk, -1, 1) - pk
+            nrm = np.stack([e[..., 1], -e[..., 0]], -1)
+            nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+            pieces.append((pk, nrm))
+            lo, hi = pk.min(1), pk.max(1)  # (K, 2)
+            out |= (xs[None, :, None] + lo[:, 0, None, None] < vx0 + vm) | (
+                xs[None, :, None] + hi[:, 0, None, None] > vx1 - vm
+            )
+            out |= (ys[None, None, :] + lo[:, 1, None, None] < vy0 + vm) | (
+                ys[None, None, :] + hi[:, 1, None, None] > vy1 - vm
+            )
+        for o in self.obstacles:
+            if o.name in ignore:
+                continue
+            reach = o.radius + self.footprint.radius_m + margin + h
+            i0 = max(0, int(np.searchsorted(xs, o.centre[0] - reach)))
+            i1 = int(np.searchsorted(xs, o.centre[0] + reach))
+            j0 = max(0, int(np.searchsorted(ys, o.centre[1] - reach)))
+            j1 = int(np.searchsorted(ys, o.centre[1] + reach))
+            if i1 <= i0 or j1 <= j0:
+                continue
+            gx, gy = np.meshgrid(xs[i0:i1], ys[j0:j1], indexing="ij")
+            cells = np.stack([gx.ravel(), gy.ravel()], 1)  # (C, 2)
+            on = np.broadcast_to(cv.normals(o.poly), (nk, len(o.poly), 2))
+            hit = np.zeros((nk, len(cells)), bool)
+            for pk, nrm in pieces:
+                axes = np.concatenate([on, nrm], 1)  # (K, A, 2)
+                po = np.matmul(axes, o.poly.T)  # (K, A, v)
+                pp = np.matmul(axes, pk.transpose(0, 2, 1))
+                # the robot at c overlaps O on axis w iff c.w in (minO - maxP - m, maxO - minP + m)
+                lo = po.min(2) - pp.max(2) - margin  # (K, A)
+                hi = po.max(2) - pp.min(2) + margin
+                proj = np.matmul(axes, cells.T)  # (K, A, C)
+                hit |= np.all((proj > lo[..., None]) & (proj < hi[..., None]), axis=1)
+            out[:, i0:i1, j0:j1] |= hit.reshape(nk, i1 - i0, j1 - j0)
+        return out
+
+    def _lattice(self, start, goal, ignore):
+        """Dijkstra over (cell, heading bin); returns the path's corner points (exact start
+        and goal at the ends) and the lattice heading of the leg leaving each."""
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        s = self.settings
+        K = s.n_headings
+        xs, ys = self._grid()
+        nx, ny = len(xs), len(ys)
+        if nx < 2 or ny < 2:
+            raise NoRoute("the camera view is too small for the robot")
+        dth = 2 * math.pi / K
+        thetas = dth * np.arange(K)
+        margin = s.margin_m + s.lattice_extra_m
+        free = ~self._blocked_maps(thetas, margin, xs, ys, ignore)
+        # a turn k -> k+1 sweeps poses within R * dth / 4 of the ones at theta_k, at the
+        # half step and at theta_k+1: those three with that much more margin
+        tgrow = self.footprint.radius_m * dth / 4
+        half = dth * np.arange(2 * K) / 2
+        hblk = self._blocked_maps(half, margin + tgrow, xs, ys, ignore)
+        turn_free = ~(hblk[0::2] | hblk[1::2] | np.roll(hblk[0::2], -1, 0))  # turn k -> k+1
+
+        def cell(p):
+            return (
+                int(np.clip(round((p[0] - xs[0]) / s.cell_m), 0, nx - 1)),
+                int(np.clip(round((p[1] - ys[0]) / s.cell_m), 0, ny - 1)),
+            )
+
+        def kbin(th):
+            return int(round(wrap(th) / dth)) % K
+
+        si, sj = cell(start)
+        sk = kbin(start[2])
+        gi, gj = cell(goal)
+        gk = kbin(goal[2])
+        free[sk, si, sj] = True
+        free[gk, gi, gj] = True
+        n_cells = nx * ny
+
+        def sid(k, i, j):
+            return k * n_cells + i * ny + j
+
+        src, dst, cost = [], [], []
+        ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+        for k in range(K):
+            u = push_axis(thetas[k])
+            for m in _step_lengths(u):
+                di, dj = int(round(m * u[0])), int(round(m * u[1]))
+                if di == 0 and dj == 0:
+                    continue
+                length = s.cell_m * math.hypot(di, dj)
+                for sign, w in ((1, 1.0), (-1, s.reverse_cost)):
+                    ddi, ddj = sign * di, sign * dj
+                    ok = _shift_ok(free[k], ddi, ddj)
+                    a = ii[ok], jj[ok]
+                    src.append(sid(k, a[0], a[1]))
+                    dst.append(sid(k, a[0] + ddi, a[1] + ddj))
+                    cost.append(np.full(len(a[0]), length * w))
+            k2 = (k + 1) % K
+            ok = turn_free[k]
+            a = ii[ok], jj[ok]
+            tc = s.turn_cost_m_per_rad * dth
+            for ka, kb in ((k, k2), (k2, k)):
+                src.append(sid(ka, a[0], a[1]))
+                dst.append(sid(kb, a[0], a[1]))
+                cost.append(np.full(len(a[0]), tc))
+        src_a, dst_a, cost_a = np.concatenate(src), np.concatenate(dst), np.concatenate(cost)
+        n = K * n_cells
+        graph = csr_matrix((cost_a, (src_a, dst_a)), shape=(n, n))
+        s0, g0 = sid(sk, si, sj), sid(gk, gi, gj)
+        dist, pred = dijkstra(graph, directed=True, indices=s0, return_predecessors=True)
+        if not math.isfinite(dist[g0]):
+            raise NoRoute(self._why_not(start, goal, free, xs, ys, ignore))
+        path = [g0]
+        while path[-1] != s0:
+            path.append(int(pred[path[-1]]))
+        path.reverse()
+        states = [(p // n_cells, (p % n_cells) // ny, p % ny) for p in path]
+        pts = [np.array(start[:2])]
+        heads: list[float | None] = [None]
+        run = None
+        for a, b in zip(states[:-1], states[1:], strict=True):
+            if a[0] != b[0]:
+                run = None  # a turn: the next translation starts a new leg
+                continue
+            step = (int(np.sign(b[1] - a[1])), int(np.sign(b[2] - a[2])))
+            if run != (a[0], step):
+                run = (a[0], step)
+                pts.append(np.array([xs[a[1]], ys[a[2]]]))
+                heads.append(float(thetas[a[0]]))
+        pts.append(np.array(goal[:2]))
+        # the exact start replaces a lattice corner next to it
+        if len(pts) > 2 and np.hypot(*(pts[1] - pts[0])) < 1.5 * s.cell_m:
+            pts.pop(1)
+            heads.pop(1)
+        return pts, heads
+
+    def _why_not(self, start, goal, free, xs, ys, ignore) -> str:
+        """A reason for a failed search: what blocks near the goal, else near the start."""
+        s = self.settings
+        names = set()
+        for c in (goal[:2], start[:2]):
+            for o in self._near(np.asarray(c), self.footprint.radius_m + 0.6e-3, ignore):
+                names.add(o.name)
+        near = f" (obstacles near the start and goal: {', '.join(sorted(names))})" if names else ""
+        return (
+            f"no clear route for the robot ({s.margin_m * 1e6:.0f} um clearance) from "
+            f"({start[0] * 1e6:.0f}, {start[1] * 1e6:.0f}) um to ({goal[0] * 1e6:.0f}, "
+            f"{goal[1] * 1e6:.0f}) um at {math.degrees(goal[2]):.0f} deg{near}"
+        )
+
+
+def _step_lengths(u: np.ndarray) -> list[int]:
+    """Lattice step lengths (cells) along unit ``u``: the best-rounding one in 2..4 and in
+    5..8 (the rounded step's direction is then within ~2 degrees of ``u``)."""
+    out = []
+    for rng in (range(2, 5), range(5, 9)):
+        best = min(rng, key=lambda m: np.hypot(*(np.round(m * u) - m * u)) / m)
+        out.append(best)
+    return out
+
+
+def _shift_ok(free: np.ndarray, di: int, dj: int) -> np.ndarray:
+    """Cells (i, j) from which the move by (di, dj) stays on free cells (source, target and
+    the cells every step along the way), bool like ``free``."""
+    nx, ny = free.shape
+    ok = free.copy()
+    n = max(abs(di), abs(dj))
+    for t in range(1, n + 1):
+        oi, oj = int(round(di * t / n)), int(round(dj * t / n))
+        shifted = np.zeros_like(free)
+        xs0, xs1 = max(0, -oi), min(nx, nx - oi)
+        ys0, ys1 = max(0, -oj), min(ny, ny - oj)
+        if xs1 > xs0 and ys1 > ys0:
+            shifted[xs0:xs1, ys0:ys1] = free[xs0 + oi : xs1 + oi, ys0 + oj : ys1 + oj]
+        ok &= shifted
+    return ok

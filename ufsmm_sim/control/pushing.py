@@ -1,0 +1,339 @@
+"""Push plans: which straight pushes take a part to its goal, and where the robot stands.
+
+A push moves a part along a fixed straight *line* with the probe's flat face behind it. The
+robot's drag centre then sits at ``p - u (contact + front) + n offset`` for a part centre
+``p`` (``u`` the push direction, ``n`` its right normal, ``contact`` the part's extent
+behind its centre along ``u``, ``front`` the probe front ahead of the drag centre, ``offset``
+the robot's sideways shift from the part's centre). A segment is feasible when
+
+* the *approach pose*, ``lead_in_m`` behind the contact pose on the line, is clear (planner
+  margin), and the run-in from it to contact is clear of everything but the part;
+* the robot swept along the push keeps ``push_margin_m`` from the obstacles and other parts;
+* the part swept along the push overlaps nothing by more than :data:`PART_TOUCH_M` (a goal
+  against an obstacle or beside a placed part is allowed to touch);
+* the push is *stable*: the sideways offset is at most ``stable_fraction`` of the smaller
+  half-width of the part and the probe face (in theory a flat push stays flush while the
+  part's centre projects onto the face; measured in the twin, a 300 um rectangle pushed
+  50 um off-centre turned 25 degrees within 0.3 mm, so offsets are kept small);
+* the steering has room: ``max_steer_rad`` is the largest of :data:`STEER_LIMITS_RAD` at
+  which the robot's sweep, turned that much either way, is still clear (the push's heading
+  trim is clipped to it, so steering never leaves the checked corridor).
+
+:func:`plan_push` tries the straight push first, with sideways offsets (a part placed in a
+corner needs the robot off its centre line), then two pushes through an intermediate point
+(around an obstacle, or to arrive square to a face). It never consults truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ufsmm_sim import convex as cv
+from ufsmm_sim.control.controller import heading_of
+from ufsmm_sim.control.planner import Planner
+
+PART_TOUCH_M = 3e-6
+"""A part swept along its push may overlap an obstacle or another part by this much (a goal
+that touches an obstacle is a valid goal; contact geometry holds it there)."""
+OFFSETS_M = (0.0, 15e-6, -15e-6, 30e-6, -30e-6, 50e-6, -50e-6, 75e-6, -75e-6)
+"""Sideways offsets of the robot from the part's centre line tried, in order."""
+STEER_LIMITS_RAD = (0.35, 0.2, 0.1, 0.05, 0.025)
+"""Steering limits tried for a push, largest first (0.025 rad swings the robot's far corner
+by ~20 um)."""
+
+
+class NoPush(Exception):
+    """No feasible push plan; ``str(exc)`` says why."""
+
+
+@dataclass(frozen=True)
+class PartShape:
+    """A part's convex outline in its own frame, centred on its area centroid (the point the
+    detector reports and the pose refers to), m.
+
+    ``turns_with_part`` is False for outlines made rotation-invariant (a disc): the part
+    detector's heading (the minimum-area rectangle's, mod 90 degrees) follows squares,
+    rectangles and L-parts, but jumps between the edges of a triangle, so a triangle is
+    planned as its circumscribed disc (conservative by at most its circumradius minus its
+    inradius, ~85 um for a 300 um triangle).
+    """
+
+    name: str
+    outline: np.ndarray
+    turns_with_part: bool = True
+
+    @classmethod
+    def of_spec(cls, spec) -> PartShape:
+        """From a :class:`~ufsmm_sim.scene.PartSpec` (an L-part as its hull: conservative)."""
+        v = cv.ccw(np.asarray(spec.outline_m(), dtype=float))
+        v = v - cv.centroid(v)
+        h = cv.hull(v)
+        rect_like = spec.shape in ("square", "rectangle") or not cv.is_convex(v)
+        if spec.shape == "disk" or not rect_like and not _is_rectangle(h):
+            r = float(np.max(np.hypot(*h.T)))
+            t = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+            # a 24-gon outside the circle (edges at distance r)
+            disc = (r / math.cos(math.pi / 24)) * np.stack([np.cos(t), np.sin(t)], 1)
+            return cls(spec.name, disc, turns_with_part=False)
+        return cls(spec.name, h)
+
+    def at(self, pose) -> np.ndarray:
+        """Outline in the dish frame at ``pose = (x, y, theta)``."""
+        return cv.transform(self.outline, pose)
+
+    def support(self, theta: float, direction) -> float:
+        """Largest extent of the outline (at orientation ``theta``) along ``direction``."""
+        v = cv.transform(self.outline, (0.0, 0.0, theta))
+        return float(np.max(v @ np.asarray(direction, dtype=float)))
+
+    @property
+    def radius_m(self) -> float:
+        return float(np.max(np.hypot(*self.outline.T)))
+
+
+def _is_rectangle(h: np.ndarray) -> bool:
+    if len(h) != 4:
+        return False
+    e = np.roll(h, -1, 0) - h
+    dots = np.sum(e * np.roll(e, -1, 0), 1)
+    return bool(np.all(np.abs(dots) < 1e-9 * np.max(np.sum(e * e, 1))))
+
+
+@dataclass(frozen=True)
+class PushSettings:
+    """Geometry of a push (SI)."""
+
+    lead_in_m: tuple[float, ...] = (450e-6, 300e-6, 200e-6)
+    """Gap between the probe front and the part at the approach pose (first clear one)."""
+    push_margin_m: float = 20e-6
+    stable_fraction: float = 0.25
+    via_distances_m: tuple[float, ...] = (0.5e-3, 0.9e-3, 1.4e-3)
+    via_directions: int = 16
+
+
+@dataclass(frozen=True)
+class PushSegment:
+    """One straight push of part ``part`` from ``start`` to ``end`` (part centre, dish frame).
+
+    Attributes
+    ----------
+    contact_m : float
+        The part's extent behind its centre along the push.
+    offset_m : float
+        The robot's sideways shift from the part's centre line (+: to its right).
+    lead_in_m : float
+        Probe-to-part gap at the approach pose.
+    final : bool
+        Whether ``end`` is the task's goal (else an intermediate point).
+    max_steer_rad : float
+        Largest heading trim either side of the line the corridor was checked for.
+    """
+
+    part: str
+    start: np.ndarray
+    end: np.ndarray
+    contact_m: float
+    offset_m: float
+    lead_in_m: float
+    final: bool
+    max_steer_rad: float = 0.0
+
+    @property
+    def direction(self) -> np.ndarray:
+        d = self.end - self.start
+        return d / max(float(np.hypot(*d)), 1e-12)
+
+    @property
+    def normal(self) -> np.ndarray:
+        u = self.direction
+        return np.array([u[1], -u[0]])
+
+    @property
+    def heading(self) -> float:
+        return heading_of(self.direction)
+
+    @property
+    def length_m(self) -> float:
+        return float(np.hypot(*(self.end - self.start)))
+
+    def centre_at(self, part_xy, front_m: float) -> np.ndarray:
+        """Drag-centre position with the probe touching the part at ``part_xy``."""
+        u, n = self.direction, self.normal
+        return np.asarray(part_xy, dtype=float) - u * (self.contact_m + front_m) + n * self.offset_m
+
+    def approach_centre(self, front_m: float) -> np.ndarray:
+        """Drag centre of the approach pose (``lead_in_m`` behind contact on the line)."""
+        return self.centre_at(self.start, front_m) - self.direction * self.lead_in_m
+
+
+def max_offset(
+    shape: PartShape, theta: float, heading: float, probe_half_width: float, fraction: float
+) -> float:
+    """Largest stable sideways offset for a push at ``heading`` (see the module docstring)."""
+    u = np.array([-math.sin(heading), math.cos(heading)])
+    n = np.array([u[1], -u[0]])
+    half = min(shape.support(theta, n), shape.support(theta, -n))
+    return max(0.0, fraction * min(half, probe_half_width))
+
+
+def steer_room(planner: Planner, seg: PushSegment, margin: float) -> float:
+    """The largest of :data:`STEER_LIMITS_RAD` for which the push sweep turned that much
+    either way keeps ``margin`` (0 if none does)."""
+    fp = planner.footprint
+    c0 = seg.centre_at(seg.start, fp.front_m)
+    c1 = seg.centre_at(seg.end, fp.front_m)
+    for d in STEER_LIMITS_RAD:
+        if all(
+            planner.leg_blocker(c0, c1, seg.heading + sd, margin=margin, ignore=(seg.part,)) is None
+            for sd in (-d, d)
+        ):
+            return d
+    return 0.0
+
+
+def segment_blocker(
+    planner: Planner,
+    seg: PushSegment,
+    shape: PartShape,
+    theta: float,
+    others: dict[str, np.ndarray],
+    settings: PushSettings,
+) -> str | None:
+    """Why ``seg`` is not feasible (see the module docstring), or None.
+
+    ``planner`` holds every obstacle and part (the pushed one under its own name, which is
+    ignored where the robot meets it on purpose); ``others`` are the polygons the pushed
+    part may not sweep into (obstacles and the other parts).
+    """
+    fp = planner.footprint
+    th = seg.heading
+    me = (seg.part,)
+    a = seg.approach_centre(fp.front_m)
+    c0 = seg.centre_at(seg.start, fp.front_m)
+    c1 = seg.centre_at(seg.end, fp.front_m)
+    hit = planner.pose_blocker(a, th)
+    if hit is not None:
+        return f"the approach pose behind it is blocked by {hit}"
+    hit = planner.leg_blocker(a, c0, th, margin=settings.push_margin_m, ignore=me)
+    if hit is not None:
+        return f"the run-in to the part is blocked by {hit}"
+    hit = planner.leg_blocker(c0, c1, th, margin=settings.push_margin_m, ignore=me)
+    if hit is not None:
+        return f"the robot would hit {hit} while pushing"
+    end_outline = shape.at((*seg.end, aligned_heading(shape, theta, th)))
+    swept = cv.hull(np.concatenate([shape.at((*seg.start, theta)), end_outline]))
+    for name, poly in others.items():
+        if cv.overlap(swept, poly, -PART_TOUCH_M):
+            return f"the part would run into {name}"
+    if planner.outside_view([end_outline]):
+        return "the part would leave the camera view"
+    return None
+
+
+def aligned_heading(shape: PartShape, theta: float, push_heading: float) -> float:
+    """The part's heading once a flat probe face has pushed it flush: the push heading plus
+    the multiple of 90 degrees nearest its present heading (a pushed face turns until it
+    lies flat on the probe; a rotation-invariant outline keeps ``theta``)."""
+    if not shape.turns_with_part:
+        return theta
+    q = math.pi / 2
+    return push_heading + q * round((theta - push_heading) / q)
+
+
+def straight_segments(
+    planner: Planner,
+    part: str,
+    shape: PartShape,
+    pose,
+    end,
+    final: bool,
+    others: dict[str, np.ndarray],
+    settings: PushSettings,
+) -> tuple[PushSegment | None, str]:
+    """The first feasible straight push of ``part`` from ``pose`` to ``end`` over the offsets
+    and lead-ins, or ``(None, reason of the centred push)``."""
+    start = np.asarray(pose[:2], dtype=float)
+    end = np.asarray(end, dtype=float)
+    if np.hypot(*(end - start)) < 1e-6:
+        return None, "already there"
+    u = (end - start) / np.hypot(*(end - start))
+    th = heading_of(u)
+    contact = shape.support(float(pose[2]), -u)
+    lim = max_offset(
+        shape, float(pose[2]), th, planner.footprint.probe_half_width_m, settings.stable_fraction
+    )
+    first_reason = ""
+    # prefer twice the push margin (a corner placement then takes the offset that leaves
+    # room), then accept the margin itself
+    for margin in (2 * settings.push_margin_m, settings.push_margin_m):
+        s = replace(settings, push_margin_m=margin)
+        for off in OFFSETS_M:
+            if abs(off) > lim + 1e-12:
+                continue
+            for lead in settings.lead_in_m:
+                seg = PushSegment(part, start, end, contact, off, lead, final)
+                why = segment_blocker(planner, seg, shape, float(pose[2]), others, s)
+                if why is None:
+                    room = steer_room(planner, seg, 0.5 * settings.push_margin_m)
+                    return replace(seg, max_steer_rad=room), ""
+                if not first_reason and margin == settings.push_margin_m:
+                    first_reason = why
+    return None, first_reason
+
+
+def plan_push(
+    planner: Planner,
+    part: str,
+    shape: PartShape,
+    pose,
+    goal,
+    others: dict[str, np.ndarray],
+    settings: PushSettings | None = None,
+) -> list[PushSegment]:
+    """Push segments taking ``part`` (detected at ``pose``) to ``goal``: one straight push if
+    one is feasible, else two through the shortest feasible intermediate point.
+
+    ``planner`` must hold the obstacles and every part (this one included, under ``part``).
+
+    Raises
+    ------
+    NoPush
+        With the reason the straight push fails and that no two-push plan was found.
+    """
+    s = settings or PushSettings()
+    goal = np.asarray(goal, dtype=float)
+    seg, why = straight_segments(planner, part, shape, pose, goal, True, others, s)
+    if seg is not None:
+        return [seg]
+    p = np.asarray(pose[:2], dtype=float)
+    vias = []
+    for k in range(s.via_directions):
+        a = 2 * math.pi * k / s.via_directions
+        w = np.array([math.cos(a), math.sin(a)])
+        for d in s.via_distances_m:
+            q = goal - d * w
+            vias.append((float(np.hypot(*(q - p)) + d), q))
+    vias.sort(key=lambda t: t[0])
+    for _, q in vias:
+        if planner.outside_view([shape.at((*q, pose[2]))]):
+            continue
+        first, _ = straight_segments(planner, part, shape, pose, q, False, others, s)
+        if first is None:
+            continue
+        # the second push starts with the part at q: the planner sees it there
+        saved = planner.obstacles
+        moved = {o.name: o.poly for o in saved if o.name != part}
+        moved[part] = shape.at((*q, pose[2]))
+        planner.set_obstacles(moved)
+        try:
+            second, _ = straight_segments(
+                planner, part, shape, (*q, pose[2]), goal, True, others, s
+            )
+        finally:
+            planner.obstacles = saved
+        if second is not None:
+            return [first, second]
+    raise NoPush(f"no straight push reaches the goal ({why}) and no two-push plan was found")
