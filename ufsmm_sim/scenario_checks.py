@@ -7,9 +7,11 @@ the file, line, key and value (through the loader's ``fail``) and says what is a
 * every part (its outline at its pose), every obstacle and the robot (its outline at the
   start pose) lies inside the dish and inside the camera's view (the tracker and the part
   detector must see them);
-* every push goal keeps the part (its outline at the goal, at its start heading) inside the
-  view and the dish, not inside an obstacle (touching one, within :data:`TOUCH_M`, is allowed:
-  parts are assembled against obstacles), and not overlapping another push goal;
+* every push goal keeps the part inside the view and the dish at any heading (its
+  circumscribed disc: a push leaves it at whatever heading), not inside an obstacle (its
+  inscribed disc clear of every obstacle: no heading would fit; parts are assembled against
+  obstacles, so touching, within :data:`TOUCH_M`, is allowed), and apart from the other push
+  goals by at least the sum of the parts' inscribed radii;
 * every press target lies inside the view;
 * no two parts overlap, and no part overlaps an obstacle or the robot at its start; the robot
   does not start on an obstacle.
@@ -130,7 +132,7 @@ def check_geometry(sc, fail: Callable[[tuple, str], None]) -> None:
                     f"value {pose_value(p.pose)} is not allowed: part {p.name} overlaps part {q}; "
                     "allowed: parts that do not overlap (touching is allowed)",
                 )
-    goals: dict[str, tuple[int, list[np.ndarray]]] = {}
+    goals: dict[str, tuple[int, np.ndarray, float]] = {}
     by_name = {p.name: p for p in sc.scene.parts}
     for i, t in enumerate(sc.tasks):
         key = ("tasks", i, "to") if t.kind == "push" else ("tasks", i, "press")
@@ -144,21 +146,51 @@ def check_geometry(sc, fail: Callable[[tuple, str], None]) -> None:
                 )
             continue
         spec = by_name[t.part]
-        at_goal = part_pieces(spec, (t.goal_m[0], t.goal_m[1], spec.pose[2]))
-        where(at_goal, f"part {t.part} at this goal", key, value)
+        g = np.asarray(t.goal_m, dtype=float)
+        r_out, r_in = _radii(spec)
+        # a part ends at whatever heading its push leaves it: at the goal it must be in
+        # sight at any heading (its circumscribed disc), and its inscribed disc must be clear
+        where([_disc(g, r_out)], f"part {t.part} at this goal (any heading)", key, value)
         for o, poly in obstacles.items():
-            if _overlap(at_goal, poly, TOUCH_M):
+            if (
+                _overlap([_disc(g, r_in, inside=True)], poly, TOUCH_M)
+                or cv.contains(poly[0], g[None])[0]
+            ):
                 fail(
                     key,
                     f"value {value} is not allowed: part {t.part} at this goal lies inside "
-                    f"obstacle {o}; allowed: goals where the part's outline (at its start "
-                    f"heading) is clear of every obstacle (touching is allowed)",
+                    f"obstacle {o}; allowed: goals whose part fits beside every obstacle (the "
+                    f"part's inscribed disc, radius {r_in * 1e6:.0f} um, clear of it)",
                 )
-        for q, (j, other) in goals.items():
-            if q != t.part and _overlap(at_goal, other, TOUCH_M):
+        for q, (j, gq, rq) in goals.items():
+            if q != t.part and float(np.hypot(*(g - gq))) < r_in + rq - TOUCH_M:
                 fail(
                     key,
                     f"value {value} is not allowed: part {t.part} at this goal overlaps part {q} "
-                    f"at its goal (task {j + 1}); allowed: goals whose parts do not overlap",
+                    f"at its goal (task {j + 1}); allowed: goals at least the sum of the parts' "
+                    f"inscribed radii apart ({(r_in + rq) * 1e6:.0f} um)",
                 )
-        goals[t.part] = (i, at_goal)
+        goals[t.part] = (i, g, r_in)
+
+
+def _radii(spec) -> tuple[float, float]:
+    """Circumscribed and inscribed radius of a part about its area centroid (the inscribed
+    one 0 when the centroid lies outside the part, as it can for an L)."""
+    v = cv.ccw(np.asarray(spec.outline_m(), dtype=float))
+    v = v - cv.centroid(v)
+    r_out = float(np.max(np.hypot(*v.T)))
+    inside = any(cv.contains(p, np.zeros((1, 2)))[0] for p in cv.convex_pieces(v))
+    if not inside:
+        return r_out, 0.0
+    a, b = v, np.roll(v, -1, 0)
+    ab = b - a
+    t = np.clip(np.sum(-a * ab, 1) / np.sum(ab * ab, 1), 0, 1)
+    q = a + t[:, None] * ab
+    return r_out, float(np.min(np.hypot(*q.T)))
+
+
+def _disc(c, r: float, inside: bool = False) -> np.ndarray:
+    """A 24-gon around the circle of radius ``r`` (inside it with ``inside``)."""
+    a = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+    rr = r if inside else r / math.cos(math.pi / 24)
+    return np.asarray(c) + rr * np.stack([np.cos(a), np.sin(a)], 1)
