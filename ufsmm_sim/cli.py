@@ -28,6 +28,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "teleop",
     "compare",
     "fit",
+    "generate",
+    "campaign",
 )
 
 

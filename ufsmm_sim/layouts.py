@@ -102,7 +102,9 @@ def _draw_part(rng: np.random.Generator, name: str) -> _Part:
     if u < 0.35:
         a = rng.uniform(150, 300)
         h = a / 2 * 1e-6
-        return _Part(name, "square", np.array([[-h, -h], [h, -h], [h, h], [-h, h]]), [round(a, 1)])
+        return _Part(
+            name, "square", np.array([[-h, -h], [h, -h], [h, h], [-h, h]]), [round(float(a), 1)]
+        )
     if u < 0.65:
         while True:
             w, h = rng.uniform(150, 300, 2)
@@ -113,7 +115,7 @@ def _draw_part(rng: np.random.Generator, name: str) -> _Part:
             name,
             "rectangle",
             np.array([[-x, -y], [x, -y], [x, y], [-x, y]]),
-            [round(w, 1), round(h, 1)],
+            [round(float(w), 1), round(float(h), 1)],
         )
     if u < 0.80:
         s = rng.uniform(180, 300)
@@ -240,7 +242,7 @@ def _block(d: _Draw, name: str, w: float, h: float, pose) -> bool:
     d.obstacles.append(
         {
             "name": name,
-            "size_um": [round(w * 1e6, 1), round(h * 1e6, 1)],
+            "size_um": [round(float(w) * 1e6, 1), round(float(h) * 1e6, 1)],
             "pose": pose,
             "poly": poly,
         }
@@ -449,6 +451,7 @@ def draw_layout(kind: str, seed: int) -> dict:
         raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
     rng = np.random.default_rng((int(seed), KINDS.index(kind)))
     last = "no draw"
+    self_stats = {"placement": 0, "geometry": 0, "planner": 0}
     for attempt in range(MAX_TRIES):
         rid, thr, axis = _robot_and_threshold(rng)
         d = _Draw(kind, rng)
@@ -461,6 +464,7 @@ def draw_layout(kind: str, seed: int) -> dict:
             or not _distractors(d)
         ):
             last = "placement"
+            self_stats["placement"] += 1
             continue
         doc = _document(kind, seed, attempt, d, rid, thr, axis, start, rng)
         with tempfile.TemporaryDirectory() as tmp:
@@ -470,14 +474,17 @@ def draw_layout(kind: str, seed: int) -> dict:
                 sc = load_scenario(path)
             except ConfigError as exc:
                 last = f"geometry check: {exc}"
+                self_stats["geometry"] += 1
                 continue
             sc = dataclasses.replace(sc, path=Path(f"{kind}_{seed}.yaml"))
             why = plan_check(sc)
         if why is None:
             return doc
         last = f"planner: {why}"
+        self_stats["planner"] += 1
     raise LayoutError(
-        f"no feasible {kind} layout for seed {seed} in {MAX_TRIES} draws (last: {last})"
+        f"no feasible {kind} layout for seed {seed} in {MAX_TRIES} draws "
+        f"(rejected: {self_stats}; last: {last})"
     )
 
 
@@ -581,9 +588,13 @@ def _document(kind, seed, attempt, d: _Draw, rid, thr, axis, start, rng) -> dict
 def to_yaml(doc: dict) -> str:
     """The scenario mapping as YAML: a comment line, then one flow mapping per part, obstacle
     and task (the style of the shipped scenarios)."""
+    import json
+
     import yaml
 
     def flow(v) -> str:
+        if not isinstance(v, dict | list):
+            return json.dumps(v)  # a YAML scalar (yaml.safe_dump adds a "..." document end)
         return yaml.safe_dump(v, default_flow_style=True, sort_keys=False, width=1000).strip()
 
     lines = [f"# {doc['_comment']}"]

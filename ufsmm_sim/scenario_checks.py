@@ -152,10 +152,8 @@ def check_geometry(sc, fail: Callable[[tuple, str], None]) -> None:
         # sight at any heading (its circumscribed disc), and its inscribed disc must be clear
         where([_disc(g, r_out)], f"part {t.part} at this goal (any heading)", key, value)
         for o, poly in obstacles.items():
-            if (
-                _overlap([_disc(g, r_in, inside=True)], poly, TOUCH_M)
-                or cv.contains(poly[0], g[None])[0]
-            ):
+            inside = bool(cv.contains(poly[0], g[None])[0])
+            if inside or (r_in > 0 and _overlap([_disc(g, r_in, inside=True)], poly, TOUCH_M)):
                 fail(
                     key,
                     f"value {value} is not allowed: part {t.part} at this goal lies inside "

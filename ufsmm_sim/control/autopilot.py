@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ufsmm_sim import convex as cv
 from ufsmm_sim.control.controller import ForceRequest, Observation, heading_of, push_axis, wrap
 from ufsmm_sim.control.planner import Footprint, Leg, NoRoute, Planner, PlannerSettings
 from ufsmm_sim.control.pushing import NoPush, PartShape, PushSegment, PushSettings, plan_push
@@ -513,7 +514,11 @@ class Autopilot:
         if self._back_from is None:
             self._back_from = c.copy()
         moved = float(np.hypot(*(c - self._back_from)))
-        if moved >= s.back_off_m or t - self.phase_t0 > 2.5 * s.back_off_m / s.back_off_speed_m_s:
+        if (
+            moved >= s.back_off_m
+            or t - self.phase_t0 > 2.5 * s.back_off_m / s.back_off_speed_m_s
+            or self._behind_blocked(c, th)
+        ):
             nxt = self._after_back_off
             if nxt == "verify":
                 self._verify_ok = True
@@ -521,6 +526,19 @@ class Autopilot:
             return np.zeros(2), th
         pull = s.friction_N + s.back_off_speed_m_s * s.drag_N_s_m
         return -pull * push_axis(th), th
+
+    def _behind_blocked(self, c: np.ndarray, th: float) -> bool:
+        """Whether backing 50 um further would take the robot's outline out of the camera's
+        view (the tracker would lose it) or its frame into an obstacle or another part
+        behind it (as the planner last saw them)."""
+        behind = c - push_axis(th) * 50e-6
+        polys = self.fp.at(behind, th)
+        if self.planner.outside_view(polys):
+            return True
+        task = self.current_task
+        mine = task.part if task is not None and task.kind == "push" else None
+        body = polys[0]  # the frame: what backs into things
+        return any(o.name != mine and cv.overlap(body, o.poly, 0.0) for o in self.planner.obstacles)
 
     # --------------------------------------------------------------------------- travel
     def _travel(self, obs: Observation):
@@ -637,7 +655,7 @@ class Autopilot:
             pull = min(self._press_goal(task) + s.friction_N, s.max_pull_N)
             return pull * push_axis(task.heading_rad), task.heading_rad
         if self.phase == "release":
-            if t - self.phase_t0 > 0.6:
+            if t - self.phase_t0 > 0.6 or self._behind_blocked(self.centre(obs.robot_pose), th):
                 self._press_count += 1
                 if self._press_count >= task.repeat:
                     self._press_count = 0
@@ -663,7 +681,5 @@ def _half_width(shape: PartShape, theta: float, n) -> float:
 
 def obstacle_polygon(o) -> np.ndarray:
     """A fixed obstacle's box (:class:`~ufsmm_sim.scene.ObstacleSpec`) as a polygon (4, 2)."""
-    from ufsmm_sim import convex as cv
-
     w, h = o.size_m[0] / 2, o.size_m[1] / 2
     return cv.transform(np.array([[-w, -h], [w, -h], [w, h], [-w, h]]), o.pose)

@@ -177,7 +177,7 @@ class PlannerSettings:
 
     margin_m: float = 40e-6
     lattice_extra_m: float = 15e-6
-    view_margin_m: float = 60e-6
+    view_margin_m: float = 100e-6
     cell_m: float = 50e-6
     n_headings: int = 32
     turn_cost_m_per_rad: float = 0.3e-3

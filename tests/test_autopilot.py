@@ -1,0 +1,131 @@
+"""The autopilot checks its own work, end to end through the vision loop.
+
+The autopilot sees camera frames only (tracker + part detector); the twin's truth scores.
+A part knocked off the probe mid-push (an external force on it in the twin, which the
+autopilot is not told about) must be pushed again and end within tolerance; a goal the robot
+cannot reach (a pocket narrower than the robot) must fail with a reason at planning time
+instead of being reported done.
+"""
+
+from __future__ import annotations
+
+import textwrap
+
+import numpy as np
+import pytest
+
+import ufsmm_sim.scenario as scenario_mod
+from ufsmm_sim import units as U
+from ufsmm_sim.scenario import run_scenario
+from ufsmm_sim.scenario_spec import load_scenario
+from ufsmm_sim.sim import SimBackend
+
+PUSH = """\
+schema_version: 1
+name: knock
+robot: 3
+seed: 0
+duration_s: 45
+threshold_uN: 3.0
+start_pose: {x_um: 0, y_um: -1300, theta_deg: 0}
+parts:
+  - {name: P, shape: square, size_um: [150], pose: {x_um: 0, y_um: 0, theta_deg: 0}}
+tasks:
+  - {push: P, to: {x_um: 0, y_um: 1200}, tolerance_um: 50}
+outputs: {video: false, session: false}
+"""
+
+
+class KnockingSim(SimBackend):
+    """The twin, plus a sideways shove on part P once it has been pushed 0.3 mm: a force that
+    moves it ~450 um in 0.1 s (its film drag times 4.5 mm/s), then nothing."""
+
+    def __init__(self, *a, **kw) -> None:
+        import mujoco  # after ufsmm_sim (it selects the EGL backend)
+
+        super().__init__(*a, **kw)
+        self.knock_from: np.ndarray | None = None
+        self.knock_to: np.ndarray | None = None
+        self._t_knock: float | None = None
+        self._bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "part_P")
+
+    def step(self, dt_s: float) -> None:
+        p = self.part_pose("P")
+        t = float(self.data.time)
+        if self._t_knock is None and p[1] > 0.3e-3:
+            self._t_knock = t
+            self.knock_from = p.copy()
+            f = self.info.part_drag_N_s_m["P"] * 4.5e-3
+            self.data.xfrc_applied[self._bid, 0] = f * U.FORCE
+        elif self._t_knock is not None and self.knock_to is None and t - self._t_knock >= 0.1:
+            self.data.xfrc_applied[self._bid, :] = 0.0
+            self.knock_to = p.copy()
+        super().step(dt_s)
+
+
+@pytest.mark.slow
+def test_part_knocked_off_the_probe_is_pushed_again(tmp_path, monkeypatch):
+    (tmp_path / "s.yaml").write_text(PUSH)
+    sc = load_scenario(tmp_path / "s.yaml")
+    made = {}
+
+    def backend(sc_, seed, *args, **kw):
+        sim = KnockingSim(robot=sc_.robot_config, rig=sc_.rig_config, seed=seed, scene=sc_.scene)
+        sim.reset(pose=sc_.start_pose)
+        made["sim"] = sim
+        return sim
+
+    monkeypatch.setattr(scenario_mod, "build_backend", backend)
+    res = run_scenario(sc, tmp_path / "out")
+    s = res.summary
+    sim = made["sim"]
+    # the knock happened mid-push and moved the part well off the 300 um probe face
+    assert sim.knock_from is not None and sim.knock_to is not None
+    assert sim.knock_to[0] - sim.knock_from[0] > 300e-6
+    log = (tmp_path / "out" / "autopilot.log").read_text()
+    assert "slipped off the probe" in log or "behind the probe" in log, log
+    assert s["attempts"][0] >= 2, log
+    assert s["success"], (s, log)
+    assert s["failure_reasons"] == []
+    assert s["placement_error_um"]["P"] <= 50.0
+    assert s["violations"] == 0
+
+
+POCKET = """\
+schema_version: 1
+name: pocket
+robot: 3
+seed: 0
+duration_s: 30
+threshold_uN: 3.0
+start_pose: {x_um: 0, y_um: -2200, theta_deg: 0}
+parts:
+  - {name: P, shape: square, size_um: [150], pose: {x_um: 0, y_um: -1000, theta_deg: 0}}
+obstacles:
+  - {name: left, size_um: [200, 900], pose: {x_um: -350, y_um: 450, theta_deg: 0}}
+  - {name: right, size_um: [200, 900], pose: {x_um: 350, y_um: 450, theta_deg: 0}}
+  - {name: back, size_um: [900, 100], pose: {x_um: 0, y_um: 950, theta_deg: 0}}
+tasks:
+  - {push: P, to: {x_um: 0, y_um: 800}, tolerance_um: 50}
+outputs: {video: false, session: false}
+"""
+
+
+def test_unreachable_goal_fails_with_a_reason(tmp_path):
+    """The goal lies at the bottom of a 500 um wide pocket: the scenario is valid (the part
+    fits there), but the 730 um robot cannot follow the part in. The autopilot refuses at
+    planning time, retries its bounded number of attempts after backing off, and reports
+    the task failed with the planner's reason, well before the time limit; the part has not
+    been pushed (still ~1.8 mm from the goal)."""
+    (tmp_path / "s.yaml").write_text(textwrap.dedent(POCKET))
+    sc = load_scenario(tmp_path / "s.yaml")
+    s = run_scenario(sc, tmp_path / "out").summary
+    assert not s["success"]
+    assert s["tasks_done"] == 0
+    assert len(s["failure_reasons"]) == 1
+    reason = s["failure_reasons"][0]
+    assert reason.startswith("task 1 (push P to (0, 800) um) failed after 4 attempt(s)")
+    assert "no straight push reaches the goal" in reason
+    assert s["attempts"] == [4]
+    assert s["sim_time_s"] < 10.0
+    assert abs(s["placement_error_um"]["P"] - 1800.0) < 30.0
