@@ -91,6 +91,80 @@ def test_invalid_scenarios_name_file_line_key(tmp_path, change, match):
         load_scenario(p)
 
 
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (
+            ("pose: {x_um: 0, y_um: 0, theta_deg: 0}", "pose: {x_um: 3900, y_um: 0, theta_deg: 0}"),
+            r"s\.yaml:9: parts\.0\.pose: value \{x_um: 3900, y_um: 0, theta_deg: 0\} is not "
+            r"allowed: part P's outline reaches \(3975, -75\) um; allowed: inside the camera "
+            r"view, \|x\| <= 3949 um and \|y\| <= 3159 um",
+        ),
+        (
+            (
+                "pose: {x_um: 0, y_um: 0, theta_deg: 0}",
+                "pose: {x_um: 20000, y_um: 0, theta_deg: 0}",
+            ),
+            r"parts\.0\.pose: .* outside the dish \(radius 17500 um\)",
+        ),
+        (
+            (
+                "tasks:",
+                "obstacles:\n  - {name: wall, size_um: [600, 200], pose: {x_um: 0, y_um: 500}}\ntasks:",
+            ),
+            r"s\.yaml:\d+: tasks\.0\.to: value \{x_um: 0, y_um: 500\} is not allowed: part P at "
+            r"this goal lies inside obstacle wall; allowed: goals whose part fits beside",
+        ),
+        (
+            (
+                "tasks:",
+                "  - {name: Q, shape: square, size_um: [150], pose: {x_um: 100, y_um: 0}}\ntasks:",
+            ),
+            r"s\.yaml:9: parts\.0\.pose: .* part P overlaps part Q; allowed: parts that do not "
+            r"overlap",
+        ),
+        (
+            (
+                "pose: {x_um: 0, y_um: 0, theta_deg: 0}",
+                "pose: {x_um: 0, y_um: -1000, theta_deg: 0}",
+            ),
+            r"parts\.0\.pose: .* part P overlaps the robot at its start pose",
+        ),
+        (
+            (
+                "tasks:",
+                "obstacles:\n  - {name: rock, size_um: [300, 300], pose: {x_um: 0, y_um: -1500}}\ntasks:",
+            ),
+            r"s\.yaml:7: start_pose: .* the robot starts on obstacle rock",
+        ),
+        (
+            (
+                "tasks:",
+                "obstacles:\n  - {name: far, size_um: [300, 300], pose: {x_um: 3000, y_um: 3100}}\ntasks:",
+            ),
+            r"obstacles\.0\.pose: .* obstacle far reaches .*; allowed: inside the camera view",
+        ),
+        (
+            (
+                "tasks:\n  - {push: P, to: {x_um: 0, y_um: 500}, tolerance_um: 50}",
+                "  - {name: Q, shape: square, size_um: [150], pose: {x_um: 600, y_um: 0}}\n"
+                "tasks:\n  - {push: P, to: {x_um: 0, y_um: 500}, tolerance_um: 50}\n"
+                "  - {push: Q, to: {x_um: 50, y_um: 500}}",
+            ),
+            r"tasks\.1\.to: .* part Q at this goal overlaps part P at its goal \(task 1\)",
+        ),
+    ],
+)
+def test_scenario_geometry_is_checked_before_running(tmp_path, change, match):
+    """Issue 13: parts, goals and obstacles inside the dish and the camera's view (1280 x
+    1024 px of 6.17 um: |x| <= 3949 um, |y| <= 3159 um), goals not inside obstacles, parts
+    not overlapping each other or the robot: refused on loading with file:line, key, value
+    and what is allowed (the 150 um part at x = 3900 um reaches 3975 um)."""
+    p = write(tmp_path, MINI.replace(*change))
+    with pytest.raises(ConfigError, match=match):
+        load_scenario(p)
+
+
 def test_cli_exit_codes(tmp_path):
     bad = write(tmp_path, MINI.replace("robot: 3", "robot: 0"))
     r = subprocess.run(
@@ -132,16 +206,55 @@ def test_single_push_end_to_end_outputs(tmp_path):
     assert (tmp_path / "out" / "session" / "meta.json").exists()
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
-def test_square_assembly_acceptance(tmp_path, seed):
+SHIPPED = ("square_assembly", "transport", "obstacle_assembly")
+SEEDS = tuple(range(10))
+
+
+@pytest.fixture(scope="module")
+def shipped_runs(tmp_path_factory) -> dict:
+    """Every shipped scenario on seeds 0-9 (30 runs, light outputs), in parallel on all
+    cores through the process pool (ufsmm_sim.parallel): (name, seed) -> summary."""
+    from ufsmm_sim.campaign import ScenarioItem, run_scenario_file
+    from ufsmm_sim.parallel import map_tasks
+
+    root = tmp_path_factory.mktemp("shipped")
+    items = [
+        ScenarioItem(str(REPO / "scenarios" / f"{n}.yaml"), s, str(root / f"{n}_{s}"))
+        for n in SHIPPED
+        for s in SEEDS
+    ]
+    out = map_tasks(run_scenario_file, items)
+    return {
+        (n, s): r for (n, s), r in zip(((n, s) for n in SHIPPED for s in SEEDS), out, strict=True)
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS)
+def test_square_assembly_acceptance(shipped_runs, seed):
     """Fig. 8a: four parts from a line into a square, every part within 50 um of its corner
-    and zero frames with the true force above 3 uN, for camera-noise seeds 0-4."""
-    sc = load_scenario(REPO / "scenarios" / "square_assembly.yaml")
-    s = run_scenario(sc, tmp_path / "out", seed=seed).summary
+    and zero frames with the true force above 3 uN, for camera-noise seeds 0-9 (0-4 until
+    issue 13; the runs go through the process pool)."""
+    s = shipped_runs[("square_assembly", seed)]
     assert s["tasks_done"] == 4
     assert all(err <= 50.0 for err in s["placement_error_um"].values()), s["placement_error_um"]
     assert s["violations"] == 0 and s["max_true_force_uN"] < 3.0
-    assert s["success"]
+    assert s["success"] and s["failure_reasons"] == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS)
+def test_transport_and_obstacle_assembly_on_seeds_0_to_9(shipped_runs, seed):
+    """Fig. 7 (guided) and Fig. 8b succeed on seeds 0-9: every pushed part within 50 um by
+    the twin's truth, every task verified, no frame above the threshold (20 uN |F|, 10 uN
+    |F_y|). Obstacle assembly failed on seed 0 before issue 13 (the robot pressed on the post
+    for 58 s; no reason given)."""
+    for name in ("transport", "obstacle_assembly"):
+        s = shipped_runs[(name, seed)]
+        assert s["success"], (name, seed, s["failure_reasons"])
+        assert s["failure_reasons"] == [] and s["tasks_done"] == s["tasks_total"]
+        assert all(e <= 50.0 for e in s["placement_error_um"].values())
+        assert s["violations"] == 0 and s["max_true_force_uN"] < s["threshold_uN"]
 
 
 def test_transport_guiding_keeps_force_under_threshold(tmp_path):

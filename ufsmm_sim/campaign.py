@@ -185,6 +185,27 @@ def run_one(item: RunItem) -> dict:
     return rec
 
 
+@dataclass(frozen=True)
+class ScenarioItem:
+    """A scenario file run with ``seed`` into ``out_dir`` (light outputs)."""
+
+    path: str
+    seed: int
+    out_dir: str
+
+
+def run_scenario_file(item: ScenarioItem) -> dict:
+    """Run a scenario file with light outputs; returns its ``summary.json`` content (a task
+    for :mod:`ufsmm_sim.parallel`: the shipped scenarios on many seeds)."""
+    from ufsmm_sim.scenario import run_scenario
+    from ufsmm_sim.scenario_spec import load_scenario
+
+    _configure_worker()
+    sc = load_scenario(item.path)
+    sc = dataclasses.replace(sc, outputs={"video": False, "session": False})
+    return run_scenario(sc, Path(item.out_dir), seed=item.seed).summary
+
+
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     """Wilson score interval of a binomial proportion ``k / n`` (95% for the default z).
 
@@ -261,12 +282,14 @@ def run_campaign(
     progress=None,
     video: bool = False,
     keep_passing: bool = False,
+    pairs: list[tuple[str, int]] | None = None,
 ) -> dict:
     """Run every (kind, seed) and write the campaign's outputs (see the module docstring).
 
     Parameters
     ----------
     kinds, seeds : list
+        Every kind with every seed (ignored when ``pairs`` is given).
     out_dir : path
     workers : int, optional
         Local processes (default: all cores; 1: inline).
@@ -276,6 +299,8 @@ def run_campaign(
         ``progress(done, total)``.
     video, keep_passing : bool
         Write each run's video; keep passing runs' full folders.
+    pairs : list of (kind, seed), optional
+        Exactly these runs, in this order.
 
     Returns
     -------
@@ -287,10 +312,11 @@ def run_campaign(
 
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
+    if pairs is None:
+        pairs = [(k, int(s)) for k in kinds for s in seeds]
     items = [
         RunItem(k, int(s), str(out / "runs" / f"{k}_{s}"), str(out), video, keep_passing)
-        for k in kinds
-        for s in seeds
+        for k, s in pairs
     ]
     t0 = time.perf_counter()
     with TaskPool(workers=workers, ray_address=ray_address) as pool:
@@ -299,8 +325,8 @@ def run_campaign(
     wall = time.perf_counter() - t0
     campaign = {
         "version": __version__,
-        "kinds": list(kinds),
-        "seeds": [int(s) for s in seeds],
+        "kinds": list(dict.fromkeys(k for k, _ in pairs)),
+        "seeds": sorted({int(s) for _, s in pairs}),
         "engine": engine,
         "parallelism": parallel,
         "wall_time_s": round(wall, 2),

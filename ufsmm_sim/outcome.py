@@ -19,6 +19,8 @@ def run_failure_reasons(
     max_force_uN: float | None,
     sim_time_s: float,
     scored_on: str,
+    phases: list[str] | None = None,
+    times_s: list[float] | None = None,
 ) -> list[str]:
     """The reasons a run failed (empty: it succeeded).
 
@@ -39,10 +41,19 @@ def run_failure_reasons(
         When the run ended.
     scored_on : str
         What placement was scored on (for the message).
+    phases, times_s : list, optional
+        The loop's phase and time per frame: a run that ends with the tracker lost says
+        since when.
     """
     reasons = list(getattr(ctrl, "failure_reasons", []) or [])
     if not ctrl.done:
-        reasons.append(f"time limit reached at {sim_time_s:.1f} s during {ctrl.describe()}")
+        lost = ""
+        if phases and phases[-1] == "lost" and times_s:
+            k = len(phases) - 1
+            while k > 0 and phases[k - 1] == "lost":
+                k -= 1
+            lost = f"; the tracker lost the robot at {times_s[k]:.1f} s and did not regain it"
+        reasons.append(f"time limit reached at {sim_time_s:.1f} s during {ctrl.describe()}{lost}")
     if violations:
         f = "" if max_force_uN is None else f", max {max_force_uN:.2f} uN"
         what = "|F_y|" if axis == "y" else "|F|"

@@ -291,6 +291,8 @@ def _run(sc, be, out_dir, seed, guiding, backend_name, max_frames, progress, sha
         stats.max_true_uN() if be.has_truth else stats.max_tracked_uN(),
         float(st.t_s),
         scored_on,
+        stats.phases,
+        stats.t_s,
     )
     summary = {
         "success": bool(placed and violations == 0 and ctrl.done and not reasons),

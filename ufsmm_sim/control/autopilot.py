@@ -451,11 +451,15 @@ class Autopilot:
         end_err = float(np.hypot(*(p - seg.end)))
         contact = ahead < seg.contact_m + 0.5 * s.clearance_m
         if seg.final and float(np.hypot(*(p - goal))) <= 0.35 * task.tolerance_m:
-            self._start_back_off(t, "verify")
+            self._end_push(t, f"{task.part} {np.hypot(*(p - goal)) * 1e6:.0f} um from its goal")
             return np.zeros(2), th
         if along >= seg.length_m - (0.0 if seg.final else max(task.tolerance_m, 50e-6)):
             if seg.final:
-                self._start_back_off(t, "verify")
+                self._end_push(
+                    t,
+                    f"{task.part} at the end of the push line, "
+                    f"{np.hypot(*(p - goal)) * 1e6:.0f} um from its goal",
+                )
             else:
                 # re-plan the rest from where the part is now
                 self._segments = []
@@ -504,6 +508,13 @@ class Autopilot:
             speed = min(speed, max(0.15e-3, end_err / 0.5))
         pull = min(speed * s.drag_N_s_m + s.friction_N, s.max_pull_N)
         return pull * push_axis(hd), hd
+
+    def _end_push(self, t: float, what: str) -> None:
+        """The final push is over: back off, then verify (a new attempt re-plans from the
+        detections if the part is not within tolerance)."""
+        self._note(t, f"push done: {what}")
+        self._segments = []
+        self._start_back_off(t, "verify")
 
     def _back_off(self, obs: Observation):
         """Back straight out (no turn: a turn could sweep the probe into what it touched)."""

@@ -74,6 +74,7 @@ class Footprint:
     """
 
     pieces: tuple[np.ndarray, ...]
+    normals: tuple[np.ndarray, ...]
     names: tuple[str, ...]
     drag_centre_m: np.ndarray
     front_m: float
@@ -98,6 +99,7 @@ class Footprint:
         r = max(float(np.max(np.hypot(*p.T))) for p in pieces)
         return cls(
             pieces=tuple(pieces),
+            normals=tuple(cv.normals(p) for p in pieces),
             names=tuple(names),
             drag_centre_m=dc,
             front_m=float(shape.probe_front_m - dc[1]),
@@ -190,6 +192,29 @@ class _Obstacle:
     poly: np.ndarray
     centre: np.ndarray
     radius: float
+    normals: np.ndarray
+
+
+def _separations(verts, norms, sweep, o: _Obstacle) -> np.ndarray:
+    """Separating-axis gaps (B,) between B convex pieces ``verts`` (B, V, 2) with outward
+    normals ``norms`` (B, V, 2), each swept along ``sweep`` (B, 2) (the Minkowski sum with
+    the segment [0, sweep]; zeros for none), and the obstacle ``o``: the largest gap over
+    the axes of both and the sweep's normal (> 0 disjoint; see :mod:`ufsmm_sim.convex`)."""
+    B = len(verts)
+    n_d = np.stack([sweep[:, 1], -sweep[:, 0]], 1)
+    ln = np.hypot(n_d[:, 0], n_d[:, 1])
+    n_d = np.where(ln[:, None] > 0, n_d / np.where(ln > 0, ln, 1.0)[:, None], norms[:, 0])
+    axes = np.concatenate(
+        [np.broadcast_to(o.normals, (B, len(o.normals), 2)), norms, n_d[:, None, :]], 1
+    )  # (B, A, 2)
+    at = axes.transpose(0, 2, 1)
+    pp = np.matmul(verts, at)  # (B, V, A)
+    po = np.matmul(o.poly, at)  # (B, m, A)
+    dw = np.einsum("bd,bad->ba", sweep, axes)
+    p_lo = pp.min(1) + np.minimum(dw, 0.0)
+    p_hi = pp.max(1) + np.maximum(dw, 0.0)
+    gap = np.maximum(po.min(1) - p_hi, p_lo - po.max(1))
+    return gap.max(1)
 
 
 @dataclass
@@ -215,7 +240,7 @@ class Planner:
         for name, poly in polygons.items():
             p = cv.hull(poly)
             c, r = cv.bounding_circle(p)
-            self.obstacles.append(_Obstacle(name, p, c, r))
+            self.obstacles.append(_Obstacle(name, p, c, r, cv.normals(p)))
 
     # ---------------------------------------------------------------------- exact checks
     def _near(self, centre, reach: float, ignore) -> list[_Obstacle]:
@@ -238,31 +263,53 @@ class Planner:
                 return True
         return False
 
+    def _batch_blocker(self, centres, thetas, margin: float, ignore, sweep=None) -> str | None:
+        """The first obstacle (or the view's edge) that the robot at drag centres
+        ``centres`` (B, 2), headings ``thetas`` (B,), optionally swept by ``sweep`` (B, 2),
+        comes within ``margin`` of; None if clear. Vectorised over the batch."""
+        centres = np.asarray(centres, dtype=float).reshape(-1, 2)
+        thetas = np.asarray(thetas, dtype=float).reshape(-1)
+        B = len(centres)
+        sweep = np.zeros((B, 2)) if sweep is None else np.asarray(sweep, dtype=float).reshape(B, 2)
+        c, s = np.cos(thetas), np.sin(thetas)
+        rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (B, 2, 2)
+        rt = rot.transpose(0, 2, 1)
+        pieces = []
+        (x0, x1), (y0, y1) = self.view_m
+        vm = self.settings.view_margin_m
+        for p, pn in zip(self.footprint.pieces, self.footprint.normals, strict=True):
+            v = np.matmul(p, rt) + centres[:, None, :]
+            lo = np.minimum(v.min(1), (v + sweep[:, None, :]).min(1))
+            hi = np.maximum(v.max(1), (v + sweep[:, None, :]).max(1))
+            if (
+                np.any(lo[:, 0] < x0 + vm)
+                or np.any(hi[:, 0] > x1 - vm)
+                or np.any(lo[:, 1] < y0 + vm)
+                or np.any(hi[:, 1] > y1 - vm)
+            ):
+                return "the edge of the camera view"
+            pieces.append((v, np.matmul(pn, rt)))
+        lo = np.minimum(centres.min(0), (centres + sweep).min(0))
+        hi = np.maximum(centres.max(0), (centres + sweep).max(0))
+        mid, half = (lo + hi) / 2, float(np.hypot(*(hi - lo))) / 2
+        for o in self._near(mid, self.footprint.radius_m + half + margin, ignore):
+            for v, vn in pieces:
+                if np.any(_separations(v, vn, sweep, o) < margin):
+                    return o.name
+        return None
+
     def pose_blocker(self, centre, theta: float, margin=None, ignore=()) -> str | None:
         """What the robot at drag centre ``centre``, heading ``theta`` comes within ``margin``
         of (an obstacle's name, or ``"the edge of the camera view"``), or None."""
         m = self.settings.margin_m if margin is None else margin
-        polys = self.footprint.at(centre, theta)
-        if self.outside_view(polys):
-            return "the edge of the camera view"
-        for o in self._near(np.asarray(centre), self.footprint.radius_m + m, ignore):
-            if any(cv.overlap(p, o.poly, m) for p in polys):
-                return o.name
-        return None
+        return self._batch_blocker([centre], [theta], m, ignore)
 
     def leg_blocker(self, a, b, theta: float, margin=None, ignore=()) -> str | None:
-        """What the robot swept from drag centre ``a`` to ``b`` at ``theta`` hits, or None."""
+        """What the robot swept from drag centre ``a`` to ``b`` at ``theta`` hits, or None
+        (exact for the translation: each piece's Minkowski sum with the leg)."""
         m = self.settings.margin_m if margin is None else margin
-        pa, pb = self.footprint.at(a, theta), self.footprint.at(b, theta)
-        if self.outside_view(pa) or self.outside_view(pb):
-            return "the edge of the camera view"
-        swept = [cv.hull(np.concatenate([u, v])) for u, v in zip(pa, pb, strict=True)]
-        mid = (np.asarray(a) + np.asarray(b)) / 2
-        reach = self.footprint.radius_m + float(np.hypot(*(np.asarray(b) - a))) / 2 + m
-        for o in self._near(mid, reach, ignore):
-            if any(cv.overlap(p, o.poly, m) for p in swept):
-                return o.name
-        return None
+        a = np.asarray(a, dtype=float)
+        return self._batch_blocker([a], [theta], m, ignore, sweep=[np.asarray(b) - a])
 
     def turn_blocker(self, centre, th0: float, th1: float, margin=None, ignore=()) -> str | None:
         """What a turn in place from ``th0`` to ``th1`` (the shorter way) sweeps into."""
@@ -270,11 +317,10 @@ class Planner:
         d = wrap(th1 - th0)
         n = max(1, math.ceil(abs(d) / TURN_SAMPLE_RAD))
         grow = self.footprint.radius_m * abs(d) / n / 2 if abs(d) > 1e-9 else 0.0
-        for i in range(n + 1):
-            hit = self.pose_blocker(centre, th0 + d * i / n, m + grow, ignore)
-            if hit is not None:
-                return hit
-        return None
+        ths = th0 + d * np.arange(n + 1) / n
+        return self._batch_blocker(
+            np.repeat(np.asarray(centre, float)[None], n + 1, 0), ths, m + grow, ignore
+        )
 
     # ----------------------------------------------------------------------------- route
     def route(self, start, goal, ignore=(), escape: bool = True) -> Route:
@@ -533,7 +579,13 @@ class Planner:
         n = K * n_cells
         graph = csr_matrix((cost_a, (src_a, dst_a)), shape=(n, n))
         s0, g0 = sid(sk, si, sj), sid(gk, gi, gj)
-        dist, pred = dijkstra(graph, directed=True, indices=s0, return_predecessors=True)
+        # a bound on the route's cost prunes the search (routes round the whole view are
+        # well below it); an unreachable goal is then found sooner
+        span = float(np.hypot(*(np.array(goal[:2]) - start[:2])))
+        limit = 3.0 * span + 2 * (self.view_m[0][1] - self.view_m[0][0])
+        dist, pred = dijkstra(
+            graph, directed=True, indices=s0, return_predecessors=True, limit=limit
+        )
         if not math.isfinite(dist[g0]):
             raise NoRoute(self._why_not(start, goal, free, xs, ys, ignore))
         path = [g0]

@@ -194,6 +194,27 @@ def steer_room(planner: Planner, seg: PushSegment, margin: float) -> float:
     return 0.0
 
 
+def part_sweep_blocker(
+    planner: Planner,
+    shape: PartShape,
+    pose,
+    end,
+    heading: float,
+    others: dict[str, np.ndarray],
+) -> str | None:
+    """Why the part cannot be swept from ``pose`` to ``end`` by a push at ``heading`` (it
+    would run into one of ``others`` or leave the view), or None; the robot aside."""
+    theta = float(pose[2])
+    end_outline = shape.at((end[0], end[1], aligned_heading(shape, theta, heading)))
+    swept = cv.hull(np.concatenate([shape.at((pose[0], pose[1], theta)), end_outline]))
+    for name, poly in others.items():
+        if cv.overlap(swept, poly, -PART_TOUCH_M):
+            return f"the part would run into {name}"
+    if planner.outside_view([end_outline]):
+        return "the part would leave the camera view"
+    return None
+
+
 def segment_blocker(
     planner: Planner,
     seg: PushSegment,
@@ -208,28 +229,28 @@ def segment_blocker(
     ignored where the robot meets it on purpose); ``others`` are the polygons the pushed
     part may not sweep into (obstacles and the other parts).
     """
+    why = part_sweep_blocker(planner, shape, (*seg.start, theta), seg.end, seg.heading, others)
+    return why or _robot_blocker(planner, seg, settings)
+
+
+def _robot_blocker(planner: Planner, seg: PushSegment, settings: PushSettings) -> str | None:
+    """The robot's part of :func:`segment_blocker`: the push sweep, the run-in, the approach
+    pose (cheapest and most often decisive first)."""
     fp = planner.footprint
     th = seg.heading
     me = (seg.part,)
-    a = seg.approach_centre(fp.front_m)
     c0 = seg.centre_at(seg.start, fp.front_m)
     c1 = seg.centre_at(seg.end, fp.front_m)
-    hit = planner.pose_blocker(a, th)
-    if hit is not None:
-        return f"the approach pose behind it is blocked by {hit}"
-    hit = planner.leg_blocker(a, c0, th, margin=settings.push_margin_m, ignore=me)
-    if hit is not None:
-        return f"the run-in to the part is blocked by {hit}"
     hit = planner.leg_blocker(c0, c1, th, margin=settings.push_margin_m, ignore=me)
     if hit is not None:
         return f"the robot would hit {hit} while pushing"
-    end_outline = shape.at((*seg.end, aligned_heading(shape, theta, th)))
-    swept = cv.hull(np.concatenate([shape.at((*seg.start, theta)), end_outline]))
-    for name, poly in others.items():
-        if cv.overlap(swept, poly, -PART_TOUCH_M):
-            return f"the part would run into {name}"
-    if planner.outside_view([end_outline]):
-        return "the part would leave the camera view"
+    a = seg.approach_centre(fp.front_m)
+    hit = planner.leg_blocker(a, c0, th, margin=settings.push_margin_m, ignore=me)
+    if hit is not None:
+        return f"the run-in to the part is blocked by {hit}"
+    hit = planner.pose_blocker(a, th)
+    if hit is not None:
+        return f"the approach pose behind it is blocked by {hit}"
     return None
 
 
@@ -265,6 +286,9 @@ def straight_segments(
     lim = max_offset(
         shape, float(pose[2]), th, planner.footprint.probe_half_width_m, settings.stable_fraction
     )
+    why = part_sweep_blocker(planner, shape, pose, end, th, others)
+    if why is not None:
+        return None, why  # no offset or lead-in changes where the part goes
     first_reason = ""
     # prefer twice the push margin (a corner placement then takes the offset that leaves
     # room), then accept the margin itself
@@ -275,12 +299,14 @@ def straight_segments(
                 continue
             for lead in settings.lead_in_m:
                 seg = PushSegment(part, start, end, contact, off, lead, final)
-                why = segment_blocker(planner, seg, shape, float(pose[2]), others, s)
+                why = _robot_blocker(planner, seg, s)
                 if why is None:
                     room = steer_room(planner, seg, 0.5 * settings.push_margin_m)
                     return replace(seg, max_steer_rad=room), ""
                 if not first_reason and margin == settings.push_margin_m:
                     first_reason = why
+                if "while pushing" in why:
+                    break  # the push sweep does not depend on the lead-in
     return None, first_reason
 
 
@@ -320,18 +346,23 @@ def plan_push(
     for _, q in vias:
         if planner.outside_view([shape.at((*q, pose[2]))]):
             continue
+        # cheap part-only checks of both pushes before any robot check
+        h1, h2 = heading_of(q - p), heading_of(goal - q)
+        if part_sweep_blocker(planner, shape, pose, q, h1, others) is not None:
+            continue
+        q_pose = (q[0], q[1], aligned_heading(shape, float(pose[2]), h1))
+        if part_sweep_blocker(planner, shape, q_pose, goal, h2, others) is not None:
+            continue
         first, _ = straight_segments(planner, part, shape, pose, q, False, others, s)
         if first is None:
             continue
         # the second push starts with the part at q: the planner sees it there
         saved = planner.obstacles
         moved = {o.name: o.poly for o in saved if o.name != part}
-        moved[part] = shape.at((*q, pose[2]))
+        moved[part] = shape.at(q_pose)
         planner.set_obstacles(moved)
         try:
-            second, _ = straight_segments(
-                planner, part, shape, (*q, pose[2]), goal, True, others, s
-            )
+            second, _ = straight_segments(planner, part, shape, q_pose, goal, True, others, s)
         finally:
             planner.obstacles = saved
         if second is not None:
