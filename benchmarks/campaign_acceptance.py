@@ -1,0 +1,62 @@
+"""Issue 13's acceptance: over 200 generated layouts spanning every kind, at least 95% succeed
+(every pushed part within tolerance by the twin's truth, every task verified by the
+autopilot) with 0 frames above the threshold in true force, and every failure has a reason.
+
+    env PYTHONPATH=. python benchmarks/campaign_acceptance.py [--seeds 0:34] [--out DIR]
+        [--workers N | --ray auto]
+
+Default: all six kinds x seeds 0-33 = 204 runs on every local core. Writes the campaign's
+outputs to --out (failing runs' folders kept for replay) and the verdict with the per-kind
+table to benchmarks/results/campaign_acceptance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ufsmm_sim.campaign import markdown, parse_kinds, parse_seeds, run_campaign
+
+OUT = Path(__file__).resolve().parent / "results" / "campaign_acceptance.md"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kinds", default="all")
+    ap.add_argument("--seeds", default="0:34")
+    ap.add_argument("--out", default="runs/campaign_acceptance")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--ray", default=None)
+    args = ap.parse_args()
+    kinds, seeds = parse_kinds(args.kinds), parse_seeds(args.seeds)
+
+    def progress(done, total):
+        print(f"\r{done}/{total} runs", end="", flush=True)
+
+    c = run_campaign(
+        kinds, seeds, args.out, workers=args.workers, ray_address=args.ray, progress=progress
+    )
+    print()
+    o = c["aggregate"]["overall"]
+    runs = c["runs"]
+    with_violations = sum(1 for r in runs if (r["violations"] or 0) > 0)
+    no_reason = o["failures_without_reason"]
+    ok = o["success_rate"] >= 0.95 and no_reason == 0 and o["runs"] >= 200
+    verdict = (
+        f"**{'PASSED' if ok else 'NOT MET'}**: {o['successes']}/{o['runs']} runs succeeded "
+        f"({100 * o['success_rate']:.1f}%, 95% Wilson interval {100 * o['ci95'][0]:.1f}-"
+        f"{100 * o['ci95'][1]:.1f}%; needed >= 95% over >= 200 layouts); {with_violations} "
+        f"run(s) had frames above the threshold in true force; {no_reason} failure(s) without "
+        "a reason."
+    )
+    text = (
+        "# Issue 13 acceptance: generated layouts\n\n"
+        f"`env PYTHONPATH=. python benchmarks/campaign_acceptance.py --kinds {args.kinds} "
+        f"--seeds {args.seeds}`\n\n{verdict}\n\n" + markdown(c).split("\n", 1)[1]
+    )
+    print(text)
+    OUT.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
