@@ -149,7 +149,9 @@ def run_one(item: RunItem) -> dict:
         path = out / "scenario.yaml"
         path.write_text(to_yaml(doc))
         sc = load_scenario(path)
-        sc = dataclasses.replace(sc, outputs={"video": bool(item.video), "session": False})
+        sc = dataclasses.replace(
+            sc, outputs={**sc.outputs, "video": bool(item.video), "session": False}
+        )
         s = run_scenario(sc, out, seed=item.seed).summary
         errs = s["placement_error_um"]
         rec.update(
@@ -202,7 +204,7 @@ def run_scenario_file(item: ScenarioItem) -> dict:
 
     _configure_worker()
     sc = load_scenario(item.path)
-    sc = dataclasses.replace(sc, outputs={"video": False, "session": False})
+    sc = dataclasses.replace(sc, outputs={**sc.outputs, "video": False, "session": False})
     return run_scenario(sc, Path(item.out_dir), seed=item.seed).summary
 
 
