@@ -50,7 +50,7 @@ def test_seed_and_kind_arguments():
         text=True,
         cwd=REPO,
     )
-    assert r.returncode == 2 and "--seeds '3:1' is not allowed" in r.stderr
+    assert r.returncode == 2 and "argument --seeds: '3:1' is not a seed range" in r.stderr
 
 
 @pytest.fixture(scope="module")

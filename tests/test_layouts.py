@@ -199,4 +199,4 @@ def test_generate_cli(tmp_path):
     r = subprocess.run(
         [*cmd, "row", "--out", str(tmp_path / "g.txt")], capture_output=True, text=True, cwd=REPO
     )
-    assert r.returncode == 2 and "expected a .yaml file name" in r.stderr
+    assert r.returncode == 2 and "does not end in .yaml or .yml" in r.stderr

@@ -2,6 +2,49 @@
 
 from __future__ import annotations
 
+import argparse
+import re
+
+from ufsmm_sim.commands.args import Int, Names, OutputFolder
+from ufsmm_sim.layouts import KINDS
+
+
+class SeedRange:
+    """``A:B`` (seeds A to B-1), ``S`` or ``S1,S2,...``, seeds >= 0; returns the list."""
+
+    kind = "seed range"
+
+    def allowed(self) -> str:
+        return "A:B for seeds A to B-1 (0 <= A < B), a seed, or a comma list of seeds >= 0"
+
+    def __call__(self, text: str) -> list[int]:
+        from ufsmm_sim.campaign import parse_seeds
+        from ufsmm_sim.errors import ConfigError
+
+        try:
+            return parse_seeds(text)
+        except ConfigError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not a seed range; allowed: {self.allowed()}"
+            ) from None
+
+
+class RayAddress:
+    """Where Ray runs: ``auto`` (a running cluster), ``local`` or ``HOST:PORT``."""
+
+    kind = "ray address"
+
+    def allowed(self) -> str:
+        return "auto (a running cluster: ray start --head), local, or HOST:PORT"
+
+    def __call__(self, text: str) -> str:
+        t = text.strip()
+        if t in ("auto", "local") or re.fullmatch(r"[A-Za-z0-9_.\-]+:\d{1,5}", t):
+            return t
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a Ray address; allowed: {self.allowed()}"
+        )
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -16,20 +59,32 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--kinds",
-        default="all",
-        help="comma list of layout kinds, or 'all' (default): row, square, l_shape, "
-        "against_obstacle, through_gap, transport",
+        type=Names((*KINDS, "all")),
+        default=["all"],
+        help="comma list of layout kinds, or all (default): " + ", ".join(KINDS),
     )
-    p.add_argument("--seeds", default="0:20", help="A:B for seeds A to B-1 (default 0:20)")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument(
+        "--seeds",
+        type=SeedRange(),
+        default=list(range(20)),
+        help="A:B: seeds A to B-1 (default 0:20)",
+    )
+    p.add_argument(
+        "--workers",
+        type=Int("local processes", ge=1),
+        default=None,
+        help="local processes (default: all cores)",
+    )
     p.add_argument(
         "--ray",
+        type=RayAddress(),
         default=None,
         metavar="ADDRESS",
-        help="run on Ray: 'auto' (a running cluster), HOST:PORT, or 'local' (a private "
-        "local instance)",
+        help="run on Ray: auto (a running cluster), HOST:PORT, or local (a private local instance)",
     )
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--out", type=OutputFolder("campaign outputs"), required=True, help="output folder"
+    )
     p.add_argument("--video", action="store_true", help="write each run's overlay video")
     p.add_argument(
         "--keep-passing", action="store_true", help="keep passing runs' full folders too"
@@ -39,9 +94,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ufsmm_sim.campaign import parse_kinds, parse_seeds, run_campaign
+    from ufsmm_sim.campaign import run_campaign
 
-    kinds, seeds = parse_kinds(args.kinds), parse_seeds(args.seeds)
+    kinds = list(KINDS) if "all" in args.kinds else list(args.kinds)
+    seeds = args.seeds
     total = len(kinds) * len(seeds)
     bar = None
     progress = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ufsmm_sim.commands.args import OutputFile, non_negative_int
 from ufsmm_sim.layouts import KINDS
 
 
@@ -16,8 +17,15 @@ def register(sub) -> None:
         "feasible draw, 2 invalid input.",
     )
     p.add_argument("kind", choices=KINDS, help="layout kind")
-    p.add_argument("--seed", type=int, default=0, help="layout (and run) seed, >= 0")
-    p.add_argument("--out", required=True, help="scenario file to write (.yaml)")
+    p.add_argument(
+        "--seed", type=non_negative_int("layout and run seed"), default=0, help="seed, >= 0"
+    )
+    p.add_argument(
+        "--out",
+        type=OutputFile("scenario file", suffixes=(".yaml", ".yml")),
+        required=True,
+        help="scenario file to write (.yaml)",
+    )
     p.set_defaults(func=run)
 
 
@@ -25,14 +33,10 @@ def run(args) -> int:
     import sys
     from pathlib import Path
 
-    from ufsmm_sim.errors import ConfigError
     from ufsmm_sim.layouts import LayoutError, draw_layout, to_yaml
 
     out = Path(args.out)
-    if out.suffix not in (".yaml", ".yml"):
-        raise ConfigError(f"--out {args.out!r} is not allowed; expected a .yaml file name")
-    if out.parent and not out.parent.exists():
-        raise ConfigError(f"--out {args.out!r}: folder {out.parent} does not exist")
+    out.parent.mkdir(parents=True, exist_ok=True)
     try:
         doc = draw_layout(args.kind, args.seed)
     except LayoutError as exc:
