@@ -5,8 +5,9 @@ random from the ranges below with ``numpy.random.default_rng((seed, kind index))
 (kind, seed) pair always gives the same file. A draw is kept only if it passes the same
 geometry checks as any loaded scenario (:mod:`ufsmm_sim.scenario_checks`) and a planner
 feasibility check (:func:`plan_check`: for every task in order, a push plan and a route to
-it exist for the robot's real outline, with the earlier parts at their goals); otherwise it
-is redrawn (up to :data:`MAX_TRIES`). Infeasible layouts are never written.
+it exist for the robot's real outline, with the earlier parts at their goals, grown by
+:data:`PLACEMENT_SLACK_M`); otherwise it is redrawn (up to :data:`MAX_TRIES`). Infeasible
+layouts are never written.
 
 Kinds (:data:`KINDS`)
 ---------------------
@@ -57,6 +58,9 @@ MIN_GAP_M = 120e-6
 """Smallest gap between any two things drawn (parts, goals, obstacles, the robot): the part
 detector cannot separate touching silhouettes, and the robot needs room."""
 MAX_PARTS = 6
+PLACEMENT_SLACK_M = 30e-6
+"""The feasibility check grows every placed part's outline by this much (placement error
+~20 um plus a few degrees of heading) before planning the later pushes."""
 
 
 class LayoutError(RuntimeError):
@@ -616,8 +620,9 @@ def to_yaml(doc: dict) -> str:
 
 def plan_check(sc) -> str | None:
     """Whether the autopilot's planner finds, for every task in order, a push plan and a
-    route to each push's start (parts placed so far at their goals, flush; the robot where
-    the previous push left it, backed off). Returns the first reason it does not, or None.
+    route to each push's start (parts placed so far at their goals, flush, grown by
+    :data:`PLACEMENT_SLACK_M`; the robot where the previous push left it, backed off).
+    Returns the first reason it does not, or None.
     """
     from ufsmm_sim.control.autopilot import Autopilot, AutopilotSettings
     from ufsmm_sim.control.controller import push_axis
@@ -627,11 +632,21 @@ def plan_check(sc) -> str | None:
     ap = Autopilot.for_scenario(sc, AutopilotSettings(threshold_N=sc.threshold_N))
     fp = ap.fp
     parts = {p.name: np.array(p.pose, dtype=float) for p in sc.scene.parts}
+    placed: set[str] = set()
+
+    def outlines() -> dict[str, np.ndarray]:
+        # a placed part is anywhere within its placement error of its goal, at a slightly
+        # different heading: later pushes must clear it by that much more
+        obst = ap._obstacles(parts)
+        for name in placed:
+            obst[name] = cv.grow(obst[name], PLACEMENT_SLACK_M)
+        return obst
+
     centre = fp.centre_of(sc.start_pose)
     heading = float(sc.start_pose[2])
     back = ap.s.back_off_m
     for i, t in enumerate(sc.tasks):
-        ap.planner.set_obstacles(ap._obstacles(parts))
+        ap.planner.set_obstacles(outlines())
         try:
             if t.kind == "press":
                 u = push_axis(t.heading_rad)
@@ -643,7 +658,7 @@ def plan_check(sc) -> str | None:
             goal = np.asarray(t.goal_m)
             pose = parts[t.part]
             for _ in range(3):  # at most two segments, then the goal
-                obst = ap._obstacles(parts)
+                obst = outlines()
                 ap.planner.set_obstacles(obst)
                 others = {k: v for k, v in obst.items() if k != t.part}
                 seg = plan_push(ap.planner, t.part, shape, pose, goal, others, ap.s.push)[0]
@@ -656,6 +671,7 @@ def plan_check(sc) -> str | None:
                 centre = seg.centre_at(seg.end, fp.front_m) - seg.direction * back
                 heading = seg.heading
                 if seg.final:
+                    placed.add(t.part)
                     break
         except (NoPush, NoRoute) as exc:
             return f"task {i + 1}: {exc}"

@@ -213,6 +213,7 @@ class Autopilot:
         self._press_count = 0
         self._mark_contact = False
         self._continuing = False
+        self._trace_t = 0.0
 
     @classmethod
     def for_scenario(cls, sc, settings: AutopilotSettings) -> Autopilot:
@@ -346,6 +347,7 @@ class Autopilot:
                 self._set("push", t)
                 self._mark = (t, -math.inf)
                 self._mark_contact = False
+                self._trace_t = t
             return f, hd
         if self.phase == "push":
             return self._push(task, obs, parts)
@@ -503,6 +505,15 @@ class Autopilot:
         hd = heading_of(target - p) + lateral / s.steer_length_m
         lim = min(s.max_steer_rad, seg.max_steer_rad)
         hd = seg.heading + float(np.clip(wrap(hd - seg.heading), -lim, lim))
+        if t - self._trace_t >= 1.0:
+            self._trace_t = t
+            self._note(
+                t,
+                f"pushing: part {along * 1e6:.0f}/{seg.length_m * 1e6:.0f} um along the line, "
+                f"{float((p - seg.start) @ n) * 1e6:.0f} um off it; probe {lateral * 1e6:.0f} um "
+                f"off its place, {'in contact' if contact else f'{(ahead - seg.contact_m) * 1e6:.0f} um short'}; "
+                f"steer {np.degrees(wrap(hd - seg.heading)):.1f} deg (room {np.degrees(lim):.1f})",
+            )
         speed = s.push_speed_m_s
         if s.guiding and (contact or ahead < seg.contact_m + s.clearance_m):
             speed = min(speed, max(0.15e-3, end_err / 0.5))

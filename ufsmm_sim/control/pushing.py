@@ -40,9 +40,9 @@ PART_TOUCH_M = 3e-6
 that touches an obstacle is a valid goal; contact geometry holds it there)."""
 OFFSETS_M = (0.0, 15e-6, -15e-6, 30e-6, -30e-6, 50e-6, -50e-6, 75e-6, -75e-6)
 """Sideways offsets of the robot from the part's centre line tried, in order."""
-STEER_LIMITS_RAD = (0.35, 0.2, 0.1, 0.05, 0.025)
-"""Steering limits tried for a push, largest first (0.025 rad swings the robot's far corner
-by ~20 um)."""
+STEER_LIMITS_RAD = (0.35, 0.2, 0.1, 0.05, 0.025, 0.0125)
+"""Steering limits tried for a push, largest first (0.0125 rad swings the robot's far corner
+by ~10 um)."""
 
 
 class NoPush(Exception):
@@ -301,7 +301,7 @@ def straight_segments(
                 seg = PushSegment(part, start, end, contact, off, lead, final)
                 why = _robot_blocker(planner, seg, s)
                 if why is None:
-                    room = steer_room(planner, seg, 0.5 * settings.push_margin_m)
+                    room = steer_room(planner, seg, 0.25 * settings.push_margin_m)
                     return replace(seg, max_steer_rad=room), ""
                 if not first_reason and margin == settings.push_margin_m:
                     first_reason = why
