@@ -103,7 +103,7 @@ class AutopilotSettings:
     """Probe-to-part gap within which a push counts as being in contact."""
     pursuit_m: float = 0.4e-3
     """Look-ahead of the leg-following steer."""
-    push_lookahead_m: float = 1.0e-3
+    push_lookahead_m: float = 0.6e-3
     """Look-ahead on the push line of the pushed part's steer."""
     steer_length_m: float = 1.2e-3
     """Heading trim per sideways probe error while pushing (rad per m^-1): turning about the
@@ -499,10 +499,16 @@ class Autopilot:
             if seg.final and contact:
                 self._after_back_off = "verify"
             return np.zeros(2), th
-        # steer the part onto the fixed line (aim at a point a fixed look-ahead beyond it on
-        # the line), then trim the heading to keep the probe in its place beside the part
+        # steer the part onto the fixed line: a flat probe face moves the part along its own
+        # normal (the part slides along the face rather than follow a sideways motion), so the
+        # heading aims the part at a point a fixed look-ahead beyond it on the line. The
+        # probe's place beside the part is only trimmed back past a dead band: a trim that
+        # follows every sideways slip of the part cancels the line correction (measured: an
+        # L-part drifted 130 um off a 1.9 mm line with the probe kept centred)
         target = seg.start + u * (along + s.push_lookahead_m)
-        hd = heading_of(target - p) + lateral / s.steer_length_m
+        dead = 0.5 * slip
+        trim = math.copysign(max(0.0, abs(lateral) - dead), lateral) / s.steer_length_m
+        hd = heading_of(target - p) + trim
         lim = min(s.max_steer_rad, seg.max_steer_rad)
         hd = seg.heading + float(np.clip(wrap(hd - seg.heading), -lim, lim))
         if t - self._trace_t >= 1.0:
