@@ -129,3 +129,38 @@ def test_unreachable_goal_fails_with_a_reason(tmp_path):
     assert s["attempts"] == [4]
     assert s["sim_time_s"] < 10.0
     assert abs(s["placement_error_um"]["P"] - 1800.0) < 30.0
+
+
+@pytest.mark.slow
+def test_a_push_into_an_unknown_wall_stalls_backs_off_and_fails_with_the_reason(
+    tmp_path, monkeypatch
+):
+    """The twin has a 600 x 150 um wall across the push line (y 975-1125 um; goal 1200 um) that
+    the scenario (so the autopilot and the part detector) does not know: the part is pushed
+    against it and stops. The autopilot sees no progress for 2 s (stall), backs off, finds
+    the part off its goal, re-plans and pushes again, and after its 4 attempts fails the
+    task with the stall in the reason; the guiding limiter keeps the true force under the
+    3 uN threshold throughout."""
+    from ufsmm_sim.scene import ObstacleSpec, SceneSpec
+
+    (tmp_path / "s.yaml").write_text(PUSH)
+    sc = load_scenario(tmp_path / "s.yaml")
+    hidden = ObstacleSpec("hidden", (600e-6, 150e-6), (0.0, 1050e-6, 0.0))
+
+    def backend(sc_, seed, *args, **kw):
+        scene = SceneSpec(parts=sc_.scene.parts, obstacles=(*sc_.scene.obstacles, hidden))
+        sim = SimBackend(robot=sc_.robot_config, rig=sc_.rig_config, seed=seed, scene=scene)
+        sim.reset(pose=sc_.start_pose)
+        return sim
+
+    monkeypatch.setattr(scenario_mod, "build_backend", backend)
+    s = run_scenario(sc, tmp_path / "out").summary
+    log = (tmp_path / "out" / "autopilot.log").read_text()
+    assert not s["success"] and s["attempts"] == [4], log
+    assert len(s["failure_reasons"]) == 1
+    assert "stalled" in s["failure_reasons"][0] and "no progress for 2 s" in s["failure_reasons"][0]
+    assert log.count("stalled") >= 4
+    # the part stopped at the wall: its far edge at the wall's face, 300 um short of the goal
+    assert abs(s["placement_error_um"]["P"] - 300.0) < 40.0
+    assert s["violations"] == 0 and s["max_true_force_uN"] < 3.0
+    assert s["sim_time_s"] < sc.duration_s

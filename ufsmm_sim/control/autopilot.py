@@ -206,6 +206,7 @@ class Autopilot:
         self._final_heading = 0.0
         self._segments: list[PushSegment] = []
         self._issue = ""
+        self._attempt_issue = ""
         self._after_back_off = "plan"
         self._mark = (0.0, 0.0)  # (t, progress) of the stall detector
         self._back_from = np.zeros(2)
@@ -306,7 +307,7 @@ class Autopilot:
     def _retry(self, t: float, why: str, back_off: bool = True) -> None:
         """End this attempt (``why``): back off, then plan again (or fail when out of
         attempts)."""
-        self._issue = why
+        self._issue = self._attempt_issue = why
         self._note(t, f"{why}: back off and re-plan")
         self._segments = []
         if back_off:
@@ -358,8 +359,10 @@ class Autopilot:
             err = float(np.hypot(*(p - np.asarray(task.goal_m))))
             if err > task.tolerance_m:
                 self._verify_ok = False
+                # what ended the attempt (a stall) stays in the reason
+                why = self._attempt_issue + "; then " if self._attempt_issue else ""
                 self._issue = (
-                    f"after backing off the part is {err * 1e6:.0f} um from its goal "
+                    f"{why}after backing off the part is {err * 1e6:.0f} um from its goal "
                     f"(tolerance {task.tolerance_m * 1e6:.0f} um)"
                 )
             if t - self.phase_t0 >= s.verify_s:
@@ -382,6 +385,7 @@ class Autopilot:
                     self._fail(t, f"not placed within tolerance; last: {self._issue}")
                     return np.zeros(2), th
                 self.attempts[self.task_i] += 1
+                self._attempt_issue = ""
             self._continuing = False
             pose = parts[task.part]
             goal = np.asarray(task.goal_m, dtype=float)
