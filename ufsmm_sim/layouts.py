@@ -627,7 +627,7 @@ def plan_check(sc) -> str | None:
     from ufsmm_sim.control.autopilot import Autopilot, AutopilotSettings
     from ufsmm_sim.control.controller import push_axis
     from ufsmm_sim.control.planner import NoRoute
-    from ufsmm_sim.control.pushing import NoPush, aligned_heading, plan_push
+    from ufsmm_sim.control.pushing import NoPush, aligned_heading, push_candidates
 
     ap = Autopilot.for_scenario(sc, AutopilotSettings(threshold_N=sc.threshold_N))
     fp = ap.fp
@@ -661,10 +661,21 @@ def plan_check(sc) -> str | None:
                 obst = outlines()
                 ap.planner.set_obstacles(obst)
                 others = {k: v for k, v in obst.items() if k != t.part}
-                seg = plan_push(ap.planner, t.part, shape, pose, goal, others, ap.s.push)[0]
-                ap.planner.route(
-                    (*centre, heading), (*seg.approach_centre(fp.front_m), seg.heading)
-                )
+                plans = push_candidates(ap.planner, t.part, shape, pose, goal, others, ap.s.push)
+                seg, why = None, ""
+                for plan in plans:  # as the autopilot: the first plan it can be routed to
+                    try:
+                        ap.planner.route(
+                            (*centre, heading),
+                            (*plan[0].approach_centre(fp.front_m), plan[0].heading),
+                        )
+                    except NoRoute as exc:
+                        why = why or str(exc)
+                        continue
+                    seg = plan[0]
+                    break
+                if seg is None:
+                    raise NoRoute(why)
                 th = aligned_heading(shape, float(pose[2]), seg.heading)
                 pose = np.array([seg.end[0], seg.end[1], th])
                 parts[t.part] = pose

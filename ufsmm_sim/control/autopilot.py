@@ -8,12 +8,13 @@ guiding limiter like every controller's.
 
 Per push task, one *attempt* is:
 
-1. **plan** a push (:func:`~ufsmm_sim.control.pushing.plan_push`: a fixed straight line from
-   the part's detected pose to its goal, with a sideways offset if the robot needs one, or
-   two pushes through an intermediate point) and a **route** to the approach pose behind the
-   part (:class:`~ufsmm_sim.control.planner.Planner`: the robot's real outline among the
-   parts' and obstacles' convex outlines; the pushed part is an obstacle too, so the robot
-   never drives through it to reach its far side);
+1. **plan** a push (:func:`~ufsmm_sim.control.pushing.push_candidates`: a fixed straight
+   line from the part's detected pose to its goal, with a sideways offset if the robot needs
+   one, or two pushes through an intermediate point) and a **route** to the approach pose
+   behind the part (:class:`~ufsmm_sim.control.planner.Planner`: the robot's real outline
+   among the parts' and obstacles' convex outlines; the pushed part is an obstacle too, so
+   the robot never drives through it to reach its far side); if no route reaches the best
+   plan's approach pose, the next plan's (other offsets, lead-ins, intermediate points);
 2. **travel** the route's legs (turn in place, drive straight with a pure-pursuit steer onto
    the leg), then **align** to the push heading;
 3. **push** along the fixed line: the push direction aims at a point a fixed look-ahead
@@ -47,7 +48,7 @@ import numpy as np
 from ufsmm_sim import convex as cv
 from ufsmm_sim.control.controller import ForceRequest, Observation, heading_of, push_axis, wrap
 from ufsmm_sim.control.planner import Footprint, Leg, NoRoute, Planner, PlannerSettings
-from ufsmm_sim.control.pushing import NoPush, PartShape, PushSegment, PushSettings, plan_push
+from ufsmm_sim.control.pushing import NoPush, PartShape, PushSegment, PushSettings, push_candidates
 
 ALIGN_PULL_N = 0.6e-6
 """Pull along the wanted heading while turning in place: below static friction, so the robot
@@ -397,28 +398,41 @@ class Autopilot:
             self.planner.set_obstacles(obstacles)
             others = {k: v for k, v in obstacles.items() if k != task.part}
             try:
-                self._segments = plan_push(
+                plans = push_candidates(
                     self.planner, task.part, self.shapes[task.part], pose, goal, others, self.s.push
                 )
             except NoPush as exc:
                 return self._plan_failed(t, th, f"{task.part}: {exc}")
-        seg = self._segments[0]
-        self.planner.set_obstacles(self._obstacles(parts))
+        else:  # pragma: no cover - segments are planned afresh at every plan phase
+            plans = [self._segments]
+        # the first plan whose approach pose the robot can be routed to
         start = (*self.centre(obs.robot_pose), th)
-        goal_pose = (*seg.approach_centre(self.fp.front_m), seg.heading)
-        try:
-            route = self.planner.route(start, goal_pose)
-        except NoRoute as exc:
-            self._segments = []
-            return self._plan_failed(t, th, f"no route to the push start behind {task.part}: {exc}")
-        self._start_route(route, t)
-        self._note(
+        first_why = ""
+        for plan in plans:
+            seg = plan[0]
+            try:
+                route = self.planner.route(
+                    start, (*seg.approach_centre(self.fp.front_m), seg.heading)
+                )
+            except NoRoute as exc:
+                first_why = first_why or str(exc)
+                continue
+            self._segments = list(plan)
+            self._start_route(route, t)
+            self._note(
+                t,
+                f"attempt {self.attempts[self.task_i]}: push {len(plan)} segment(s), offset "
+                f"{seg.offset_m * 1e6:.0f} um, lead-in {seg.lead_in_m * 1e6:.0f} um, route of "
+                f"{len(route.legs)} leg(s)" + (" (searched)" if route.searched else ""),
+            )
+            return np.zeros(2), th
+        self._segments = []
+        return self._plan_failed(
             t,
-            f"attempt {self.attempts[self.task_i]}: push {len(self._segments)} segment(s), "
-            f"offset {seg.offset_m * 1e6:.0f} um, route of {len(route.legs)} leg(s)"
-            + (" (searched)" if route.searched else ""),
+            th,
+            f"no route to the push start behind {task.part} ({len(plans)} push plan(s) "
+            f"tried): {first_why}",
         )
-        return np.zeros(2), th
 
     def _plan_failed(self, t: float, th: float, why: str):
         self._issue = why

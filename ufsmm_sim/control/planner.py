@@ -46,6 +46,9 @@ from ufsmm_sim.control.controller import heading_of, push_axis, wrap
 
 TURN_SAMPLE_RAD = math.radians(3.0)
 """Heading step at which a turn in place is checked."""
+TURN_ROOM_STEP_RAD = math.radians(1.0)
+"""Heading step of :meth:`Planner.turn_room` (a full circle at once, for the lattice's
+connections to the exact start and goal: 7 um of sampling allowance at the far corner)."""
 
 
 class NoRoute(Exception):
@@ -298,6 +301,55 @@ class Planner:
                     return o.name
         return None
 
+    def blocked_flags(self, centres, thetas, margin: float, ignore=()) -> np.ndarray:
+        """Bool (B,): whether the robot at each drag centre and heading comes within
+        ``margin`` of an obstacle or the view's edge (the batch form of
+        :meth:`pose_blocker`)."""
+        centres = np.asarray(centres, dtype=float).reshape(-1, 2)
+        thetas = np.asarray(thetas, dtype=float).reshape(-1)
+        B = len(centres)
+        out = np.zeros(B, bool)
+        c, s = np.cos(thetas), np.sin(thetas)
+        rt = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2).transpose(0, 2, 1)
+        (x0, x1), (y0, y1) = self.view_m
+        vm = self.settings.view_margin_m
+        zero = np.zeros((B, 2))
+        mid = centres.mean(0)
+        half = float(np.max(np.hypot(*(centres - mid).T))) if B else 0.0
+        near = self._near(mid, self.footprint.radius_m + half + margin, ignore)
+        for p, pn in zip(self.footprint.pieces, self.footprint.normals, strict=True):
+            v = np.matmul(p, rt) + centres[:, None, :]
+            lo, hi = v.min(1), v.max(1)
+            out |= (lo[:, 0] < x0 + vm) | (hi[:, 0] > x1 - vm)
+            out |= (lo[:, 1] < y0 + vm) | (hi[:, 1] > y1 - vm)
+            vn = np.matmul(pn, rt)
+            for o in near:
+                out |= _separations(v, vn, zero, o) < margin
+        return out
+
+    def turn_room(self, centre, margin=None, ignore=()) -> np.ndarray:
+        """Bool (n,) over headings every :data:`TURN_ROOM_STEP_RAD` from 0: clear for a turn
+        (the sampling allowance added), so a turn is clear when every sample on its arc is."""
+        m = self.settings.margin_m if margin is None else margin
+        n = math.ceil(2 * math.pi / TURN_ROOM_STEP_RAD)
+        ths = 2 * math.pi * np.arange(n) / n
+        grow = self.footprint.radius_m * (2 * math.pi / n) / 2
+        c = np.repeat(np.asarray(centre, dtype=float)[None], n, 0)
+        return ~self.blocked_flags(c, ths, m + grow, ignore)
+
+    @staticmethod
+    def arc_clear(room: np.ndarray, th0: float, th1: float) -> bool:
+        """Whether every sample of ``room`` (from :meth:`turn_room`) on the shorter arc
+        from ``th0`` to ``th1`` is clear (the samples bracketing the ends included)."""
+        n = len(room)
+        step = 2 * math.pi / n
+        d = wrap(th1 - th0)
+        a = th0 % (2 * math.pi)
+        k0 = math.floor(a / step) if d >= 0 else math.ceil(a / step)
+        k1 = math.ceil((a + d) / step) if d >= 0 else math.floor((a + d) / step)
+        ks = range(k0, k1 + 1) if k1 >= k0 else range(k1, k0 + 1)
+        return all(room[k % n] for k in ks)
+
     def pose_blocker(self, centre, theta: float, margin=None, ignore=()) -> str | None:
         """What the robot at drag centre ``centre``, heading ``theta`` comes within ``margin``
         of (an obstacle's name, or ``"the edge of the camera view"``), or None."""
@@ -347,14 +399,15 @@ class Planner:
                 f"{math.degrees(goal[2]):.0f} deg is not clear: the robot would come within "
                 f"{s.margin_m * 1e6:.0f} um of {blocked_goal}"
             )
-        self._escape = set()
+        self._escape: dict[str, float] = {}
         if escape:
             polys = self.footprint.at(start[:2], start[2])
-            self._escape = {
-                o.name
-                for o in self.obstacles
-                if o.name not in ignore and any(cv.overlap(p, o.poly, s.margin_m) for p in polys)
-            }
+            for o in self.obstacles:
+                if o.name in ignore:
+                    continue
+                sep = min(cv.separation(p, o.poly) for p in polys)
+                if sep < s.margin_m:
+                    self._escape[o.name] = sep
         a, b = np.array(start[:2]), np.array(goal[:2])
         # cheap candidates first: straight out of the start along its heading (backwards or
         # forwards, no turn where it stands), a direct leg, an entry point behind the goal
@@ -382,9 +435,17 @@ class Planner:
         if self.leg_blocker(a, b, th, ignore=self._margin_ignore(first, ignore)) is not None:
             return False
         if first and self._escape:
-            # the obstacles the start touches: no deeper than now (margin 0)
-            names = tuple(o.name for o in self.obstacles if o.name not in self._escape)
-            return self.leg_blocker(a, b, th, margin=0.0, ignore=tuple(ignore) + names) is None
+            # the obstacles the start is within the margin of (or even overlaps, e.g. a part
+            # detected partly under the probe): poses along the leg, the start excepted,
+            # come no closer than the start is (and than touching)
+            a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+            n = max(2, math.ceil(float(np.hypot(*(b - a))) / 20e-6))
+            pts = a + (b - a) * (np.arange(1, n + 1) / n)[:, None]
+            ths = np.full(n, th)
+            for name, sep in self._escape.items():
+                others = tuple(o.name for o in self.obstacles if o.name != name)
+                if np.any(self.blocked_flags(pts, ths, min(sep, 0.0) - 1e-6, others)):
+                    return False
         return True
 
     def _turn_ok(self, c, th0, th1, ignore, first: bool) -> bool:
@@ -540,17 +601,65 @@ class Planner:
         def kbin(th):
             return int(round(wrap(th) / dth)) % K
 
-        si, sj = cell(start)
-        sk = kbin(start[2])
-        gi, gj = cell(goal)
-        gk = kbin(goal[2])
-        free[sk, si, sj] = True
-        free[gk, gi, gj] = True
         n_cells = nx * ny
 
         def sid(k, i, j):
             return k * n_cells + i * ny + j
 
+        def centre(i, j) -> np.ndarray:
+            return np.array([xs[i], ys[j]])
+
+        # the exact start and goal join the lattice through exact-checked connections (a
+        # virtual source S and sink T): straight out along the start's heading (forwards or
+        # backwards) to an exit point, a turn in place there if its sweep is clear, then the
+        # lattice state of that heading at the exit's cell; symmetrically into the goal: from
+        # a lattice state to an entry point behind the goal, a turn there to the goal's
+        # heading, straight in. ``via`` keeps each connection's intermediate point.
+        S, T = K * n_cells, K * n_cells + 1
+        extra: dict[tuple[int, int], tuple[float, np.ndarray, float]] = {}
+        a0, b0 = np.array(start[:2]), np.array(goal[:2])
+        us, ug = push_axis(start[2]), push_axis(goal[2])
+        tcost = s.turn_cost_m_per_rad
+
+        def add(a: int, b: int, c: float, pt: np.ndarray, th: float) -> None:
+            if (a, b) not in extra or extra[(a, b)][0] > c:
+                extra[(a, b)] = (c, pt, th)
+
+        for d in np.arange(-1.5e-3, 1.5e-3 + 1e-12, 2 * s.cell_m):
+            p = a0 + d * us
+            if abs(d) > 0 and not self._leg_ok(a0, p, start[2], ignore, True):
+                continue
+            if abs(d) > 0 and self.pose_blocker(p, start[2], ignore=ignore) is not None:
+                continue  # an exit point must itself be clear (the lattice starts there)
+            if abs(d) == 0 and self._escape:
+                continue
+            room = self.turn_room(p, ignore=ignore)
+            i, j = cell(p)
+            c_ij = centre(i, j)
+            base = abs(d) * (s.reverse_cost if d < 0 else 1.0)
+            for k in range(K):
+                if not free[k, i, j] or not self.arc_clear(room, start[2], thetas[k]):
+                    continue
+                if self._leg_ok(p, c_ij, thetas[k], ignore, False):
+                    add(
+                        S, sid(k, i, j), base + tcost * abs(wrap(thetas[k] - start[2])), p, start[2]
+                    )
+        for d in np.arange(0.0, 1.5e-3 + 1e-12, 2 * s.cell_m):
+            q = b0 - d * ug
+            if d > 0 and not self._leg_ok(q, b0, goal[2], ignore, False):
+                continue
+            if self.pose_blocker(q, goal[2], ignore=ignore) is not None:
+                continue
+            room = self.turn_room(q, ignore=ignore)
+            i, j = cell(q)
+            c_ij = centre(i, j)
+            for k in range(K):
+                if not free[k, i, j] or not self.arc_clear(room, thetas[k], goal[2]):
+                    continue
+                if self._leg_ok(c_ij, q, thetas[k], ignore, False):
+                    add(sid(k, i, j), T, d + tcost * abs(wrap(goal[2] - thetas[k])), q, goal[2])
+        if not any(a == S for a, _ in extra) or not any(b == T for _, b in extra):
+            raise NoRoute(self._why_not(start, goal, free, xs, ys, ignore))
         src, dst, cost = [], [], []
         ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
         for k in range(K):
@@ -575,10 +684,13 @@ class Planner:
                 src.append(sid(ka, a[0], a[1]))
                 dst.append(sid(kb, a[0], a[1]))
                 cost.append(np.full(len(a[0]), tc))
+        src.append(np.array([a for a, _ in extra]))
+        dst.append(np.array([b for _, b in extra]))
+        cost.append(np.array([max(v[0], 1e-9) for v in extra.values()]))
         src_a, dst_a, cost_a = np.concatenate(src), np.concatenate(dst), np.concatenate(cost)
-        n = K * n_cells
+        n = K * n_cells + 2
         graph = csr_matrix((cost_a, (src_a, dst_a)), shape=(n, n))
-        s0, g0 = sid(sk, si, sj), sid(gk, gi, gj)
+        s0, g0 = S, T
         # a bound on the route's cost prunes the search (routes round the whole view are
         # well below it); an unreachable goal is then found sooner
         span = float(np.hypot(*(np.array(goal[:2]) - start[:2])))
@@ -592,9 +704,12 @@ class Planner:
         while path[-1] != s0:
             path.append(int(pred[path[-1]]))
         path.reverse()
-        states = [(p // n_cells, (p % n_cells) // ny, p % ny) for p in path]
-        pts = [np.array(start[:2])]
-        heads: list[float | None] = [None]
+        exit_pt = extra[(S, path[1])][1]
+        entry_pt = extra[(path[-2], T)][1]
+        states = [(p // n_cells, (p % n_cells) // ny, p % ny) for p in path[1:-1]]
+        # corners: where a straight run of one heading and direction starts, with that
+        # heading (the exact start and goal at the ends)
+        corners: list[tuple[np.ndarray, float]] = [(centre(*states[0][1:]), thetas[states[0][0]])]
         run = None
         for a, b in zip(states[:-1], states[1:], strict=True):
             if a[0] != b[0]:
@@ -603,13 +718,19 @@ class Planner:
             step = (int(np.sign(b[1] - a[1])), int(np.sign(b[2] - a[2])))
             if run != (a[0], step):
                 run = (a[0], step)
-                pts.append(np.array([xs[a[1]], ys[a[2]]]))
-                heads.append(float(thetas[a[0]]))
-        pts.append(np.array(goal[:2]))
-        # the exact start replaces a lattice corner next to it
-        if len(pts) > 2 and np.hypot(*(pts[1] - pts[0])) < 1.5 * s.cell_m:
-            pts.pop(1)
-            heads.pop(1)
+                corners.append((centre(a[1], a[2]), float(thetas[a[0]])))
+        corners.append((centre(*states[-1][1:]), float(thetas[states[-1][0]])))
+        pts, heads = [a0], [None]
+        # heads[i]: the heading of the leg leaving pts[i] (after the turn at the exit point)
+        seq = [(exit_pt, float(thetas[states[0][0]])), *corners, (entry_pt, float(goal[2]))]
+        for c, h in seq:
+            if np.hypot(*(c - pts[-1])) > 1e-9:
+                pts.append(np.asarray(c, dtype=float))
+                heads.append(float(h))
+        if np.hypot(*(b0 - pts[-1])) > 1e-9:
+            pts.append(b0)
+        else:
+            heads.pop()
         return pts, heads
 
     def _why_not(self, start, goal, free, xs, ys, ignore) -> str:

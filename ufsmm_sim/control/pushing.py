@@ -264,6 +264,63 @@ def aligned_heading(shape: PartShape, theta: float, push_heading: float) -> floa
     return push_heading + q * round((theta - push_heading) / q)
 
 
+def straight_candidates(
+    planner: Planner,
+    part: str,
+    shape: PartShape,
+    pose,
+    end,
+    final: bool,
+    others: dict[str, np.ndarray],
+    settings: PushSettings,
+    limit: int = 4,
+) -> tuple[list[PushSegment], str]:
+    """Up to ``limit`` feasible straight pushes of ``part`` from ``pose`` to ``end``, in
+    order of preference (twice the push margin before the margin itself, small offsets
+    before large ones, long lead-ins before short), and the reason the centred push fails
+    when none is feasible."""
+    start = np.asarray(pose[:2], dtype=float)
+    end = np.asarray(end, dtype=float)
+    if np.hypot(*(end - start)) < 1e-6:
+        return [], "already there"
+    u = (end - start) / np.hypot(*(end - start))
+    th = heading_of(u)
+    contact = shape.support(float(pose[2]), -u)
+    lim = max_offset(
+        shape, float(pose[2]), th, planner.footprint.probe_half_width_m, settings.stable_fraction
+    )
+    why = part_sweep_blocker(planner, shape, pose, end, th, others)
+    if why is not None:
+        return [], why  # no offset or lead-in changes where the part goes
+    first_reason = ""
+    found: list[PushSegment] = []
+    seen = set()
+    # prefer twice the push margin (a corner placement then takes the offset that leaves
+    # room), then accept the margin itself
+    for margin in (2 * settings.push_margin_m, settings.push_margin_m):
+        s = replace(settings, push_margin_m=margin)
+        for off in OFFSETS_M:
+            if abs(off) > lim + 1e-12:
+                continue
+            for lead in settings.lead_in_m:
+                if (off, lead) in seen:
+                    continue
+                seg = PushSegment(part, start, end, contact, off, lead, final)
+                why = _robot_blocker(planner, seg, s)
+                if why is None:
+                    seen.add((off, lead))
+                    room = steer_room(planner, seg, 0.25 * settings.push_margin_m)
+                    found.append(replace(seg, max_steer_rad=room))
+                    if len(found) >= limit:
+                        return found, ""
+                    continue
+                if not first_reason and margin == settings.push_margin_m:
+                    first_reason = why
+                if "while pushing" in why:
+                    break  # the push sweep does not depend on the lead-in
+    return found, first_reason
+
+
 def straight_segments(
     planner: Planner,
     part: str,
@@ -274,43 +331,13 @@ def straight_segments(
     others: dict[str, np.ndarray],
     settings: PushSettings,
 ) -> tuple[PushSegment | None, str]:
-    """The first feasible straight push of ``part`` from ``pose`` to ``end`` over the offsets
-    and lead-ins, or ``(None, reason of the centred push)``."""
-    start = np.asarray(pose[:2], dtype=float)
-    end = np.asarray(end, dtype=float)
-    if np.hypot(*(end - start)) < 1e-6:
-        return None, "already there"
-    u = (end - start) / np.hypot(*(end - start))
-    th = heading_of(u)
-    contact = shape.support(float(pose[2]), -u)
-    lim = max_offset(
-        shape, float(pose[2]), th, planner.footprint.probe_half_width_m, settings.stable_fraction
-    )
-    why = part_sweep_blocker(planner, shape, pose, end, th, others)
-    if why is not None:
-        return None, why  # no offset or lead-in changes where the part goes
-    first_reason = ""
-    # prefer twice the push margin (a corner placement then takes the offset that leaves
-    # room), then accept the margin itself
-    for margin in (2 * settings.push_margin_m, settings.push_margin_m):
-        s = replace(settings, push_margin_m=margin)
-        for off in OFFSETS_M:
-            if abs(off) > lim + 1e-12:
-                continue
-            for lead in settings.lead_in_m:
-                seg = PushSegment(part, start, end, contact, off, lead, final)
-                why = _robot_blocker(planner, seg, s)
-                if why is None:
-                    room = steer_room(planner, seg, 0.25 * settings.push_margin_m)
-                    return replace(seg, max_steer_rad=room), ""
-                if not first_reason and margin == settings.push_margin_m:
-                    first_reason = why
-                if "while pushing" in why:
-                    break  # the push sweep does not depend on the lead-in
-    return None, first_reason
+    """The preferred feasible straight push (see :func:`straight_candidates`), or
+    ``(None, reason of the centred push)``."""
+    found, why = straight_candidates(planner, part, shape, pose, end, final, others, settings, 1)
+    return (found[0], "") if found else (None, why)
 
 
-def plan_push(
+def push_candidates(
     planner: Planner,
     part: str,
     shape: PartShape,
@@ -318,9 +345,12 @@ def plan_push(
     goal,
     others: dict[str, np.ndarray],
     settings: PushSettings | None = None,
-) -> list[PushSegment]:
-    """Push segments taking ``part`` (detected at ``pose``) to ``goal``: one straight push if
-    one is feasible, else two through the shortest feasible intermediate point.
+    limit: int = 6,
+) -> list[list[PushSegment]]:
+    """Up to ``limit`` push plans taking ``part`` (detected at ``pose``) to ``goal``, best
+    first: straight pushes (different offsets and lead-ins: different approach poses, for
+    when the robot cannot be routed to the first), then two pushes through the nearest
+    feasible intermediate points.
 
     ``planner`` must hold the obstacles and every part (this one included, under ``part``).
 
@@ -331,9 +361,10 @@ def plan_push(
     """
     s = settings or PushSettings()
     goal = np.asarray(goal, dtype=float)
-    seg, why = straight_segments(planner, part, shape, pose, goal, True, others, s)
-    if seg is not None:
-        return [seg]
+    straight, why = straight_candidates(planner, part, shape, pose, goal, True, others, s, limit)
+    plans: list[list[PushSegment]] = [[seg] for seg in straight]
+    if len(plans) >= limit:
+        return plans
     p = np.asarray(pose[:2], dtype=float)
     vias = []
     for k in range(s.via_directions):
@@ -344,6 +375,8 @@ def plan_push(
             vias.append((float(np.hypot(*(q - p)) + d), q))
     vias.sort(key=lambda t: t[0])
     for _, q in vias:
+        if len(plans) >= limit or (plans and len(plans) >= 2 and not straight):
+            break
         if planner.outside_view([shape.at((*q, pose[2]))]):
             continue
         # cheap part-only checks of both pushes before any robot check
@@ -366,5 +399,29 @@ def plan_push(
         finally:
             planner.obstacles = saved
         if second is not None:
-            return [first, second]
-    raise NoPush(f"no straight push reaches the goal ({why}) and no two-push plan was found")
+            plans.append([first, second])
+        if straight and len(plans) >= len(straight) + 2:
+            break  # two fall-back plans through intermediate points are enough
+    if not plans:
+        raise NoPush(f"no straight push reaches the goal ({why}) and no two-push plan was found")
+    return plans
+
+
+def plan_push(
+    planner: Planner,
+    part: str,
+    shape: PartShape,
+    pose,
+    goal,
+    others: dict[str, np.ndarray],
+    settings: PushSettings | None = None,
+) -> list[PushSegment]:
+    """The preferred push plan of :func:`push_candidates` (one straight push if one is
+    feasible, else two through the nearest feasible intermediate point).
+
+    Raises
+    ------
+    NoPush
+        With the reason the straight push fails and that no two-push plan was found.
+    """
+    return push_candidates(planner, part, shape, pose, goal, others, settings, limit=1)[0]
