@@ -61,11 +61,17 @@ def run_failure_reasons(
             f"{violations} frame(s) with {what} above the {threshold_uN:g} uN threshold{f}"
         )
     failed_parts = " ".join(reasons)
+    verified = set(getattr(ctrl, "verified", ()) or ())
     for name, err in placement_um.items():
         tol = tolerance_um[name]
         if err > tol and f"push {name} " not in failed_parts:
+            how = (
+                "although the autopilot had verified it"
+                if name in verified
+                else "its task was not finished"
+            )
             reasons.append(
                 f"part {name} ended {err:.0f} um from its goal (tolerance {tol:g} um, "
-                f"scored on {scored_on}) although the autopilot had verified it"
+                f"scored on {scored_on}); {how}"
             )
     return reasons

@@ -173,6 +173,8 @@ class Autopilot:
         One line per failed task (empty on success).
     attempts : list of int
         Attempts per task (0 for tasks not reached).
+    verified : list of str
+        The parts whose placement was verified, in order.
     log : list of str
         Events (phase changes, re-plans, failures), in order.
     """
@@ -200,6 +202,7 @@ class Autopilot:
         self.log: list[str] = []
         self.failure_reasons: list[str] = []
         self.attempts = [0] * len(self.tasks)
+        self.verified: list[str] = []
         self.done = not self.tasks
         self._legs: list[Leg] = []
         self._leg_i = 0
@@ -215,6 +218,8 @@ class Autopilot:
         self._press_count = 0
         self._mark_contact = False
         self._continuing = False
+        self._continued = 0
+        self._plans_this_task = 0
         self._trace_t = 0.0
 
     @classmethod
@@ -283,6 +288,9 @@ class Autopilot:
 
     def _next_task(self, t: float) -> None:
         self.task_i += 1
+        self._plans_this_task = 0
+        self._continued = 0
+        self._continuing = False
         self._segments = []
         self._issue = ""
         self.phase = "plan"
@@ -369,6 +377,7 @@ class Autopilot:
             if t - self.phase_t0 >= s.verify_s:
                 if self._verify_ok:
                     self._note(t, f"verified: {task.part} within {err * 1e6:.0f} um of its goal")
+                    self.verified.append(task.part)
                     self._next_task(t)
                 else:
                     self._note(t, self._issue + ": re-plan")
@@ -379,9 +388,22 @@ class Autopilot:
     def _plan_push(self, task: PushTask, obs: Observation, parts: dict):
         t = obs.t_s
         th = float(obs.robot_pose[2])
+        self._plans_this_task += 1
+        if self._plans_this_task > 4 * self.s.max_attempts:
+            self._fail(t, f"re-planned {self._plans_this_task - 1} times; last: {self._issue}")
+            return np.zeros(2), th
         if not self._segments:
-            # a new attempt, or the rest of one after an intermediate push
+            # a new attempt, or the rest of one after an intermediate push (at most two
+            # of those per attempt)
+            if self._continuing:
+                self._continued += 1
+                if self._continued > 2:
+                    self._continuing = False
+                    self._issue = self._attempt_issue = (
+                        "the pushes through intermediate points did not get the part closer"
+                    )
             if not self._continuing:
+                self._continued = 0
                 if self.attempts[self.task_i] >= self.s.max_attempts:
                     self._fail(t, f"not placed within tolerance; last: {self._issue}")
                     return np.zeros(2), th

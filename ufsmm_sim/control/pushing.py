@@ -112,6 +112,9 @@ class PushSettings:
     stable_fraction: float = 0.25
     via_distances_m: tuple[float, ...] = (0.5e-3, 0.9e-3, 1.4e-3)
     via_directions: int = 16
+    min_push_m: float = 150e-6
+    """Shortest push to an intermediate point (a shorter one ends within its own end
+    tolerance before it starts)."""
 
 
 @dataclass(frozen=True)
@@ -377,7 +380,7 @@ def push_candidates(
     for _, q in vias:
         if len(plans) >= limit or (plans and len(plans) >= 2 and not straight):
             break
-        if planner.outside_view([shape.at((*q, pose[2]))]):
+        if np.hypot(*(q - p)) < s.min_push_m or planner.outside_view([shape.at((*q, pose[2]))]):
             continue
         # cheap part-only checks of both pushes before any robot check
         h1, h2 = heading_of(q - p), heading_of(goal - q)
