@@ -210,9 +210,23 @@ def run_scenario(
     out_dir.mkdir(parents=True, exist_ok=True)
     be = build_backend(sc, opt.seed, opt.backend, port, camera)
     try:
-        return _run(sc, be, out_dir, opt)
-    finally:
-        be.close()
+        result = _run(sc, be, out_dir, opt)
+    except BaseException as exc:
+        _cleanup(exc, "closing the backend", be.close)
+        raise
+    be.close()
+    return result
+
+
+def _cleanup(error: BaseException | None, what: str, fn) -> None:
+    """Run a clean-up step; after ``error`` its failure becomes a note on that error (the
+    reason the run stopped stays the reason), without one it raises."""
+    try:
+        fn()
+    except Exception as cleanup:
+        if error is None:
+            raise
+        error.add_note(f"then, {what}: {type(cleanup).__name__}: {cleanup}")
 
 
 def _run(sc: Scenario, be, out_dir: Path, opt: _Options) -> RunResult:
@@ -240,6 +254,7 @@ def _run(sc: Scenario, be, out_dir: Path, opt: _Options) -> RunResult:
     shadow_sink = None
     loop = None
     wall0 = time.perf_counter()
+    stopped_by: BaseException | None = None  # why the loop ended early, if it did
     try:
         sinks.append(LogSink(out_dir / "log.csv"))
         if sc.outputs["video"]:
@@ -288,13 +303,20 @@ def _run(sc: Scenario, be, out_dir: Path, opt: _Options) -> RunResult:
                 opt.progress(rec.t_s, rec.phase, stats.max_tracked_uN() or 0.0, done, n_tasks)
 
         loop.run(n_max, progress=report)
+    except BaseException as exc:
+        stopped_by = exc
+        raise
     finally:
+        # Zero the coils and close the outputs. After an error a clean-up failure (a tripped
+        # rig refusing the command, a lost link) rides on that error as a note and never
+        # replaces it; without one it is the error.
         if loop is not None:
-            loop.close()
+            _cleanup(stopped_by, "zeroing the coils", loop.zero)
+            _cleanup(stopped_by, "closing the outputs", loop.close_sinks)
         else:
-            be.set_currents(np.zeros(be.n_coils))
-            for s in sinks:
-                s.close()
+            _cleanup(stopped_by, "zeroing the coils", lambda: be.set_currents(np.zeros(be.n_coils)))
+            for sink in sinks:
+                _cleanup(stopped_by, "closing an output", sink.close)
     wall = time.perf_counter() - wall0
     st = be.state()
     # placement is scored on the twin's truth; on the rig (no truth) on the detector's view
