@@ -625,7 +625,7 @@ class Planner:
             if (a, b) not in extra or extra[(a, b)][0] > c:
                 extra[(a, b)] = (c, pt, th)
 
-        for d in np.arange(-1.5e-3, 1.5e-3 + 1e-12, 2 * s.cell_m):
+        for d in np.arange(-1.2e-3, 1.2e-3 + 1e-12, 3 * s.cell_m):
             p = a0 + d * us
             if abs(d) > 0 and not self._leg_ok(a0, p, start[2], ignore, True):
                 continue
@@ -644,7 +644,7 @@ class Planner:
                     add(
                         S, sid(k, i, j), base + tcost * abs(wrap(thetas[k] - start[2])), p, start[2]
                     )
-        for d in np.arange(0.0, 1.5e-3 + 1e-12, 2 * s.cell_m):
+        for d in np.arange(0.0, 1.5e-3 + 1e-12, 3 * s.cell_m):
             q = b0 - d * ug
             if d > 0 and not self._leg_ok(q, b0, goal[2], ignore, False):
                 continue
