@@ -55,6 +55,12 @@ ALIGN_PULL_N = 0.6e-6
 turns on the spot (the actuator's rotation mode; the field's torque beats friction ~20x)."""
 
 
+INTERMEDIATE_END_M = 15e-6
+"""A push to an intermediate point ends this short of it along the line: the second push was
+planned from the point itself (ending a tolerance short left the second push's corridor
+clipping a placed part)."""
+
+
 def _wrap90(a: float) -> float:
     """Angle wrapped to [-pi/4, pi/4)."""
     return (a + math.pi / 4) % (math.pi / 2) - math.pi / 4
@@ -495,7 +501,7 @@ class Autopilot:
         if seg.final and float(np.hypot(*(p - goal))) <= 0.35 * task.tolerance_m:
             self._end_push(t, f"{task.part} {np.hypot(*(p - goal)) * 1e6:.0f} um from its goal")
             return np.zeros(2), th
-        if along >= seg.length_m - (0.0 if seg.final else max(task.tolerance_m, 50e-6)):
+        if along >= seg.length_m - (0.0 if seg.final else INTERMEDIATE_END_M):
             if seg.final:
                 self._end_push(
                     t,
