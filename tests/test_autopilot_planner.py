@@ -56,32 +56,49 @@ def test_convex_primitives_by_hand():
     assert np.allclose(cv.centroid(ell), [1.1, 1.1])
 
 
-def test_footprint_is_the_fig2_outline(fp):
-    robot = load_robot(3)
+@pytest.mark.parametrize("robot_id", [2, 3, 6])
+def test_footprint_is_the_robots_outline(robot_id):
+    """The body piece spans the frame's full width (730 um) from the rear plate's back to the
+    rails' front (the spring window inside it), the T-bar is 300 x 50 um at the probe front,
+    all read from the robot's layout (per robot since issue 13's physics: robot 3's frame is
+    y = -625.3..407.5 um, its probe front 625.3 um)."""
+    robot = load_robot(robot_id)
+    g = robot.geometry
+    fp = Footprint.of_robot(robot)
     dc = np.array(robot_shape(robot).drag_centre_m)
     assert fp.names[0] == "body"
     body = fp.pieces[0] + dc  # back in the robot frame
-    assert np.allclose(body.min(0), [-365 * UM, -600 * UM])
-    assert np.allclose(body.max(0), [365 * UM, 330 * UM])
+    assert np.allclose(body.min(0), [-g.width / 2, g.rear_plate_y[0]])
+    assert np.allclose(body.max(0), [g.width / 2, g.rails_y[1]])
+    assert g.width == pytest.approx(730e-6)
     bar = fp.pieces[fp.names.index("probe_bar")] + dc
-    assert np.allclose(bar.min(0), [-150 * UM, 550 * UM])
-    assert np.allclose(bar.max(0), [150 * UM, 600 * UM])
-    assert fp.front_m == pytest.approx(600 * UM - dc[1])
+    assert np.allclose(bar.min(0), [-150 * UM, g.probe_front_y - 50 * UM])
+    assert np.allclose(bar.max(0), [150 * UM, g.probe_front_y])
+    assert fp.front_m == pytest.approx(g.probe_front_y - dc[1])
     assert fp.probe_half_width_m == pytest.approx(150 * UM)
-    # the farthest outline point from the drag centre: a T-bar corner
-    assert fp.radius_m == pytest.approx(math.hypot(150 * UM, 600 * UM - dc[1]))
+    # the farthest outline point from the drag centre: a T-bar corner or a rear corner
+    far = max(
+        math.hypot(150 * UM, g.probe_front_y - dc[1]),
+        math.hypot(365 * UM, g.rear_plate_y[0] - dc[1]),
+    )
+    assert fp.radius_m == pytest.approx(far)
+    if robot_id == 3:
+        assert g.rear_plate_y[0] == pytest.approx(-625.3e-6, abs=0.1e-6)
+        assert g.rails_y[1] == pytest.approx(407.5e-6, abs=0.1e-6)
 
 
 def test_pose_blocker_at_the_probe_front(fp):
     """An obstacle 30 um ahead of the probe front is within the 40 um margin; 50 um ahead
-    it is clear; with the robot's origin at 0 the front is at y = 600 um."""
+    it is clear; with the robot's origin at 0 the front is at the layout's probe_front_y."""
+    g = load_robot(3).geometry
+    front, rear = g.probe_front_y, -g.rear_plate_y[0]
     pl = Planner(fp, VIEW)
     c = fp.centre_of((0.0, 0.0, 0.0))
     for gap, blocked in ((30e-6, True), (50e-6, False)):
-        pl.set_obstacles({"post": box(0, 600e-6 + gap + 50e-6, 100e-6, 100e-6)})
+        pl.set_obstacles({"post": box(0, front + gap + 50e-6, 100e-6, 100e-6)})
         assert (pl.pose_blocker(c, 0.0) == "post") is blocked
-    # the view edge: the robot's rear at y = -600 um, kept 100 um inside the view
-    y_edge = VIEW[1][0] + 600e-6 + 100e-6
+    # the view edge: the robot's rear kept 100 um inside the view
+    y_edge = VIEW[1][0] + rear + 100e-6
     assert pl.pose_blocker(fp.centre_of((0.0, y_edge + 1e-6, 0.0)), 0.0) is None
     assert pl.pose_blocker(fp.centre_of((0.0, y_edge - 5e-6, 0.0)), 0.0) is not None
 

@@ -679,7 +679,7 @@ def plan_check(sc) -> str | None:
                 th = aligned_heading(shape, float(pose[2]), seg.heading)
                 pose = np.array([seg.end[0], seg.end[1], th])
                 parts[t.part] = pose
-                centre = seg.centre_at(seg.end, fp.front_m) - seg.direction * back
+                centre = seg.end_centre(fp.front_m) - seg.direction * back
                 heading = seg.heading
                 if seg.final:
                     placed.add(t.part)

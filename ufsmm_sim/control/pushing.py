@@ -143,6 +143,9 @@ class PushSegment:
     lead_in_m: float
     final: bool
     max_steer_rad: float = 0.0
+    contact_end_m: float | None = None
+    """The part's extent behind its centre once pushed flush (None: ``contact_m``): where
+    the robot stands at the end of the push."""
 
     @property
     def direction(self) -> np.ndarray:
@@ -167,6 +170,12 @@ class PushSegment:
         u, n = self.direction, self.normal
         return np.asarray(part_xy, dtype=float) - u * (self.contact_m + front_m) + n * self.offset_m
 
+    def end_centre(self, front_m: float) -> np.ndarray:
+        """Drag-centre position at the end of the push (the part flush on the probe)."""
+        c = self.contact_m if self.contact_end_m is None else self.contact_end_m
+        u, n = self.direction, self.normal
+        return self.end - u * (c + front_m) + n * self.offset_m
+
     def approach_centre(self, front_m: float) -> np.ndarray:
         """Drag centre of the approach pose (``lead_in_m`` behind contact on the line)."""
         return self.centre_at(self.start, front_m) - self.direction * self.lead_in_m
@@ -187,7 +196,7 @@ def steer_room(planner: Planner, seg: PushSegment, margin: float) -> float:
     either way keeps ``margin`` (0 if none does)."""
     fp = planner.footprint
     c0 = seg.centre_at(seg.start, fp.front_m)
-    c1 = seg.centre_at(seg.end, fp.front_m)
+    c1 = seg.end_centre(fp.front_m)
     for d in STEER_LIMITS_RAD:
         if all(
             planner.leg_blocker(c0, c1, seg.heading + sd, margin=margin, ignore=(seg.part,)) is None
@@ -243,7 +252,7 @@ def _robot_blocker(planner: Planner, seg: PushSegment, settings: PushSettings) -
     th = seg.heading
     me = (seg.part,)
     c0 = seg.centre_at(seg.start, fp.front_m)
-    c1 = seg.centre_at(seg.end, fp.front_m)
+    c1 = seg.end_centre(fp.front_m)
     hit = planner.leg_blocker(c0, c1, th, margin=settings.push_margin_m, ignore=me)
     if hit is not None:
         return f"the robot would hit {hit} while pushing"
@@ -289,6 +298,7 @@ def straight_candidates(
     u = (end - start) / np.hypot(*(end - start))
     th = heading_of(u)
     contact = shape.support(float(pose[2]), -u)
+    contact_end = shape.support(aligned_heading(shape, float(pose[2]), th), -u)
     lim = max_offset(
         shape, float(pose[2]), th, planner.footprint.probe_half_width_m, settings.stable_fraction
     )
@@ -308,7 +318,9 @@ def straight_candidates(
             for lead in settings.lead_in_m:
                 if (off, lead) in seen:
                     continue
-                seg = PushSegment(part, start, end, contact, off, lead, final)
+                seg = PushSegment(
+                    part, start, end, contact, off, lead, final, contact_end_m=contact_end
+                )
                 why = _robot_blocker(planner, seg, s)
                 if why is None:
                     seen.add((off, lead))
