@@ -117,6 +117,10 @@ class AutopilotSettings:
     drag centre already swings the tip ~0.8 mm/rad, so anything shorter than ~1.6 mm
     overshoots."""
     max_steer_rad: float = 0.35
+    heading_smoothing: float = 0.4
+    """Low-pass gain per frame of the push's heading command."""
+    heading_rate_rad: float = math.radians(0.6)
+    """Largest change of the push's heading command per frame (24 deg/s)."""
     back_off_m: float = 250e-6
     back_off_speed_m_s: float = 0.4e-3
     verify_s: float = 0.45
@@ -227,6 +231,7 @@ class Autopilot:
         self._continued = 0
         self._plans_this_task = 0
         self._trace_t = 0.0
+        self._hd_prev: float | None = None
 
     @classmethod
     def for_scenario(cls, sc, settings: AutopilotSettings) -> Autopilot:
@@ -364,6 +369,7 @@ class Autopilot:
                 self._mark = (t, -math.inf)
                 self._mark_contact = False
                 self._trace_t = t
+                self._hd_prev = None
             return f, hd
         if self.phase == "push":
             return self._push(task, obs, parts)
@@ -557,6 +563,17 @@ class Autopilot:
         hd = heading_of(target - p) + trim
         lim = min(s.max_steer_rad, seg.max_steer_rad)
         hd = seg.heading + float(np.clip(wrap(hd - seg.heading), -lim, lim))
+        # a smooth heading command: with a strong pull the robot's heading answers command
+        # jitter several-fold (measured, robot 2 at 16.8 uN: +-1 deg of jitter swung it by
+        # up to 2.2 deg frame to frame, 0.1 deg at 2.4 uN), and in contact the swinging probe
+        # turns the part, which feeds back into the steer
+        if self._hd_prev is None:
+            self._hd_prev = seg.heading
+        d = wrap(hd - self._hd_prev)
+        hd = self._hd_prev + float(
+            np.clip(s.heading_smoothing * d, -s.heading_rate_rad, s.heading_rate_rad)
+        )
+        self._hd_prev = hd
         if t - self._trace_t >= 1.0:
             self._trace_t = t
             self._note(
