@@ -38,6 +38,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "teleop",
     "compare",
     "fit",
+    "generate",
+    "campaign",
 )
 
 

@@ -625,30 +625,49 @@ def _add_part(world: ET.Element, asset: ET.Element, p: PartSpec, rig: Rig) -> fl
     if p.shape in ("square", "rectangle"):
         sx = p.size_m[0]
         sy = p.size_m[1] if p.shape == "rectangle" else sx
-        shape = {"type": "box", "pos": _mm([0, 0, t / 2]), "size": _mm([sx / 2, sy / 2, t / 2])}
+        shapes = [{"type": "box", "pos": _mm([0, 0, t / 2]), "size": _mm([sx / 2, sy / 2, t / 2])}]
     elif p.shape == "disk":
-        shape = {
-            "type": "cylinder",
-            "pos": _mm([0, 0, t / 2]),
-            "size": _mm([p.size_m[0] / 2, t / 2]),
-        }
+        shapes = [
+            {
+                "type": "cylinder",
+                "pos": _mm([0, 0, t / 2]),
+                "size": _mm([p.size_m[0] / 2, t / 2]),
+            }
+        ]
     else:
+        from ufsmm_sim.convex import convex_pieces
+
         v = p.outline_m()
         v = v - _polygon_centroid(v)
-        verts = np.concatenate([np.c_[v, np.zeros(len(v))], np.c_[v, np.full(len(v), t)]])
-        ET.SubElement(asset, "mesh", name=f"mesh_{p.name}", vertex=_mm(verts.ravel()))
-        shape = {"type": "mesh", "mesh": f"mesh_{p.name}"}
-    ET.SubElement(
-        body,
-        "geom",
-        {"class": "collision"},
-        name=f"part_{p.name}_geom",
-        density=_fmt(p.density_kg_m3 * U.DENSITY),
-        **shape,
-    )
-    ET.SubElement(
-        body, "geom", {"class": "visual"}, name=f"part_{p.name}_vis", material="part", **shape
-    )
+        # MuJoCo meshes collide as their convex hull: a non-convex part (an L) is its convex
+        # pieces, one mesh each (a convex polygon is one piece, named as before)
+        pieces = convex_pieces(v)
+        shapes = []
+        for k, piece in enumerate(pieces):
+            sfx = "" if len(pieces) == 1 else f"_{k}"
+            verts = np.concatenate(
+                [np.c_[piece, np.zeros(len(piece))], np.c_[piece, np.full(len(piece), t)]]
+            )
+            ET.SubElement(asset, "mesh", name=f"mesh_{p.name}{sfx}", vertex=_mm(verts.ravel()))
+            shapes.append({"type": "mesh", "mesh": f"mesh_{p.name}{sfx}"})
+    for k, shape in enumerate(shapes):
+        sfx = "" if len(shapes) == 1 else f"_{k}"
+        ET.SubElement(
+            body,
+            "geom",
+            {"class": "collision"},
+            name=f"part_{p.name}_geom{sfx}",
+            density=_fmt(p.density_kg_m3 * U.DENSITY),
+            **shape,
+        )
+        ET.SubElement(
+            body,
+            "geom",
+            {"class": "visual"},
+            name=f"part_{p.name}_vis{sfx}",
+            material="part",
+            **shape,
+        )
     return c_lin
 
 
