@@ -36,6 +36,7 @@ import numpy as np
 import pytest
 
 from ufsmm_sim.camera import CameraEffects
+from ufsmm_sim.geometry import film_drag_N_s_m
 from ufsmm_sim.pixels import square_roi
 from ufsmm_sim.sim import SimBackend
 from ufsmm_sim.tracking.color import ColorTracker
@@ -76,7 +77,9 @@ def _drive(rid: int, seed: int, effects: CameraEffects, paint=None):
     wpt, segment = waypoint(), 0
     speed = TOP_SPEED_M_S
     d, d_goal = np.zeros(2), defl_target()
-    force = 30e-6  # ~ the film drag at 12 mm/s; servoed below
+    # the film drag at the top speed (drag is linear in speed; friction is small beside it);
+    # servoed below
+    force = film_drag_N_s_m(robot, sim.rig) * TOP_SPEED_M_S
     out = []
     for i in range(N_FRAMES):
         x, y, _ = sim.robot_pose()
