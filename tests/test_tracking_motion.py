@@ -67,8 +67,13 @@ def _drive(rid: int, seed: int, effects: CameraEffects, paint=None):
     for _ in range(tr.n_baseline):
         assert tr.update(_grab(sim)).reason.startswith("baseline")
 
-    def waypoint():
-        return np.array([rng.uniform(-2.5e-3, 2.5e-3), rng.uniform(-1.8e-3, 1.8e-3)])
+    def waypoint(frm=(pose[0], pose[1])):
+        # at least 1.5 mm away: a segment then lasts >= ~5 frames at the top speed (a waypoint
+        # drawn next to the robot ended its top-speed segment after one or two frames)
+        while True:
+            w = np.array([rng.uniform(-2.5e-3, 2.5e-3), rng.uniform(-1.8e-3, 1.8e-3)])
+            if np.hypot(*(w - frm)) >= 1.5e-3:
+                return w
 
     def defl_target():
         d = rng.uniform(-0.5, 0.5, 2) * lim
@@ -84,7 +89,7 @@ def _drive(rid: int, seed: int, effects: CameraEffects, paint=None):
     for i in range(N_FRAMES):
         x, y, _ = sim.robot_pose()
         if np.hypot(*(wpt - (x, y))) < 0.6e-3:
-            wpt, segment = waypoint(), segment + 1
+            wpt, segment = waypoint((x, y)), segment + 1
             speed = TOP_SPEED_M_S if segment % 2 == 0 else rng.uniform(6e-3, TOP_SPEED_M_S)
             d_goal = defl_target()
         psi = math.atan2(wpt[1] - y, wpt[0] - x)
