@@ -193,6 +193,14 @@ def test_coarse_pairs_find_the_fiducials():
             assert np.hypot(*(p - f.truth["fiducial_probe_px"])) < 3.0
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 14 item 4: the twin's spring is drawn rigid, so a deflected probe base covers "
+    "up to a fifth of its pixels and tilts the paper pipeline's PCA heading (measured 14 mrad, "
+    "1.7 px deflection error on one draw); drawing the spring over the probe instead fixed "
+    "this but hid probe pixels from the product tracker near the hard stops (pooled error "
+    "0.089 -> 0.159 px over the full range): the fix is a spring that bends",
+)
 def test_paper_pipeline_within_one_pixel():
     """The paper's pipeline (full-frame dilate/erode, HSV, thresholds, PCA on the spring)
     measures the deflection within 1 px (its resolution is defined by a 1 px tracking

@@ -86,9 +86,6 @@ SILICON_RGB = (0.07, 0.07, 0.08)
 NICKEL_RGB = (0.04, 0.04, 0.04)
 PART_RGBA = (0.16, 0.16, 0.18, 1.0)  # SU-8 parts: dark, slightly lighter than silicon
 OBSTACLE_RGBA = (0.05, 0.05, 0.06, 1.0)
-# The spring's visual boxes are lifted this far (visual only, no mass or contact): see
-# _add_robot's visuals
-SPRING_DRAW_LIFT_M = 1e-6
 
 # Where each fiducial colour sits. Fig. 6c's spring mask also picks up the probe fiducial
 # (the dot between the meanders), so the probe fiducial shares the spring's red family; the
@@ -496,12 +493,7 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
         _geom_box(rb, b, material="silicon", **visual)
     _geom_box(rb, shape.ni, material="nickel", **visual)
     for b in shape.spring:
-        # drawn over the probe base's top: the twin's spring is rigid, and a deflected probe
-        # base would otherwise cover its first beams (up to a fifth of the spring's pixels at
-        # half the y range), where the real PDMS meander bends and stays in view
-        x, y, z = b.centre
-        lifted = Box(b.name, (x, y, z + SPRING_DRAW_LIFT_M), b.half)
-        _geom_box(rb, lifted, material="spring", **visual)
+        _geom_box(rb, b, material="spring", **visual)
     _fiducial(rb, "fiducial_body", g.body_fiducial, fr, "fid_body", t)
     # -- collision: the frame and the spring's envelope meet parts and obstacles
     for b in (*frame, shape.spring_region):
