@@ -305,6 +305,11 @@ class Console:
         self._stop_evt.set()
         for t in self._threads:
             t.join(timeout=5)
+        if any(t.is_alive() for t in self._threads if t.name == "teleop-loop"):
+            # the loop thread owns the renderer's GL context: it closes the session when it
+            # ends; closing it from here would fail (EGL_BAD_ACCESS)
+            log.warning("teleop loop still running 5 s after stop; it closes its session")
+            return
         self._close()  # no-op when the loop thread closed it
 
     def select_robot(self, robot_id: int) -> None:
@@ -455,7 +460,6 @@ class Console:
     def _loop(self) -> None:
         try:
             self._run_loop()
-            self._close()  # here: the renderer's GL context belongs to this thread
         except BaseException as exc:  # surfaced by start() / the page status
             self.error = exc
             self.status = f"stopped: {exc}"
@@ -465,6 +469,10 @@ class Console:
             except Exception:
                 pass
             self.ready.set()
+        finally:
+            # here, also after an error: the renderer's GL context is current in this thread,
+            # and EGL refuses to make it current in another (EGL_BAD_ACCESS on close)
+            self._close()
 
     def _period(self) -> float:
         from ufsmm_sim.control.loop import camera_period_s
