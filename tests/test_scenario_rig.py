@@ -21,6 +21,7 @@ needs_emulator = pytest.mark.skipif(
 )
 
 
+@pytest.mark.slow
 @needs_emulator
 def test_square_assembly_runs_on_the_emulated_board_with_replayed_frames(tmp_path):
     from ufsmm_sim.rig.driver import CoilDriver

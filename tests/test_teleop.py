@@ -383,6 +383,7 @@ def test_one_driver_take_over_stop_and_threshold_from_a_viewer(server):
     server.state.threshold_uN = 3.0
 
 
+@pytest.mark.slow
 def test_watchdog_latency_has_margin(server):
     """The stated budget: a trip lands <= heartbeat timeout + poll + one command after the
     last heartbeat (120 + 10 + ~1 ms), under the 200 ms limit with >= 50 ms to spare. Measured
@@ -419,6 +420,7 @@ def test_watchdog_latency_has_margin(server):
     assert max(lat) < 0.2 and np.median(lat) < 0.15
 
 
+@pytest.mark.slow
 def test_twin_is_paced_to_wall_time(server):
     """Simulated time follows wall time, also when frames take longer than the camera period
     (a slow tracker, a loaded machine): the same key hold moves the robot the same way. With

@@ -60,6 +60,7 @@ def _run(rid, effects, rng, poses=3, per_pose=8):
     return np.array(errs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["clean", "noisy"])
 def test_feature_tracker_accuracy(kind):
     """Bounds (justified by the module docstring): clean mean <= 0.3 px and max <= 0.75 px;
