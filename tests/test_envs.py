@@ -140,7 +140,8 @@ def test_info_and_observation_contents():
 
 def test_force_action_steers_and_pulls():
     """A force request along dish +x turns the robot to face +x (heading -pi/2) and moves it
-    along +x: 10 uN on the film drag (~2.6e-3 N s/m) gives a few mm/s."""
+    along +x: 10 uN on the 60 nm film's drag (mu A / h ~ 9.6e-3 N s/m for robot 2) gives
+    ~1 mm/s (measured 1.25 mm/s averaged over the 0.5 s, the first steps turning)."""
     env = gym.make("ufsmm_sim/Push-v0")
     env.reset(seed=0, options={"robot_pose": (-2e-3, 0.0, 0.0), "parts": {"part": (2e-3, 2e-3, 0)}})
     x0 = env.unwrapped.sim.robot_pose()[0]
@@ -154,7 +155,8 @@ def test_force_action_steers_and_pulls():
 
 
 def test_scripted_policy_solves_push():
-    """Success rate of the scripted policy over 20 seeds (reported; asserted > 80 %)."""
+    """Success rate of the scripted policy over 20 seeds (reported; asserted > 80 %).
+    Measured 20/20 on seeds 0-19 (and 20/20 on 100-119, not part of this test)."""
     env = gym.make("ufsmm_sim/Push-v0")
     policy = ScriptedPushPolicy.for_env(env)
     wins = 0

@@ -115,7 +115,14 @@ class ActuationConfig:
     def env(cls, max_force_N: float) -> ActuationConfig:
         """The Gymnasium push envs (an agent's raw action): full coil range, 0.5 rad per
         step, turns pull at least 4 uN (or the env's force scale), no rotation mode, a
-        10-iteration solve (requests along the heading converge in a few; ~0.6-0.9 ms)."""
+        10-iteration solve from the two cheapest starts.
+
+        Two starts, not one: with the iron cores' saturation law a single start misses the
+        reachable force on about one request in ten (150 random poses and 1-20 uN requests
+        along the heading: 16 below 90 % of the 2-start, 40-iteration answer, the worst 1 %
+        of it; with two starts 6, the worst 67 %), and a missed request stalls the robot
+        (measured in Push-v0: 0.25 uN delivered of 5 uN, the robot still for 150 steps).
+        The second start costs about 20 % per call."""
         return cls(
             max_fraction=1.0,
             max_turn_rad=0.5,
@@ -123,6 +130,7 @@ class ActuationConfig:
             turn_pull_N=min(4e-6, float(max_force_N)),
             min_pull_N=0.0,
             weak_pull_N=0.0,
+            n_starts=2,
             max_iter=10,
         )
 

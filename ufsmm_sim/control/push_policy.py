@@ -13,8 +13,10 @@ its goal. Per part, a small state machine:
 ``align``
     At ``P``, request a small force along ``u`` so the field (heading) turns to face the goal.
 ``push``
-    Pull along ``u`` with a lateral correction that keeps the robot origin on the line through
-    the part and the goal; force tapers with the remaining distance. Force limit: above
+    Pull along ``u`` (recomputed from the part each step), before contact with a lateral
+    correction that brings the robot origin onto the line through the part and the goal (not
+    in contact: there, turning off the line swings the probe and the part further round);
+    force tapers with the remaining distance. Force limit: above
     ``slow_fraction * threshold`` of tracked push force the pull is scaled down; above
     ``retreat_fraction * threshold`` the robot retreats.
 ``retreat``
@@ -23,7 +25,12 @@ its goal. Per part, a small state machine:
     ``slip_mm``) or the heading drifts more than ``max_heading_err_rad`` off ``u``.
 
 Distances are in mm, forces in uN. The defaults fit the 150 um parts and the robots' probe
-(front 0.6 mm ahead of the origin) at ``max_force_uN = 20``.
+(front 0.6 mm ahead of the origin) at ``max_force_uN = 20``. The forces are sized from the
+film drag (``mu A / h`` ~ 9.6e-3 N s/m for robot 2 on the 60 nm film; a free part adds a few
+percent): approaching at the env's full scale (20 uN, what the coils reach, ~1.5-2 mm/s) and
+pushing at 10 uN (~1 mm/s) take a typical Push-v0 episode ~120-170 of its 300 steps, which
+leaves time for one retreat and re-approach (the previous 10 / 6 uN, sized for a 4x thinner
+drag, took ~190-290 steps and ran out of time after any retreat).
 """
 
 from __future__ import annotations
@@ -53,8 +60,8 @@ class PushPolicyConfig:
     back_mm: float = 0.4
     line_tol_mm: float = 0.08
     at_point_mm: float = 0.06
-    approach_uN: float = 10.0
-    push_uN: float = 6.0
+    approach_uN: float = 20.0
+    push_uN: float = 10.0
     min_push_uN: float = 1.5
     taper_mm: float = 0.3
     lateral_gain: float = 2.0
@@ -217,7 +224,13 @@ class ScriptedPushPolicy:
                 return self._act(-heading * cfg.retreat_uN)
             # the shared limiter's ramp (:mod:`ufsmm_sim.control.limiter`), on the tracked fy
             mag *= ramp(push_f, cfg.slow_fraction * thr, cfg.retreat_fraction * thr)
-        corr = max(-0.5, min(0.5, cfg.lateral_gain * lat_robot))
+        # Line keeping only before contact: the robot moves sideways onto the part-goal line
+        # by turning towards it. Once the part rides on the probe, ``lat_robot`` is the part's
+        # offset on the probe plus ``ahead * sin(heading error)``, and turning away from it
+        # swings the probe (and the part) further round: a positive feedback (measured: the
+        # heading error grew from 0.1 to 0.6 rad over a 0.7 mm push). In contact the pull
+        # follows ``u`` (recomputed from the part each step, so the heading tracks the goal).
+        corr = 0.0 if touching else max(-0.5, min(0.5, cfg.lateral_gain * lat_robot))
         direction = _unit(u - corr * n)
         return self._act(direction * mag)
 

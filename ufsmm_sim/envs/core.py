@@ -22,8 +22,12 @@ pulled and pushes with its probe), backs up without turning for requests more th
 ``reverse_cone_rad`` away from the heading, and pulls along the commanded heading axis with at
 least half the requested force (at least ``turn_force_uN``, 4 uN, while turning by more than
 0.1 rad, because the aligning torque grows with the field). Currents come from
-:func:`ufsmm_sim.magnetics.allocate_currents` at the robot's Ni centre (one start, 10
-iterations: requests along the heading converge in a few; ~0.6-0.9 ms).
+:func:`ufsmm_sim.magnetics.allocate_currents` at the robot's Ni centre (two starts, 10
+iterations; one start misses the reachable force on about one request in ten).
+
+Speeds: on the 60 nm film the robot's drag is ``mu A / h`` ~ 9.6e-3 N s/m (robot 2), so 10 uN
+moves it at ~1 mm/s; the 8 A supply reaches 11-19 uN along the heading within 2.5 mm of the
+centre (median ~16 uN), so ``|a| = 1`` at 20 uN is the coils' reach, ~1.5-2 mm/s.
 """
 
 from __future__ import annotations

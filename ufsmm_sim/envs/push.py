@@ -118,7 +118,7 @@ class PushEnv(MicroPushEnv):
     action_type             force    ``"force"`` or ``"currents"``
     force_source            truth    ``"truth"`` or ``"vision"``
     render_mode             None     ``"rgb_array"``
-    max_force_uN            20.0     force at ``|a| = 1``, uN (~7 mm/s on the film drag)
+    max_force_uN            20.0     force at ``|a| = 1``, uN (~2 mm/s on the film drag)
     goal_distance_m         0.8e-3   part-to-goal distance at reset, m
     success_tolerance_m     50e-6    placement tolerance, m
     max_turn_rad            0.5      heading change per step towards the request
