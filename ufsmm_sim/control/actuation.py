@@ -29,7 +29,9 @@ axis (either way round: a soft magnet has no polarity). Per call, with tracked h
    original rig's joystick "rotation mode"): 20 mT leaves < 1 degree of stall (4.5 degrees at
    9 mT).
 5. **Allocation** at the Ni centre with ``n_starts`` / ``max_iter`` and ``max_fraction`` of the
-   coil limits.
+   coil limits; with ``warm_start`` the solve starts from the previous answer
+   (:class:`~ufsmm_sim.magnetics.allocation.WarmAllocator`: the same objective, accepted
+   only when it meets the request to 1e-4, else the full solver), ~3x cheaper per call.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ import numpy as np
 
 from ufsmm_sim.control.controller import ForceRequest, heading_of, push_axis, wrap
 from ufsmm_sim.magnetics import allocate_currents
+from ufsmm_sim.magnetics.allocation import WarmAllocator
 
 __all__ = ["ActuationConfig", "Actuator", "heading_of", "push_axis", "wrap"]
 
@@ -72,6 +75,9 @@ class ActuationConfig:
         Field magnitude at the robot in rotation mode.
     n_starts, max_iter : int
         Starts and iteration cap of the allocation solver (1 start ~1.2 ms, 2 ~2.1 ms).
+    warm_start : bool
+        Start each solve from the previous answer (:class:`WarmAllocator`; the full solver
+        with ``n_starts`` / ``max_iter`` answers when that does not meet the request).
     """
 
     max_fraction: float = 0.9
@@ -84,6 +90,7 @@ class ActuationConfig:
     turn_field_T: float = 0.02
     n_starts: int = 1
     max_iter: int = 40
+    warm_start: bool = False
 
     def __post_init__(self) -> None:
         if not 0 < self.max_fraction <= 1:
@@ -122,7 +129,10 @@ class ActuationConfig:
         along the heading: 16 below 90 % of the 2-start, 40-iteration answer, the worst 1 %
         of it; with two starts 6, the worst 67 %), and a missed request stalls the robot
         (measured in Push-v0: 0.25 uN delivered of 5 uN, the robot still for 150 steps).
-        The second start costs about 20 % per call."""
+        The second start costs about 20 % per call. Warm-started
+        (:class:`~ufsmm_sim.magnetics.allocation.WarmAllocator`): consecutive steps start
+        from the last answer, the full solver answering when that does not meet the request
+        to 1e-4 (measured: ~3x cheaper per allocation)."""
         return cls(
             max_fraction=1.0,
             max_turn_rad=0.5,
@@ -132,6 +142,7 @@ class ActuationConfig:
             weak_pull_N=0.0,
             n_starts=2,
             max_iter=10,
+            warm_start=True,
         )
 
 
@@ -157,6 +168,17 @@ class Actuator:
         self.config = config or ActuationConfig.autopilot()
         self.heading_cmd: float | None = None
         """The heading commanded by the last non-zero request (rate-limited), rad."""
+        self.allocator = None
+        """The warm-started solver (``config.warm_start``), else None."""
+        if self.config.warm_start:
+            cfg = self.config
+            self.allocator = WarmAllocator(
+                coils,
+                magnet,
+                max_fraction=cfg.max_fraction,
+                n_starts=cfg.n_starts,
+                max_iter=cfg.max_iter,
+            )
 
     @classmethod
     def for_robot(cls, robot, rig, config: ActuationConfig | None = None) -> Actuator:
@@ -168,6 +190,8 @@ class Actuator:
 
     def reset(self) -> None:
         self.heading_cmd = None
+        if self.allocator is not None:
+            self.allocator.reset()
 
     def currents(self, pose, request: ForceRequest) -> np.ndarray:
         """Currents (n_coils,), A, for ``request`` with the robot at the estimated ``pose``
@@ -213,6 +237,8 @@ class Actuator:
         p = np.array([x + c * nx - s * ny, y + s * nx + c * ny, nz])
         if abs(along) < cfg.weak_pull_N:
             return self._turn_field(p, a)
+        if self.allocator is not None:
+            return self.allocator(p, h, along * a)
         return allocate_currents(
             self.coils,
             self.magnet,

@@ -374,3 +374,191 @@ def allocate_currents(
     order = np.argsort(costs, kind="stable")[:n_starts]
     best = min((solve(cands[i]) for i in order), key=lambda t: t[0])
     return best[1]
+
+
+# ---------------------------------------------------------------------------------------------
+# Warm-started solves for a sequence of requests (issue 18: env speed)
+# ---------------------------------------------------------------------------------------------
+
+
+class WarmAllocator:
+    """:func:`allocate_currents` for a sequence of requests, warm-started from the last answer.
+
+    The full solver spends most of a call choosing a start (nine candidates moved onto the
+    aligned set, rescaled and costed: ~30 forward evaluations) and then refining two of them
+    (10 iterations each at the envs' cap). Consecutive requests of one robot at 40 Hz lie close
+    together in pose, heading and force, so the previous answer, rescaled to the new magnitude
+    (``F ~ I^2`` below saturation) and projected onto the limits, is a start from which the
+    *same* refinement (the exact forward model :class:`_Model`, the same residuals, weights,
+    scaled Levenberg-Marquardt, projection and stopping rule) converges in a few iterations.
+
+    The warm answer is *accepted* only when it meets the request: every one of the solver's
+    force and alignment residuals (along-track error / |F|, ``cross_weight`` x cross-track
+    error / |F|, the weighted across-axis field) below ``accept_tol``. Otherwise
+    :func:`allocate_currents` (``n_starts``, ``max_iter``) answers, and its answer becomes the
+    next warm start. So the first request after :meth:`reset`, a pull from the other end of
+    the body (other coils), and requests beyond the coils' reach (which end on the limits,
+    not within ``accept_tol``) always take the full solver.
+
+    Deterministic: the answer depends only on the call sequence since :meth:`reset`.
+
+    Parameters
+    ----------
+    system : CoilSystem
+    magnet : SoftMagnet
+    max_fraction, torque_weight, cross_weight, current_weight : float
+        As :func:`allocate_currents`.
+    n_starts, max_iter : int
+        The full solver's settings, for the fallback.
+    warm_iter : int
+        Iteration cap of the warm-started refinement.
+    accept_tol : float
+        Largest accepted |residual| of the force and alignment terms (dimensionless).
+    """
+
+    def __init__(
+        self,
+        system: CoilSystem,
+        magnet: SoftMagnet,
+        *,
+        max_fraction: float = 1.0,
+        n_starts: int = 2,
+        max_iter: int = 40,
+        warm_iter: int = 10,
+        accept_tol: float = 1e-4,
+        torque_weight: float = 3.0,
+        cross_weight: float = 10.0,
+        current_weight: float = 1e-3,
+    ) -> None:
+        if not (0.0 < max_fraction <= 1.0):
+            raise ValueError(f"max_fraction must be in (0, 1], got {max_fraction!r}")
+        if n_starts < 1 or max_iter < 1 or warm_iter < 1:
+            raise ValueError("n_starts, max_iter and warm_iter must be >= 1")
+        if not (math.isfinite(accept_tol) and accept_tol > 0.0):
+            raise ValueError(f"accept_tol must be finite and > 0, got {accept_tol!r}")
+        self.system, self.magnet = system, magnet
+        self.max_fraction = float(max_fraction)
+        self.n_starts, self.max_iter, self.warm_iter = int(n_starts), int(max_iter), int(warm_iter)
+        self.accept_tol = float(accept_tol)
+        self.torque_weight = float(torque_weight)
+        self.cross_weight = float(cross_weight)
+        self.current_weight = float(current_weight)
+        self._cap = system.max_current_A * self.max_fraction
+        total = system.total_max_current_A
+        self._total = None if total is None else total * self.max_fraction
+        self.stats = {"calls": 0, "warm": 0, "fallback": 0}
+        """Counters: non-zero requests, answered warm, answered by the full solver."""
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start (a new episode)."""
+        self._warm: tuple[np.ndarray, float, float] | None = None  # (currents, |F|, end)
+
+    def __call__(self, position_m: Any, heading_rad: float, force_N: Any) -> np.ndarray:
+        """Currents (ncoils,), A, for ``force_N`` (2,), N, on the body at ``position_m``
+        (3,), m, with heading ``heading_rad``, rad: as :func:`allocate_currents`.
+
+        Raises
+        ------
+        ValueError
+            Non-finite or wrongly shaped request or pose.
+        """
+        f_req = np.asarray(force_N, dtype=float)
+        if f_req.shape != (2,) or not np.all(np.isfinite(f_req)):
+            raise ValueError(f"force_N must be 2 finite numbers (N), got {np.asarray(force_N)!r}")
+        pos = np.asarray(position_m, dtype=float)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"position_m must be 3 finite numbers (m), got {pos!r}")
+        th = float(heading_rad)
+        if not math.isfinite(th):
+            raise ValueError(f"heading_rad must be finite, got {heading_rad!r}")
+        f_mag = float(np.hypot(f_req[0], f_req[1]))
+        if f_mag == 0.0:
+            return np.zeros(self.system.n)
+        self.stats["calls"] += 1
+        R = rot_z(th)
+        end = 1.0 if float(f_req @ R[:2, 1]) >= 0.0 else -1.0  # pulled towards body +y or -y
+        basis = self.system.basis(pos)
+        x = None
+        if self._warm is not None and self._warm[2] == end:
+            x = self._refine(_Model(self.system, self.magnet, basis, R), f_req, f_mag)
+        if x is None:
+            self.stats["fallback"] += 1
+            x = allocate_currents(
+                self.system,
+                self.magnet,
+                pos,
+                th,
+                f_req,
+                max_fraction=self.max_fraction,
+                torque_weight=self.torque_weight,
+                cross_weight=self.cross_weight,
+                current_weight=self.current_weight,
+                max_iter=self.max_iter,
+                n_starts=self.n_starts,
+                basis=basis,
+            )
+        else:
+            self.stats["warm"] += 1
+        self._warm = (x.copy(), f_mag, end)
+        return x
+
+    def _refine(self, model: _Model, f_req: np.ndarray, f_mag: float) -> np.ndarray | None:
+        """The full solver's refinement from the rescaled last answer; None if not accepted."""
+        n, cap, total = self.system.n, self._cap, self._total
+        u = f_req / f_mag
+        v = np.array([-u[1], u[0]])
+        ex_body = model.R[:, 0]
+        b_ref = 0.0  # as allocate_currents: the largest field one coil makes at full current
+        for k in range(n):
+            xk = np.zeros(n)
+            xk[k] = cap[k]
+            a, _ = model.amplitudes(xk)
+            b_ref = max(b_ref, float(np.linalg.norm(a @ model.bs)))
+        b_ref = b_ref if b_ref > 0.0 else 1.0
+        reg = self.current_weight / cap
+        tw = self.torque_weight / b_ref
+        cw = self.cross_weight
+        rows = np.empty((3 + n, n))
+        rows[3:] = np.diag(reg)
+
+        def residual(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            B, F, dB, dF = model.evaluate(x)
+            rows[0] = (dF[:, :2] @ u) / f_mag
+            rows[1] = cw * (dF[:, :2] @ v) / f_mag
+            rows[2] = tw * (dB @ ex_body)
+            head = [float(F[:2] @ u) / f_mag - 1.0, cw * float(F[:2] @ v) / f_mag]
+            r = np.concatenate([head, [tw * float(B @ ex_body)], reg * x])
+            return r, rows.copy()
+
+        x_prev, f_prev, _ = self._warm
+        x = _project_limits(x_prev * math.sqrt(f_mag / f_prev), cap, total)
+        r, J = residual(x)
+        cost = float(r @ r)
+        Js = J * cap
+        mu = 1e-3 * float(np.max(np.sum(Js * Js, axis=0))) + 1e-12
+        eye = np.eye(n)
+        for _ in range(self.warm_iter):
+            Js = J * cap
+            step = np.linalg.solve(Js.T @ Js + mu * eye, -(Js.T @ r)) * cap
+            x_new = x + step
+            if np.any(np.abs(x_new) > cap) or (total is not None and np.abs(x_new).sum() > total):
+                x_new = _project_limits(x_new, cap, total)
+            r_new, J_new = residual(x_new)
+            cost_new = float(r_new @ r_new)
+            if cost_new < cost:
+                gain = cost - cost_new
+                done = gain <= 1e-7 * cost + 1e-16 or (
+                    gain <= 1e-2 * cost and float(np.max(np.abs(r_new[:3]))) < 1e-4
+                )
+                x, r, J, cost = x_new, r_new, J_new, cost_new
+                mu *= 0.3
+                if done:
+                    break
+            else:
+                mu *= 10.0
+                if mu > 1e10:
+                    break
+        if float(np.max(np.abs(r[:3]))) < self.accept_tol:
+            return x
+        return None
