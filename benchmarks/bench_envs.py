@@ -3,15 +3,17 @@
 Prints a table and writes benchmarks/results/envs.md. Medians over repeats; single process
 (pin it to one core with ``taskset -c 0`` for the headline number). Rows separate what limits
 the rate: the bare physics (``SimBackend.step(0.025)``), the env with the coils off, the env
-with the default force action (current allocation each step), raw currents, and vision.
+with the default force action with the full allocation solver every step ("before") and
+warm-started (the env preset), the scripted policy both ways, raw currents, and vision.
 
-    python benchmarks/bench_envs.py [--steps 200] [--repeats 5]
+    PYTHONPATH=. python benchmarks/bench_envs.py [--steps 200] [--repeats 5]
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import platform
 import statistics
 import time
@@ -28,23 +30,90 @@ OUT = Path(__file__).resolve().parent / "results" / "envs.md"
 NOTES = """
 ## What limits it
 
-- Targets (issue 6): >= 1000 steps/s with truth, >= 40 with vision. **Truth misses it.** One
-  40 Hz step is 50 MuJoCo steps of 0.5 ms, each preceded by the Python magnetics update of
-  `SimBackend._apply_magnetics`: the bare physics row is the ceiling for any env on this
-  backend (~19x real time here), below 1000 steps/s before the env does anything.
-- The default force action adds `allocate_currents` (one LM start, 10 iterations, ~1 ms) per
-  step and roughly halves the rate; the currents action is close to the bare physics.
-- Ways to 1000 (not done): move the per-step magnetics into C (an `mjcb_control`-free
-  `xfrc_applied` update every few physics steps where the heading is settled), a 1 ms
-  physics step where stable, and cache unit-force allocations per (pose bin, heading bin)
-  scaled by sqrt(|F|) (force is quadratic in the currents below saturation).
-- Vision (512 px ROI render + `ColorTracker` per step) meets its >= 40 target on this machine;
-  the ROI render and the tracker each cost a few ms, the physics the rest. Tracked vs true force
-  on a 16 uN wall push (robot 2): -3.3 % (tests/test_envs.py::test_vision_force_source).
-- Not done yet: caching `allocate_currents` per (position bin, heading bin); the truth rows
-  above still include one LM allocation per step.
-- The machine was shared with other jobs; rerun on an idle core for headline numbers.
+- Targets (issue 18): >= 1000 steps/s per core with state observations. **Missed.** One
+  40 Hz step is 50 MuJoCo steps of 0.5 ms with the magnetics update; the bare physics row is
+  the ceiling for any env on this backend, and it is above the target: the env's own work
+  (coils-off row) and above all the allocation (force-action rows) are what keep it below.
+- The force action's current allocation dominates. Since the iron cores' saturation law,
+  one `allocate_currents` call costs several ms (two starts, 10 iterations: ~30 forward
+  evaluations to choose the starts, then the refinements, which reach the iteration cap).
+  The env preset now warm-starts it (`WarmAllocator`, `ActuationConfig.warm_start`): the
+  same refinement from the last answer, accepted only when force and alignment meet the
+  request to 1e-4, else the full solver (tests/test_allocation_fast.py). The "before" rows
+  run the same env with the full solver every step; the ratios above are from interleaved
+  repeats in one run.
+- The scripted policy gains less: its approach requests 20 uN, beyond the 8 A supply's
+  reach at many poses (11-19 uN along the heading within 2.5 mm), and such requests take the
+  full solver (the refinement cannot meet them); reversals and each episode's first
+  request do too.
+- Ways further (not done): the per-sheet basis from the physics' field map instead of the
+  exact loop sums, a cheaper saturated answer (warm start accepted when it is no worse than
+  the full solver's last saturated answer), the batched vector env of issue 18 item 2.
+- Vision (512 px ROI render + `ColorTracker` per step): the render and the tracker each cost
+  a few ms. Tracked vs true force on a 16 uN wall push (robot 2): -3.3 %
+  (tests/test_envs.py::test_vision_force_source).
+- The machine was shared with other jobs (load average in the machine line; 2 cores):
+  absolute rates are low and noisy, the ratios are the comparison to quote.
 """
+
+
+def paired_rates(fns, steps: int, repeats: int) -> list[float]:
+    """Medians of interleaved repeats (A, B, A, B, ...), so that a shared machine's load
+    changes hit the configurations alike; the ratio is the comparison to quote."""
+    rates: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            t = time.perf_counter()
+            for _ in range(steps):
+                fn()
+            rates[i].append(steps / (time.perf_counter() - t))
+    return [statistics.median(r) for r in rates]
+
+
+def _cold(env) -> None:
+    """The env's allocation without the warm start (``allocate_currents`` every step, the
+    preset's two starts and 10 iterations): the configuration before issue 18's warm start."""
+    env.actuator.allocator = None
+
+
+def warm_vs_cold(env_id: str, action, steps: int, repeats: int) -> tuple[float, float, float]:
+    """(cold, warm steps/s, fraction of warm answers) for a constant force action."""
+    envs = [gym.make(env_id).unwrapped for _ in range(2)]
+    _cold(envs[0])
+    a = np.asarray(action, dtype=np.float32)
+    fns = []
+    for env in envs:
+        env.reset(seed=0)
+        fns.append(lambda env=env: env.step(a))
+    cold, warm = paired_rates(fns, steps, repeats)
+    st = envs[1].actuator.allocator.stats
+    for env in envs:
+        env.close()
+    return cold, warm, st["warm"] / max(1, st["calls"])
+
+
+def policy_warm_vs_cold(env_id: str, steps: int, repeats: int) -> tuple[float, float, float]:
+    """(cold, warm steps/s, fraction of warm answers) for the scripted policy with resets."""
+    envs = [gym.make(env_id) for _ in range(2)]
+    _cold(envs[0].unwrapped)
+    fns = []
+    for env in envs:
+        pol = ScriptedPushPolicy.for_env(env)
+        state = {"obs": env.reset(seed=0)[0]}
+
+        def one(env=env, pol=pol, state=state):
+            obs, _, term, trunc, _ = env.step(pol(state["obs"]))
+            if term or trunc:
+                obs, _ = env.reset()
+                pol.reset()
+            state["obs"] = obs
+
+        fns.append(one)
+    cold, warm = paired_rates(fns, steps, repeats)
+    st = envs[1].unwrapped.actuator.allocator.stats
+    for env in envs:
+        env.close()
+    return cold, warm, st["warm"] / max(1, st["calls"])
 
 
 def rate(fn, steps: int, repeats: int) -> float:
@@ -66,23 +135,6 @@ def env_rate(env_id: str, action, steps: int, repeats: int, **kw) -> float:
     return r
 
 
-def policy_rate(env_id: str, steps: int, repeats: int) -> float:
-    env = gym.make(env_id)
-    pol = ScriptedPushPolicy.for_env(env)
-    state = {"obs": env.reset(seed=0)[0]}
-
-    def one():
-        obs, _, term, trunc, _ = env.step(pol(state["obs"]))
-        if term or trunc:
-            obs, _ = env.reset()
-            pol.reset()
-        state["obs"] = obs
-
-    r = rate(one, steps, repeats)
-    env.close()
-    return r
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=200)
@@ -99,19 +151,27 @@ def main() -> None:
     ]
     sim.close()
     push = "ufsmm_sim/Push-v0"
+    f_cold, f_warm, f_frac = warm_vs_cold(push, [0.3, 0.2], n, k)
+    p_cold, p_warm, p_frac = policy_warm_vs_cold(push, n, k)
     rows += [
         ("Push-v0 truth, action 0 (coils off, no allocation)", env_rate(push, [0, 0], n, k)),
-        ("Push-v0 truth, force action (allocation each step)", env_rate(push, [0.3, 0.2], n, k)),
+        ("Push-v0 truth, force action, full solver each step (before)", f_cold),
+        (f"Push-v0 truth, force action, warm-started ({f_frac:.0%} warm)", f_warm),
         (
             "Push-v0 truth, currents action",
             env_rate(push, [0, 0, 0.5, 0], n, k, action_type="currents"),
         ),
-        ("Push-v0 truth, scripted policy (incl. resets)", policy_rate(push, n, k)),
+        ("Push-v0 truth, scripted policy, full solver (before)", p_cold),
+        (f"Push-v0 truth, scripted policy, warm-started ({p_frac:.0%} warm)", p_warm),
         (
-            "SquareAssembly-v0 truth, force action",
+            "SquareAssembly-v0 truth, force action (warm-started)",
             env_rate("ufsmm_sim/SquareAssembly-v0", [0.3, 0.2], n, k),
         ),
     ]
+    ratios = (
+        f"Warm start / full solver, interleaved repeats in this run: force action "
+        f"x{f_warm / f_cold:.2f}, scripted policy x{p_warm / p_cold:.2f}.\n"
+    )
     if importlib.util.find_spec("ufsmm_sim.tracking.color") is not None:
         rows.append(
             (
@@ -130,14 +190,17 @@ def main() -> None:
         lines.append(f"| {name:<{width}} | {r:7.0f} | {r * 0.025:11.1f} |")
     table = "\n".join(lines)
     print(table)
+    print(ratios)
+    load = os.getloadavg()
     head = (
         "# Env steps per second (40 Hz control)\n\n"
         f"`python benchmarks/bench_envs.py --steps {n} --repeats {k}`; medians of {k} runs of "
         f"{n} steps, one process; {platform.processor() or platform.machine()}, "
-        f"Python {platform.python_version()}.\n\n"
+        f"{os.cpu_count()} cores, Python {platform.python_version()}, load average "
+        f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min) at the end.\n\n"
     )
     OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(head + table + "\n" + NOTES)
+    OUT.write_text(head + table + "\n\n" + ratios + NOTES)
     print(f"wrote {OUT}")
 
 

@@ -116,6 +116,8 @@ def test_first_call_reversal_and_infeasible_requests_take_the_full_solver(setup)
     np.testing.assert_array_equal(x, full(big))
     along, _ = _force_errors(coils, magnet, p, th, big, x)
     assert along > ACCEPT_TOL  # really infeasible
+    np.testing.assert_array_equal(alloc(p, th, big), full(big))  # again: straight to it
+    assert alloc.stats["fallback"] == 4
     assert np.array_equal(alloc(p, th, np.zeros(2)), np.zeros(coils.n))  # zero request
 
 

@@ -398,7 +398,8 @@ class WarmAllocator:
     :func:`allocate_currents` (``n_starts``, ``max_iter``) answers, and its answer becomes the
     next warm start. So the first request after :meth:`reset`, a pull from the other end of
     the body (other coils), and requests beyond the coils' reach (which end on the limits,
-    not within ``accept_tol``) always take the full solver.
+    not within ``accept_tol``) always take the full solver; after the full solver fell short
+    of a request, a request at least 98 % as large goes to it directly.
 
     Deterministic: the answer depends only on the call sequence since :meth:`reset`.
 
@@ -452,7 +453,8 @@ class WarmAllocator:
 
     def reset(self) -> None:
         """Forget the warm start (a new episode)."""
-        self._warm: tuple[np.ndarray, float, float] | None = None  # (currents, |F|, end)
+        # (currents, |F|, end of the body pulled, whether they fell short of the request)
+        self._warm: tuple[np.ndarray, float, float, bool] | None = None
 
     def __call__(self, position_m: Any, heading_rad: float, force_N: Any) -> np.ndarray:
         """Currents (ncoils,), A, for ``force_N`` (2,), N, on the body at ``position_m``
@@ -479,9 +481,14 @@ class WarmAllocator:
         R = rot_z(th)
         end = 1.0 if float(f_req @ R[:2, 1]) >= 0.0 else -1.0  # pulled towards body +y or -y
         basis = self.system.basis(pos)
+        model = _Model(self.system, self.magnet, basis, R)
         x = None
-        if self._warm is not None and self._warm[2] == end:
-            x = self._refine(_Model(self.system, self.magnet, basis, R), f_req, f_mag)
+        warm = self._warm
+        if warm is not None and warm[2] == end and not (warm[3] and f_mag >= 0.98 * warm[1]):
+            # (a request no smaller than one the full solver just found beyond reach goes
+            # straight to it: the refinement could not meet it either)
+            x = self._refine(model, f_req, f_mag)
+        short = False
         if x is None:
             self.stats["fallback"] += 1
             x = allocate_currents(
@@ -498,9 +505,11 @@ class WarmAllocator:
                 n_starts=self.n_starts,
                 basis=basis,
             )
+            F = model.evaluate(x)[1]
+            short = float(F[:2] @ f_req) / f_mag**2 < 1.0 - self.accept_tol
         else:
             self.stats["warm"] += 1
-        self._warm = (x.copy(), f_mag, end)
+        self._warm = (x.copy(), f_mag, end, short)
         return x
 
     def _refine(self, model: _Model, f_req: np.ndarray, f_mag: float) -> np.ndarray | None:
@@ -531,7 +540,7 @@ class WarmAllocator:
             r = np.concatenate([head, [tw * float(B @ ex_body)], reg * x])
             return r, rows.copy()
 
-        x_prev, f_prev, _ = self._warm
+        x_prev, f_prev = self._warm[:2]
         x = _project_limits(x_prev * math.sqrt(f_mag / f_prev), cap, total)
         r, J = residual(x)
         cost = float(r @ r)
