@@ -403,6 +403,13 @@ class WarmAllocator:
 
     Deterministic: the answer depends only on the call sequence since :meth:`reset`.
 
+    Not the same currents: four coils meet the three force and alignment conditions on a
+    family of solutions, and the regularisation that picks the smallest currents is weak, so
+    the solver has several local minima. The full solver picks its branch afresh each call
+    (from the cheapest starts; consecutive answers can differ 3x in total current); the warm
+    one stays on its branch. Measured on 240 random requests in 6 sequences: total current
+    within 10 % of the full solver's on 62 %, up to 4.8x apart, with the same force.
+
     Parameters
     ----------
     system : CoilSystem
