@@ -79,9 +79,10 @@ def blur_samples(sim: SimBackend) -> int:
     return int(min(eff.max_blur_samples, max(1, math.ceil(px))))
 
 
-def render_parts(sim: SimBackend, roi, n: int, repeats: int) -> tuple[list, list]:
-    """ms per call of mj_camlight + Renderer.update_scene and of Renderer.render (incl. the
-    read-back), the window set up as CameraTwin._render_exposure does."""
+def render_parts(sim: SimBackend, roi, n: int, repeats: int) -> tuple[list, list, list]:
+    """ms per call of mj_camlight + Renderer.update_scene, of bending the drawn spring in the
+    scene (``CameraTwin._bend_spring``) and of Renderer.render (incl. the read-back), the
+    window set up as CameraTwin._render_exposure does."""
     twin = sim.camera
     m, d, mj = sim.model, sim.data, twin._mj
     c0, r0, w, h = roi
@@ -99,11 +100,12 @@ def render_parts(sim: SimBackend, roi, n: int, repeats: int) -> tuple[list, list
     try:
         t_upd = times_ms(upd, n, repeats)
         upd()
+        t_bend = times_ms(lambda: twin._bend_spring(rend.scene), n, repeats)
         t_ren = times_ms(rend.render, n, repeats)
     finally:
         m.cam_pos[twin._cam_id] = twin._cam_pos0
         m.cam_fovy[twin._cam_id] = twin._fovy0
-    return t_upd, t_ren
+    return t_upd, t_bend, t_ren
 
 
 def effects_parts(sim: SimBackend, roi, n: int, repeats: int) -> dict[str, list]:
@@ -209,9 +211,9 @@ def main() -> None:
             )
         )
         win = roi or (0, 0, 1280, 1024)
-        t_upd, t_ren = render_parts(sim, win, n, k)
+        t_upd, t_bend, t_ren = render_parts(sim, win, n, k)
         eff_t = effects_parts(sim, win, max(10, n // 2), k)
-        brk.append((name, t_upd, t_ren, eff_t))
+        brk.append((name, t_upd, t_bend, t_ren, eff_t))
     sim.close()
 
     psim = SimBackend(robot=ROBOT, scene=push_scene())
@@ -234,13 +236,13 @@ def main() -> None:
         ok = statistics.median(r) >= float(c.split()[-1])
         t1.append(f"| {a:<{w0}} | {b} | {c} | {'yes' if ok else '**no**'} |")
     t2 = [
-        "| window | update_scene + camlight (ms) | render + read-back (ms) | "
+        "| window | update_scene + camlight (ms) | spring bend (ms) | render + read-back (ms) | "
         "default effects (ms) | vignetting | defocus | shot + read noise |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, t_upd, t_ren, e in brk:
+    for name, t_upd, t_bend, t_ren, e in brk:
         t2.append(
-            f"| {name} | {fmt(t_upd, 3)} | {fmt(t_ren, 2)} | "
+            f"| {name} | {fmt(t_upd, 3)} | {fmt(t_bend, 3)} | {fmt(t_ren, 2)} | "
             f"{fmt(e['default effects (all)'], 2)} | "
             f"{statistics.median(e['vignetting only']):.2f} | "
             f"{statistics.median(e['defocus only']):.2f} | "
@@ -268,8 +270,9 @@ def main() -> None:
             "",
             "## Render vs effects (ms per call, robot at rest)",
             "",
-            "Render: `mj_camlight` + `Renderer.update_scene`, and `Renderer.render` (rasterise "
-            "and read back). Effects: `CameraTwin._effects` on a clean render of the window; "
+            "Render: `mj_camlight` + `Renderer.update_scene`, the spring bent to the probe's "
+            "deflection in the scene (`CameraTwin._bend_spring`, issue 14), and "
+            "`Renderer.render` (rasterise and read back). Effects: `CameraTwin._effects` on a clean render of the window; "
             "the last three columns are each default effect alone (medians). `grab` also "
             "copies the render and builds the truth record, so render + effects is a little "
             "less than 1 / (frames/s).",

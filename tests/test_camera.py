@@ -182,3 +182,130 @@ def test_recorded_session_replays_with_identical_pixels(tmp_path):
     for a, b in zip(frames, back, strict=True):
         np.testing.assert_array_equal(a, b)
     assert len(SessionReader(tmp_path / "s")) == 5  # rows, incl. the one without an image
+
+
+# ------------------------------------------------------------------ the spring that bends
+def _spring_pieces(robot, deflection):
+    """The drawn spring at ``deflection`` (robot frame, m) as shapely polygons by role:
+    ``fixed`` (bonded to the frame), ``probe`` (carried by the probe) and ``driven`` (the
+    bent connectors), from :mod:`ufsmm_sim.spring_drawing`'s description."""
+    from shapely.affinity import rotate, translate
+    from shapely.geometry import Polygon, box
+
+    from ufsmm_sim.geometry import robot_shape
+    from ufsmm_sim.spring_drawing import spring_drawing
+
+    dr = spring_drawing(robot_shape(robot).spring)
+    dx, dy = deflection
+    fixed = [Polygon(b.corners_xy()) for b in dr.fixed]
+    probe = [translate(Polygon(b.corners_xy()), dx, dy) for b in dr.probe]
+    cen, ang, half = dr.driven(deflection)
+    driven = [
+        translate(rotate(box(-h[0], -h[1], h[0], h[1]), a, origin=(0, 0), use_radians=True), *c)
+        for c, a, h in zip(cen, ang, half, strict=True)
+    ]
+    return fixed, probe, driven
+
+
+def _to_px(poly, pose, cam):
+    """A robot-frame polygon -> image-pixel vertex array (k, 2)."""
+    from ufsmm_sim.geometry import to_dish
+
+    return world_to_px(to_dish(pose, np.asarray(poly.exterior.coords)), cam)
+
+
+def _raster(polys, pose, cam, shape):
+    """Pixels whose centres lie inside the union of robot-frame ``polys`` (bool image)."""
+    from shapely import contains_xy
+    from shapely.ops import unary_union
+
+    from ufsmm_sim.geometry import to_robot
+
+    u = unary_union([p for p in polys if not p.is_empty])
+    m = np.zeros(shape, bool)
+    if u.is_empty:
+        return m
+    corners = np.concatenate([_to_px(g, pose, cam) for g in getattr(u, "geoms", [u])])
+    c0, r0 = np.maximum(np.floor(corners.min(axis=0)).astype(int), 0)
+    c1, r1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int) + 1, (shape[1], shape[0]))
+    cc, rr = np.meshgrid(np.arange(c0, c1), np.arange(r0, r1))
+    local = to_robot(pose, px_to_world(np.c_[cc.ravel(), rr.ravel()].astype(float), cam))
+    m[r0:r1, c0:c1] = contains_xy(u, local[:, 0], local[:, 1]).reshape(cc.shape)
+    return m
+
+
+def test_spring_bends_with_the_deflection():
+    """Issue 14 item 4. Random robots, poses and deflections (full travel on each axis and
+    one random deflection within the stops), clean frames. The rendered spring (its HSV
+    class) is two continuous pieces (one meander per side), and it is, to 0.5 % of its
+    pixels, the set of pixel centres inside the exact outline of the drawn meander at that
+    deflection (shapely union of the moved and bent pieces of ufsmm_sim.spring_drawing), so
+    nothing covers it; the beams bonded to the frame fill their rest outline and the beams
+    and arms at the probe end fill their outline moved by the deflection (>= 97 %); no
+    spring pixel lies on the probe's disc (which carries the fiducial); back at rest the
+    spring's pixels are those of the first rest frame."""
+    from shapely.geometry import Point
+
+    rng = np.random.default_rng(14)
+    cam = load_rig().camera
+    px = cam.pixel_size_m
+    for rid in rng.choice(np.arange(1, 8), 3, replace=False):
+        sim = SimBackend(robot=int(rid))
+        sim.camera.effects = CameraEffects.clean()
+        pose = (rng.uniform(-2e-3, 2e-3), rng.uniform(-1.5e-3, 1.5e-3), rng.uniform(-np.pi, np.pi))
+        sim.reset(pose=pose)
+        lim = np.asarray(sim.robot.deflection_limit_m)
+        boxes = SPRING_HSV[sim.robot.spring_colour]
+        g = sim.robot.geometry
+
+        def spring_mask(sim=sim, boxes=boxes):
+            hsv = cv2.cvtColor(sim.grab_frame().rgb, cv2.COLOR_RGB2HSV)
+            return in_boxes(hsv.reshape(-1, 3), boxes).reshape(hsv.shape[:2])
+
+        sim.set_deflection((0.0, 0.0))
+        rest = spring_mask()
+        shape = rest.shape
+        draws = [np.array(a) * lim for a in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+        draws.append(rng.uniform(-1, 1, 2) * lim)
+        for d in draws:
+            sim.set_deflection(d)
+            m = spring_mask()
+            n, _ = cv2.connectedComponents(m.astype(np.uint8), connectivity=8)
+            assert n - 1 == 2, (rid, d, n - 1)
+            fixed, probe, driven = _spring_pieces(sim.robot, d)
+            # the rendered spring is the drawn meander: the pixels whose centres lie inside
+            # the exact outline of its moved and bent pieces (so nothing covers it either)
+            drawn = _raster([*fixed, *probe, *driven], pose, cam, shape)
+            assert (m ^ drawn).sum() <= 0.005 * drawn.sum(), (rid, d, (m ^ drawn).sum())
+            for region in (*fixed, *probe):
+                inner = _raster([region.buffer(-px)], pose, cam, shape)
+                assert m[inner].mean() >= 0.97, (rid, d, m[inner].mean())
+            disc = Point(g.probe_fiducial[0] + d[0], g.probe_fiducial[1] + d[1]).buffer(
+                g.probe_disc_diameter / 2 - px
+            )
+            assert not m[_raster([disc], pose, cam, shape)].any(), (rid, d)
+        sim.set_deflection((0.0, 0.0))
+        np.testing.assert_array_equal(spring_mask(), rest)
+
+
+@pytest.mark.parametrize("robot_id", range(1, 8))
+def test_drawn_spring_at_rest_is_the_geometry_spring(robot_id):
+    """At zero deflection the drawn pieces (bonded, probe-borne and the connector pieces)
+    cover exactly the meander of ufsmm_sim.geometry (its boxes, shapely union: symmetric
+    difference < 1e-6 of the area), and every driven piece is what the model was built with."""
+    from shapely.geometry import Polygon
+    from shapely.ops import unary_union
+
+    from ufsmm_sim.catalog import load_robot
+    from ufsmm_sim.geometry import robot_shape
+    from ufsmm_sim.spring_drawing import spring_drawing
+
+    robot = load_robot(robot_id)
+    spring = robot_shape(robot).spring
+    geo = unary_union([Polygon(b.corners_xy()) for b in spring])
+    drawn = unary_union([p for group in _spring_pieces(robot, (0.0, 0.0)) for p in group])
+    assert geo.symmetric_difference(drawn).area < 1e-6 * geo.area
+    dr = spring_drawing(spring)
+    cen, ang, half = dr.driven((0.0, 0.0))
+    rest = np.array([[b.centre[0], b.centre[1], b.half[0], b.half[1]] for b in dr.driven_rest])
+    np.testing.assert_allclose(np.c_[cen, half], rest, atol=1e-12)

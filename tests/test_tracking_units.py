@@ -195,11 +195,15 @@ def test_coarse_pairs_find_the_fiducials():
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 14 item 4: the twin's spring is drawn rigid, so a deflected probe base covers "
-    "up to a fifth of its pixels and tilts the paper pipeline's PCA heading (measured 14 mrad, "
-    "1.7 px deflection error on one draw); drawing the spring over the probe instead fixed "
-    "this but hid probe pixels from the product tracker near the hard stops (pooled error "
-    "0.089 -> 0.159 px over the full range): the fix is a spring that bends",
+    reason="issue 14 item 4: with the spring that bends, nothing covers the spring any more "
+    "(tests/test_camera.py::test_spring_bends_with_the_deflection), but the paper's PCA "
+    "heading now follows the spring's own deformation: the probe-borne arm and inner beams "
+    "sit ~20 um ahead of the two-loop meander's centroid, so an x deflection tilts its major "
+    "axis to first order (robot 2: 12.5 mrad at dx = 44 um, 23 mrad at (44, 38) um); on this "
+    "test's draws the heading is off by up to 22 mrad and the deflection by up to 2.6 px. "
+    "The paper's many-loop spring spreads the deflection over its loops (tilt of second "
+    "order); this needs the twin's meander geometry (models/robot_geometry.yaml) or a "
+    "heading that does not come from the spring",
 )
 def test_paper_pipeline_within_one_pixel():
     """The paper's pipeline (full-frame dilate/erode, HSV, thresholds, PCA on the spring)

@@ -27,7 +27,9 @@ import numpy as np
 from ufsmm_sim import units as U
 from ufsmm_sim.backend import Frame
 from ufsmm_sim.catalog import CameraConfig
+from ufsmm_sim.geometry import robot_shape
 from ufsmm_sim.pixels import px_to_world, world_to_px
+from ufsmm_sim.spring_drawing import spring_drawing
 
 __all__ = ["CameraEffects", "CameraTwin", "px_to_world", "world_to_px"]
 
@@ -120,6 +122,7 @@ class CameraTwin:
         self._index = 0
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = 1
+        self._init_spring()
 
     # ------------------------------------------------------------------------------ public
     def set_effects(self, **changes) -> None:
@@ -227,6 +230,7 @@ class CameraTwin:
             if n == 1:
                 mj.mj_camlight(m, d)
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
+                self._bend_spring(rend.scene)
                 return rend.render().copy()
             qa, va = sim._q_robot, sim._v_robot
             q0 = d.qpos.copy()
@@ -238,6 +242,7 @@ class CameraTwin:
                 mj.mj_kinematics(m, d)
                 mj.mj_camlight(m, d)
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
+                self._bend_spring(rend.scene)
                 acc += rend.render()
             d.qpos[:] = q0
             mj.mj_kinematics(m, d)
@@ -245,6 +250,63 @@ class CameraTwin:
         finally:
             m.cam_pos[self._cam_id] = self._cam_pos0
             m.cam_fovy[self._cam_id] = self._fovy0
+
+    def _init_spring(self) -> None:
+        """Look up the drawn spring's driven geoms (:mod:`ufsmm_sim.spring_drawing`)."""
+        mj, m = self._mj, self.sim.model
+        self._spring = spring_drawing(robot_shape(self.sim.robot).spring)
+        ids = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, n) for n in self._spring.driven_names]
+        if any(i < 0 for i in ids):
+            raise RuntimeError("the model lacks the drawn spring's geoms (spring_drawing)")
+        self._spring_geom = {gid: k for k, gid in enumerate(ids)}
+        self._spring_ids = ids
+        self._robot_bid = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "robot")
+        self._probe_bid = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "probe")
+
+    def _bend_spring(self, scene) -> None:
+        """Place the spring's driven geoms of ``scene`` (an updated ``mjvScene``) for the
+        probe's deflection at this instant: the probe body's offset from the robot body, in
+        the robot frame (so every sub-exposure of the motion blur gets its own)."""
+        if not self._spring_geom:
+            return
+        d = self.sim.data
+        rot = d.xmat[self._robot_bid].reshape(3, 3)
+        p0 = d.xpos[self._robot_bid]
+        defl = rot.T @ (d.xpos[self._probe_bid] - p0) / U.LENGTH
+        cen, ang, half = self._spring.driven(defl[:2])
+        zc, hz = self._spring.z
+        local = np.c_[cen, np.full(len(cen), zc)] * U.LENGTH
+        pos = p0 + local @ rot.T
+        c, s = np.cos(ang), np.sin(ang)
+        n = len(ang)
+        rz = np.zeros((n, 3, 3))
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = c, -s, s, c, 1.0
+        mats = (rot @ rz).reshape(n, 9)
+        size = np.c_[half, np.full(n, hz)] * U.LENGTH
+        for g, k in self._spring_slots(scene):
+            g.pos[:] = pos[k]
+            g.mat[:] = mats[k].reshape(3, 3)
+            g.size[:] = size[k]
+
+    def _spring_slots(self, scene) -> list:
+        """``(mjvGeom, k)`` of the driven spring geoms in ``scene``. mjv_updateScene adds the
+        model's geoms in a fixed order, so the slots found once are checked (object id) and
+        kept; looking them up among all the scene's geoms cost ~0.3 ms a frame."""
+        geom_kind = self._mj.mjtObj.mjOBJ_GEOM
+        key = (id(scene), scene.ngeom)
+        cached = self.__dict__.get("_slots")
+        if cached is not None and cached[0] == key:
+            slots = [(scene.geoms[j], k) for j, k in cached[1]]
+            if all(g.objid == self._spring_ids[k] for g, k in slots):
+                return slots
+        found = []
+        for j in range(scene.ngeom):
+            g = scene.geoms[j]
+            k = self._spring_geom.get(g.objid) if g.objtype == geom_kind else None
+            if k is not None:
+                found.append((j, k))
+        self._slots = (key, found)
+        return [(scene.geoms[j], k) for j, k in found]
 
     def _effects(self, img: np.ndarray, c0: int, r0: int) -> np.ndarray:
         import cv2

@@ -60,6 +60,7 @@ from ufsmm_sim import units as U
 from ufsmm_sim.catalog import Rig, Robot
 from ufsmm_sim.geometry import Box, robot_shape
 from ufsmm_sim.scene import PartSpec, SceneSpec
+from ufsmm_sim.spring_drawing import spring_drawing
 
 SILICON_DENSITY = 2329.0
 NICKEL_DENSITY = 8908.0
@@ -492,7 +493,11 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
     for b in frame:
         _geom_box(rb, b, material="silicon", **visual)
     _geom_box(rb, shape.ni, material="nickel", **visual)
-    for b in shape.spring:
+    # the drawn spring (ufsmm_sim.spring_drawing): the outer beams bonded to the frame and
+    # the connector pieces that the camera twin bends with the deflection on the body, the
+    # inner beams and arms on the probe (below)
+    drawing = spring_drawing(shape.spring)
+    for b in (*drawing.fixed, *drawing.driven_rest):
         _geom_box(rb, b, material="spring", **visual)
     _fiducial(rb, "fiducial_body", g.body_fiducial, fr, "fid_body", t)
     # -- collision: the frame and the spring's envelope meet parts and obstacles
@@ -540,6 +545,8 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
         )
     for b in probe:
         _geom_box(pb, b, material="silicon", **visual)
+    for b in drawing.probe:
+        _geom_box(pb, b, material="spring", **visual)
     ET.SubElement(
         pb,
         "geom",
