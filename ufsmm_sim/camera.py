@@ -12,7 +12,8 @@ The MuJoCo scene is rendered with every light off and emissive materials, so eac
 the transmittance-weighted backlight of :mod:`ufsmm_sim.model`'s colours. The effects of
 :class:`CameraEffects` are then applied in this order, each seeded and switchable: motion
 blur (the robot rendered at sub-instants of the exposure from its velocity and averaged),
-illumination non-uniformity (radial vignetting of the LED ring), defocus (Gaussian), Bayer
+illumination non-uniformity (radial vignetting of the LED ring and a linear backlight ramp),
+defocus (Gaussian), Bayer
 mosaic + demosaic, sensor shot noise (Gaussian approximation of Poisson at ``full_well_e``)
 and read noise, then quantisation to 8 bits.
 """
@@ -58,6 +59,17 @@ class CameraEffects:
         Multisamples per pixel of the render (0 = one sample at the pixel centre). A sensor
         integrates light over each pixel's area; a point-sampled render aliases edges, which
         moves a 13 px fiducial's centroid by ~0.05 px with its sub-pixel position.
+    backlight_ramp : float
+        Linear fall-off of the backlight across the sensor, fraction of its level per 100 px
+        (0 = none), brighter towards ``backlight_ramp_deg``. The rig's Fig. 6c frame has a
+        plane of 1.0 grey levels per 100 of its px on its 239 backlight
+        (``ufsmm_sim.appearance``); at its scale (1.125 sensor px per px, from the spring's
+        span) that is 0.37 % per 100 sensor px. Its wider Fig. 6a view falls off much more
+        (about 2x across the field), which the twin leaves out (the colour classes would not
+        hold there).
+    backlight_ramp_deg : float
+        Direction of increasing backlight in the image (0 = +column, 90 = +row, i.e. down),
+        degrees. Fig. 6c: brighter towards the left, slightly up (measured 170 deg).
     """
 
     motion_blur: bool = True
@@ -68,6 +80,8 @@ class CameraEffects:
     full_well_e: float = 8000.0
     read_noise_dn: float = 1.0
     antialias_samples: int = 0
+    backlight_ramp: float = 0.0037
+    backlight_ramp_deg: float = 170.0
 
     @classmethod
     def clean(cls) -> CameraEffects:
@@ -79,16 +93,31 @@ class CameraEffects:
             bayer=False,
             full_well_e=0.0,
             read_noise_dn=0.0,
+            backlight_ramp=0.0,
         )
 
     def __post_init__(self) -> None:
-        for name in ("vignetting", "defocus_sigma_px", "full_well_e", "read_noise_dn"):
+        for name in (
+            "vignetting",
+            "defocus_sigma_px",
+            "full_well_e",
+            "read_noise_dn",
+            "backlight_ramp",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"CameraEffects.{name} = {v!r}: must be finite and >= 0")
         if self.vignetting >= 1:
             raise ValueError(
                 "CameraEffects.vignetting must be < 1 (fraction of light lost at the corners)"
+            )
+        if not math.isfinite(self.backlight_ramp_deg):
+            raise ValueError("CameraEffects.backlight_ramp_deg must be finite")
+        # 1280 x 1024 sensor: the ramp spans at most its diagonal (1640 px) from the centre
+        if self.backlight_ramp * 8.2 >= 1:
+            raise ValueError(
+                f"CameraEffects.backlight_ramp = {self.backlight_ramp!r} per 100 px would take "
+                "the backlight to zero across the sensor: must be < 0.12"
             )
         if self.max_blur_samples < 1:
             raise ValueError("CameraEffects.max_blur_samples must be >= 1")
@@ -313,12 +342,13 @@ class CameraTwin:
 
         eff = self.effects
         noisy = eff.full_well_e > 0 or eff.read_noise_dn > 0
-        if not (eff.vignetting > 0 or eff.defocus_sigma_px > 0 or eff.bayer or noisy):
+        lit = eff.vignetting > 0 or eff.backlight_ramp > 0
+        if not (lit or eff.defocus_sigma_px > 0 or eff.bayer or noisy):
             return img
         # cv2 array ops: ~3x faster than the numpy equivalents on a 1280 x 1024 x 3 frame
         out = img.astype(np.float32)
         h, w = out.shape[:2]
-        if eff.vignetting > 0:
+        if lit:
             cv2.multiply(out, self._vignette(c0, r0, w, h), dst=out)
         if eff.defocus_sigma_px > 0:
             # kernel radius 2 sigma, not OpenCV's 4 sigma for float images: the dropped tail
@@ -341,10 +371,12 @@ class CameraTwin:
         return cv2.convertScaleAbs(out)  # rounds and saturates to uint8
 
     def _vignette(self, c0: int, r0: int, w: int, h: int) -> np.ndarray:
-        """Radial fall-off of the LED ring's light, 1 at the sensor centre and
-        ``1 - vignetting`` at the corners, in full-sensor coordinates (so an ROI matches the
-        same window of a full frame). Cached per window."""
-        key = (c0, r0, w, h, self.effects.vignetting)
+        """Illumination map: the radial fall-off of the LED ring's light, 1 at the sensor
+        centre and ``1 - vignetting`` at the corners, times the backlight's linear ramp
+        (1 at the centre), in full-sensor coordinates (so an ROI matches the same window of a
+        full frame). Cached per window."""
+        eff = self.effects
+        key = (c0, r0, w, h, eff.vignetting, eff.backlight_ramp, eff.backlight_ramp_deg)
         cache = self.__dict__.setdefault("_vig_cache", {})
         if key not in cache:
             cam = self.cam
@@ -355,7 +387,11 @@ class CameraTwin:
             )
             if len(cache) > 16:
                 cache.clear()
-            vig = (1.0 - self.effects.vignetting * r2).astype(np.float32)
+            a = math.radians(eff.backlight_ramp_deg)
+            ramp = 1.0 + eff.backlight_ramp / 100 * (
+                math.cos(a) * cols[None, :] + math.sin(a) * rows[:, None]
+            )
+            vig = ((1.0 - eff.vignetting * r2) * ramp).astype(np.float32)
             cache[key] = np.repeat(vig[:, :, None], 3, axis=2)
         return cache[key]
 

@@ -72,7 +72,9 @@ GRAVITY = 9.81
 # backlight, so every colour stays at or below BACKGROUND_RGB. OpenCV HSV (H 0-179) of each
 # is in the comment; ufsmm_sim.tracking.colours holds the tracker's ranges around them and a
 # test checks every one of them on rendered frames.
-BACKGROUND_RGB = (0.78, 0.78, 0.78)  # V 199
+# The backlight: 0.94 (grey 240) as the paper's Fig. 6c rig frame (239; ufsmm_sim.appearance,
+# tests/test_appearance.py); it was 0.78 (199).
+BACKGROUND_RGB = (0.94, 0.94, 0.94)  # V 240
 SPRING_RGB = {
     "light_red": (0.78, 0.36, 0.45),  # H 174 S 137 V 199  (pink, as on the real rig)
     "dark_red": (0.55, 0.07, 0.14),  # H 176 S 223 V 140
@@ -81,7 +83,9 @@ SPRING_RGB = {
 }
 FIDUCIAL_RGB = {
     "red": (0.80, 0.24, 0.02),  # H 8 S 249 V 204: orange-red, ~12 hue units from the springs
-    "green": (0.10, 0.65, 0.25),  # H 68 S 216 V 166
+    # grey 122: 0.49 below the backlight, as Fig. 6c's green fiducial (0.46); was (0.10,
+    # 0.65, 0.25), grey 113
+    "green": (0.12, 0.70, 0.28),  # H 68 S 211 V 179
 }
 SILICON_RGB = (0.07, 0.07, 0.08)
 NICKEL_RGB = (0.04, 0.04, 0.04)

@@ -1,0 +1,150 @@
+"""Image statistics of a robot frame, the same measurement for the rig's frames and the twin's
+(issue 14, item 5).
+
+:func:`frame_statistics` segments a frame by HSV classes (the spring, one fiducial) and the
+backlight (unsaturated pixels brighter than ``BACKGROUND_FLOOR`` x the frame's 95th grey
+percentile), and returns, in grey levels (OpenCV's BGR -> grey weights) and pixels:
+
+``background``
+    median grey level of the backlight;
+``gradient``
+    magnitude of the least-squares plane through the backlight's grey levels, DN per 100 px;
+``spring_contrast`` / ``fiducial_contrast``
+    ``(background - median grey of the class) / background``;
+``fiducial_diameter``
+    equivalent diameter ``sqrt(4 A / pi)`` of the fiducial's largest component, px;
+``spring_span``
+    horizontal extent of the spring class, px (gives the frame's scale).
+
+:func:`twin_crop_like_reference` renders a twin frame and cuts and resamples it to the scale
+of a reference crop (the spring's span sets it), so that both go through
+:func:`frame_statistics` at the same pixel size.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+BACKGROUND_FLOOR = 0.8
+"""Backlight pixels are at least this fraction of the frame's 95th grey percentile."""
+
+BACKGROUND_MAX_SATURATION = 40
+"""Backlight pixels have an HSV saturation below this (keeps out coloured annotations)."""
+
+STAT_NAMES = (
+    "background",
+    "gradient",
+    "spring_contrast",
+    "fiducial_contrast",
+    "fiducial_diameter",
+)
+
+
+def _mask(hsv: np.ndarray, boxes) -> np.ndarray:
+    m = np.zeros(hsv.shape[:2], np.uint8)
+    for lo, hi in boxes:
+        m |= cv2.inRange(hsv, np.array(lo), np.array(hi))
+    return cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0
+
+
+def _largest(mask: np.ndarray) -> np.ndarray:
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8))
+    if n < 2:
+        raise ValueError("class not found in the frame")
+    return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+
+
+def frame_statistics(rgb: np.ndarray, spring_hsv, fiducial_hsv) -> dict[str, float]:
+    """The statistics of the module docstring for one frame.
+
+    Parameters
+    ----------
+    rgb : ndarray, shape (h, w, 3), uint8
+    spring_hsv, fiducial_hsv : list of ((h, s, v), (h, s, v))
+        OpenCV HSV boxes of the spring and of the fiducial measured.
+
+    Returns
+    -------
+    dict
+        ``STAT_NAMES``, ``spring_span`` (px), ``gradient_deg`` (direction of increasing
+        backlight, image degrees: 0 = +column, 90 = +row) and ``spring_centroid``
+        ((col, row) of the spring's pixels).
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be an (h, w, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float64)
+    spring = _largest_pair(_mask(hsv, spring_hsv))
+    fid = _largest(_mask(hsv, fiducial_hsv))
+    bright = grey >= BACKGROUND_FLOOR * np.percentile(grey, 95)
+    bg = bright & (hsv[..., 1] < BACKGROUND_MAX_SATURATION)
+    # away from edges: the backlight's own level, not the rims of dark bodies
+    bg = cv2.erode(bg.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    if bg.sum() < 100:
+        raise ValueError("too little backlight in the frame")
+    rows, cols = np.nonzero(bg)
+    a = np.c_[cols, rows, np.ones(len(cols))]
+    coef, *_ = np.linalg.lstsq(a, grey[rows, cols], rcond=None)
+    background = float(np.median(grey[bg]))
+    xs = np.nonzero(spring.any(axis=0))[0]
+    return {
+        "background": background,
+        "gradient": float(np.hypot(coef[0], coef[1]) * 100),
+        "spring_contrast": (background - float(np.median(grey[spring]))) / background,
+        "fiducial_contrast": (background - float(np.median(grey[fid]))) / background,
+        "fiducial_diameter": float(np.sqrt(4 * fid.sum() / np.pi)),
+        "spring_span": float(xs.max() - xs.min() + 1),
+        "gradient_deg": float(np.degrees(np.arctan2(coef[1], coef[0]))),
+        "spring_centroid": tuple(float(v) for v in np.argwhere(spring).mean(axis=0)[::-1]),
+    }
+
+
+def twin_crop_like_reference(sim, pose, ref_shape, ref_stats: dict, spring_hsv) -> np.ndarray:
+    """A twin frame of ``sim`` at ``pose`` cut and resampled like a reference crop.
+
+    Parameters
+    ----------
+    sim : SimBackend
+    pose : (x, y, theta)
+        Robot pose, m and rad (theta 0: probe up, body fiducial right, as Fig. 6c).
+    ref_shape : (h, w)
+        Size of the reference crop, px.
+    ref_stats : dict
+        :func:`frame_statistics` of the reference: its spring's span sets the scale, its
+        spring's centroid the place.
+    spring_hsv : HSV boxes of the twin's spring (its span and centroid at the sensor's scale).
+
+    Returns
+    -------
+    ndarray, shape ref_shape + (3,), uint8
+    """
+    sim.reset(pose=pose)
+    rgb = sim.camera.grab().rgb
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    spring = _largest_pair(_mask(hsv, spring_hsv))
+    xs = np.nonzero(spring.any(axis=0))[0]
+    scale = ref_stats["spring_span"] / float(xs.max() - xs.min() + 1)  # ref px per twin px
+    anchor = np.argwhere(spring).mean(axis=0)[::-1]
+    ref_anchor = ref_stats["spring_centroid"]
+    h, w = ref_shape
+    c0 = anchor[0] - ref_anchor[0] / scale
+    r0 = anchor[1] - ref_anchor[1] / scale
+    ci, ri = int(np.floor(c0)), int(np.floor(r0))
+    cw, rh = int(np.ceil(w / scale)) + 2, int(np.ceil(h / scale)) + 2
+    win = rgb[ri : ri + rh, ci : ci + cw]
+    if win.shape[:2] != (rh, cw):
+        raise ValueError("the reference window falls outside the twin frame: move the pose")
+    # sub-pixel offset and scale in one affine map, area-averaged by a prior downscale
+    m = np.array([[scale, 0.0, -(c0 - ci) * scale], [0.0, scale, -(r0 - ri) * scale]])
+    return cv2.warpAffine(win, m, (w, h), flags=cv2.INTER_LINEAR)
+
+
+def _largest_pair(mask: np.ndarray) -> np.ndarray:
+    """The two largest components (the twin's two meanders, split by the stem)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8))
+    if n < 2:
+        raise ValueError("spring not found in the frame")
+    order = 1 + np.argsort(stats[1:, cv2.CC_STAT_AREA])[::-1][:2]
+    return np.isin(labels, order)
