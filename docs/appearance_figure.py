@@ -6,7 +6,7 @@ Writes ``docs/appearance_twin_vs_reference.png``: the paper's raw Fig. 6c rig fr
 (robot 2, default effects) cut and resampled to its scale by
 :func:`ufsmm_sim.appearance.twin_crop_like_reference`, and the same twin frame with the
 probe at 90 % of its +x hard stop and 50 % of its -y one (the drawn spring bends; that crop
-is re-centred on the spring's pixels), each enlarged 3x, with :func:`~ufsmm_sim.appearance.frame_statistics` of the first two below.
+is re-centred on the spring's pixels), each enlarged 2x, with :func:`~ufsmm_sim.appearance.frame_statistics` of the first two below.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from ufsmm_sim.sim import SimBackend  # noqa: E402
 from ufsmm_sim.tracking.colours import FIDUCIAL_HSV, RIG_FIG6_HSV, SPRING_HSV  # noqa: E402
 
 CROP = (2, 250, 130, 427)  # as tests/test_tracking_rig_frame.py
-ZOOM = 3
+ZOOM = 2
 
 
 def main() -> None:
@@ -68,11 +68,13 @@ def main() -> None:
     for i, (img, title) in enumerate(zip(big, titles, strict=True)):
         x = i * (w + gap)
         canvas[40 : 40 + h, x : x + w] = img
-        cv2.putText(canvas, title, (x + 4, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 0), 2)
+        cv2.putText(canvas, title, (x + 4, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
     for k, line in enumerate(lines):
         y = 40 + h + 28 + 22 * k
-        cv2.putText(canvas, line, (8, y), cv2.FONT_HERSHEY_PLAIN, 1.3, (0, 0, 0), 1)
-    cv2.imwrite(str(a.out), cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
+        cv2.putText(canvas, line, (8, y), cv2.FONT_HERSHEY_PLAIN, 1.1, (0, 0, 0), 1)
+    cv2.imwrite(
+        str(a.out), cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    )
     print(f"wrote {a.out}")
     for n in STAT_NAMES:
         print(f"{n:18s} rig {rs[n]:8.3f}  twin {ts[n]:8.3f}  ratio {ts[n] / rs[n]:.3f}")
