@@ -60,6 +60,7 @@ from ufsmm_sim import units as U
 from ufsmm_sim.catalog import Rig, Robot
 from ufsmm_sim.geometry import Box, robot_shape
 from ufsmm_sim.scene import PartSpec, SceneSpec
+from ufsmm_sim.spring_drawing import spring_drawing
 
 SILICON_DENSITY = 2329.0
 NICKEL_DENSITY = 8908.0
@@ -71,7 +72,9 @@ GRAVITY = 9.81
 # backlight, so every colour stays at or below BACKGROUND_RGB. OpenCV HSV (H 0-179) of each
 # is in the comment; ufsmm_sim.tracking.colours holds the tracker's ranges around them and a
 # test checks every one of them on rendered frames.
-BACKGROUND_RGB = (0.78, 0.78, 0.78)  # V 199
+# The backlight: 0.94 (grey 240) as the paper's Fig. 6c rig frame (239; ufsmm_sim.appearance,
+# tests/test_appearance.py); it was 0.78 (199).
+BACKGROUND_RGB = (0.94, 0.94, 0.94)  # V 240
 SPRING_RGB = {
     "light_red": (0.78, 0.36, 0.45),  # H 174 S 137 V 199  (pink, as on the real rig)
     "dark_red": (0.55, 0.07, 0.14),  # H 176 S 223 V 140
@@ -80,7 +83,9 @@ SPRING_RGB = {
 }
 FIDUCIAL_RGB = {
     "red": (0.80, 0.24, 0.02),  # H 8 S 249 V 204: orange-red, ~12 hue units from the springs
-    "green": (0.10, 0.65, 0.25),  # H 68 S 216 V 166
+    # grey 122: 0.49 below the backlight, as Fig. 6c's green fiducial (0.46); was (0.10,
+    # 0.65, 0.25), grey 113
+    "green": (0.12, 0.70, 0.28),  # H 68 S 211 V 179
 }
 SILICON_RGB = (0.07, 0.07, 0.08)
 NICKEL_RGB = (0.04, 0.04, 0.04)
@@ -492,7 +497,11 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
     for b in frame:
         _geom_box(rb, b, material="silicon", **visual)
     _geom_box(rb, shape.ni, material="nickel", **visual)
-    for b in shape.spring:
+    # the drawn spring (ufsmm_sim.spring_drawing): the outer beams bonded to the frame and
+    # the connector pieces that the camera twin bends with the deflection on the body, the
+    # inner beams and arms on the probe (below)
+    drawing = spring_drawing(shape.spring)
+    for b in (*drawing.fixed, *drawing.driven_rest):
         _geom_box(rb, b, material="spring", **visual)
     _fiducial(rb, "fiducial_body", g.body_fiducial, fr, "fid_body", t)
     # -- collision: the frame and the spring's envelope meet parts and obstacles
@@ -540,6 +549,8 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
         )
     for b in probe:
         _geom_box(pb, b, material="silicon", **visual)
+    for b in drawing.probe:
+        _geom_box(pb, b, material="spring", **visual)
     ET.SubElement(
         pb,
         "geom",
