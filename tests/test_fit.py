@@ -118,13 +118,25 @@ def test_identifiability_free_motion_only_leaves_the_force_scale_open():
 @pytest.fixture(scope="module")
 def free_session(tmp_path_factory):
     """A short truth-observed session: rest, two free pulls at two levels, a push on the
-    wall of the identification scene (robot 6)."""
+    wall of the identification scene (robot 6).
+
+    Sized from the free speed ``(|F_mag| - mu W') / c`` under the hidden values
+    (:func:`~ufsmm_sim.twin.excite.free_speed_m_s`; film drag c = 1.16e-2 N s/m at drag
+    x1.2, mu W' = 0.74 uN): -y 2.0 A ~0.9 mm/s x 0.3 s = ~270 um, -y 1.5 A 0.46 mm/s x
+    0.3 s = 138 um (both well past the 50 um the invariance test needs; at 12 frames each
+    and these speeds a 5 % force error moves the robot 0.1-0.2 px per frame). The probe
+    then stands ~690 um from the wall and +y 2.0 A (0.95 mm/s) reaches it after ~0.72 s
+    (29 frames): the push's first 24-frame segment ends ~5 frames short of the wall (free,
+    not pressed on it). The push lasts 1.5 s = 60 frames: its last segment (11 frames)
+    starts ~0.5 s into contact and the replay relaxes from the observed deflection over
+    3 spring-drag time constants c / Ky (86 ms at the test's x1.6 drag); the resting force,
+    ~12 uN (half of robot 6's 25 uN y range; x1.6: ~20 uN, inside it), is read settled."""
     from ufsmm_sim.twin import record_synthetic_session, schedule_commands
     from ufsmm_sim.twin.excite import identification_scene
 
     path = tmp_path_factory.mktemp("fitunit") / "s"
-    sched = [((0, 0, 0, 0), 0.1), ((0, 0, 0, 0.9), 0.3), ((0, 0, 0, 0.6), 0.2),
-             ((0, 0, 0.9, 0), 0.9)]  # fmt: skip
+    sched = [((0, 0, 0, 0), 0.1), ((0, 0, 0, 2.0), 0.3), ((0, 0, 0, 1.5), 0.3),
+             ((0, 0, 2.0, 0), 1.5)]  # fmt: skip
     record_synthetic_session(
         path,
         schedule_commands(sched, 40.0),
@@ -212,9 +224,47 @@ def test_replays_agree_on_ray(free_session):
         assert _identical(_blocks_on(free_session, None), _blocks_on(free_session, pool))
 
 
+def _free_motion_cost_gain(session, base, p, q) -> float:
+    """Expected rise of the objective from parameters ``q`` to ``p`` from the free frames
+    alone, by the overdamped law: each frame of a free segment moves the robot
+    ``v dt`` with ``v = (|F_mag| - mu W') / c`` (:func:`~ufsmm_sim.twin.excite.free_speed_m_s`
+    at the observed pose), so a frame's displacement residual is ``(v_p - v_q) dt`` over
+    the fit's one-pixel scale, and the cost rises by half the sum of their squares. Contact
+    segments (which add more) are left out: a lower estimate, independent of the replay."""
+    from ufsmm_sim.catalog import rig_from_dict
+    from ufsmm_sim.sim import SimBackend
+    from ufsmm_sim.twin import apply_params
+    from ufsmm_sim.twin.excite import free_speed_m_s
+    from ufsmm_sim.twin.fit import Weights
+
+    segs, _ = split_segments(session)
+    sims = [SimBackend(robot=session.robot, rig=rig_from_dict(apply_params(base, r), "r"))
+            for r in (p, q)]  # fmt: skip
+    dt = float(np.median(np.diff(session.t_s)))
+    total = 0.0
+    try:
+        for g in segs:
+            if g.kind != "free" or not g.coils:
+                continue
+            for i in range(g.start, g.stop):
+                cmd, pose = session.cmd_A[i], session.obs_pose[i]
+                dv = free_speed_m_s(sims[0], cmd, pose) - free_speed_m_s(sims[1], cmd, pose)
+                total += 0.5 * (dv * dt / Weights().pos_sigma_m) ** 2
+    finally:
+        for sm in sims:
+            sm.close()
+    return total
+
+
 def test_cost_of_the_truth_is_the_oracle_on_truth_observations(free_session):
     """Observations from the twin itself (ground truth): the hidden parameters reproduce
-    them to the restart's rounding, and the objective is larger anywhere else."""
+    them to the restart's rounding, and the objective is larger anywhere else, by at least
+    half of what the overdamped law predicts from the free frames alone.
+
+    (Until the 60 nm film gap this asserted a rise of 1.0 for each case. At 8.3-9.6e-3 N s/m
+    of drag a 20 % friction change, 0.15 uN, moves the robot 0.32 um = 0.05 px per frame:
+    ~0.07 of cost over this session's ~50 free frames; a fixed margin measured the old
+    physics, the prediction does not.)"""
     base, _ = load_rig_dict(None)
     names, _ = expand_params(["ni_moment_scale", "drag_scale", "friction"], [free_session])
     prob = FitProblem([free_session], base, names)
@@ -223,7 +273,10 @@ def test_cost_of_the_truth_is_the_oracle_on_truth_observations(free_session):
     assert c_truth < 0.5
     for p in (TwinParams(), TwinParams(ni_moment_scale=0.95, drag_scale=1.2),
               TwinParams(ni_moment_scale=0.9, drag_scale=1.2, friction_scale=1.2)):  # fmt: skip
-        assert prob.cost(p) > c_truth + 1.0
+        want = _free_motion_cost_gain(free_session, base, p, truth)
+        assert want > 5 * c_truth  # the design separates p from the truth's own rounding
+        got = prob.cost(p) - c_truth
+        assert got > 0.5 * want, (p, got, want)
 
 
 # ------------------------------------------------------------------------- parameters

@@ -31,9 +31,51 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ufsmm_sim import units as U
+from ufsmm_sim.model import GRAVITY
+
 FRICTION_GUESS_N = 0.7e-6
 """A typical friction force of a robot on the floor (~mu W: 0.4 x its ~2 uN apparent weight),
 for the current adaptation only (what the fit identifies is not this)."""
+
+
+def apparent_weight_N(sim) -> float:
+    """Weight minus buoyancy of robot + probe in the liquid, N: sum of m g (1 - gravcomp)
+    over the two bodies of a :class:`~ufsmm_sim.sim.SimBackend`'s compiled model (the model
+    adds buoyancy as ``gravcomp = rho_fluid / rho_body``)."""
+    mj, m = sim._mj, sim.model
+    w = 0.0
+    for name in ("robot", "probe"):
+        b = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, name)
+        w += float(m.body_mass[b]) * (1.0 - float(m.body_gravcomp[b]))
+    return w / U.MASS * GRAVITY
+
+
+def free_speed_m_s(sim, currents_A, pose=(0.0, 0.0, 0.0)) -> float:
+    """Overdamped free speed of the robot under ``currents_A`` at ``pose``, m/s.
+
+    ``v = max(|F_mag| - mu W', 0) / c``: the in-plane magnetic pull at the pose (the coil
+    model, robot at its heading there), Coulomb friction of the apparent weight, and the film
+    drag ``c = mu_f A / h`` (:func:`ufsmm_sim.geometry.film_drag_N_s_m`). This is how the
+    command plans here and the test schedules are sized (a pull's travel = v x duration, a
+    push's approach time = gap / v) instead of by trial; the inertial time m / c is ~0.1 ms,
+    so the robot is at this speed within a frame. Resets ``sim`` at ``pose``.
+
+    Parameters
+    ----------
+    sim : SimBackend
+        The twin (its rig carries the coil gains, Ni moment, drag and friction in use).
+    currents_A : array_like, shape (4,)
+    pose : (x_m, y_m, theta_rad)
+    """
+    from ufsmm_sim.geometry import film_drag_N_s_m
+
+    sim.reset(pose=tuple(float(v) for v in pose))
+    sim.set_currents(currents_A)
+    f = float(np.hypot(*sim.magnetic_wrench()[0][:2]))
+    sim.set_currents(np.zeros(4))
+    mu_w = sim.rig.substrate.friction * apparent_weight_N(sim)
+    return max(f - mu_w, 0.0) / film_drag_N_s_m(sim.robot, sim.rig)
 
 
 @dataclass(frozen=True)
