@@ -52,26 +52,38 @@ HIDDEN_SCALES = {
     "drag_scale": 1.0,
     "friction": 0.7,
 }
-SCENE = SceneSpec(obstacles=(ObstacleSpec("wall", (3e-3, 200e-6), (0.0, 1.5e-3, 0.0)),))
+# Sized from the free speed v = (|F_mag| - mu W') / c (ufsmm_sim.twin.excite.free_speed_m_s):
+# the 60 nm film gives c = 9.6e-3 N s/m for robot 5, so the ~1 uN pulls that once crossed
+# the dish now creep at ~0.1 mm/s; below 1 A, F ~ 3 uN x I^2 and mu W' = 0.52 uN (0.36
+# hidden). The wall's face stands 1.0 mm from the centre, 363 um ahead of the probe at rest:
+# +y 1.5 A (0.62 mm/s default, 0.73 hidden) reaches it in ~0.5-0.6 s.
+WALL_FACE_Y_M = 1.0e-3
+SCENE = SceneSpec(
+    obstacles=(ObstacleSpec("wall", (3e-3, 200e-6), (0.0, WALL_FACE_Y_M + 100e-6, 0.0)),)
+)
 TRAIN = [  # (currents +x, -x, +y, -y in A, seconds)
     ((0, 0, 0, 0), 0.15),  # at rest: the tracker's calibration frames
-    ((0, 0, 0.8, 0), 0.6),  # pull +y onto the wall, push
-    ((0, 0, 1.3, 0), 0.4),  # harder push
+    ((0, 0, 1.5, 0), 0.7),  # pull +y onto the wall, push ~7 uN
+    ((0, 0, 2.2, 0), 0.4),  # harder push, ~15 uN (robot 5's y range: 44 uN)
     ((0, 0, 0, 0), 0.15),  # release (static friction holds part of the deflection)
-    ((0, 0, 0, 0.7), 0.3),  # pull back
-    ((0, 0, 0, 0.5), 0.3),  # weak pull: friction is a large share
-    ((0.55, 0, 0, 0.45), 0.3),  # diagonal
-    ((0, 0, 0, 0.6), 0.2),
-    ((0, 0.6, 0.5, 0), 0.35),  # other diagonal
-    ((0, 0, 1.0, 0), 0.5),  # push again elsewhere on the wall
+    ((0, 0, 0, 1.3), 0.3),  # pull back: 0.45 mm/s default, 0.75 hidden
+    ((0, 0, 0, 0.9), 0.3),  # weak pull (0.2 / 0.3 mm/s): friction a larger share
+    ((1.0, 0, 0, 0.8), 0.3),  # diagonal
+    ((0, 0, 0, 1.1), 0.2),
+    ((0, 1.1, 0.9, 0), 0.35),  # other diagonal
+    ((0, 0, 1.8, 0), 0.6),  # push again elsewhere on the wall
 ]
 VALIDATE = [
     ((0, 0, 0, 0), 0.15),
-    ((0, 0, 1.1, 0), 0.7),
-    ((0, 0, 0, 0.6), 0.4),
-    ((0, 0.5, 0.4, 0), 0.3),
-    ((0, 0, 0.9, 0), 0.45),
+    ((0, 0, 1.8, 0), 0.8),
+    ((0, 0, 0, 1.1), 0.4),
+    ((0, 0.9, 0.7, 0), 0.3),
+    ((0, 0, 1.6, 0), 0.6),
 ]
+
+
+def _frames(schedule) -> int:
+    return sum(round(d * 40.0) for _, d in schedule)
 
 
 @pytest.fixture(scope="session")
@@ -112,7 +124,7 @@ def test_session_meta_does_not_leak_hidden_rig(sessions):
     meta = json.loads((sessions["train"] / "meta.json").read_text())
     assert meta["rig"]["file"] == "hidden-rig"
     s = load_session(sessions["train"])
-    assert s.n == 130
+    assert s.n == _frames(TRAIN)
     if default_tracker_factory() is None:
         assert s.obs_source == "truth" and s.init_pose == (0.0, 0.0, 0.0)
     else:  # the start pose comes from the tracker's first frames, within a pixel
@@ -120,13 +132,49 @@ def test_session_meta_does_not_leak_hidden_rig(sessions):
         assert np.hypot(*s.init_pose[:2]) < 6.17e-6
 
 
+def _y_track(schedule, params) -> np.ndarray:
+    """The robot's y per frame by the overdamped law alone, for the schedule's opening run
+    of +y / -y / no pulls (until its first diagonal): ``y' = +-(|F_mag| - mu W') / c``
+    (:func:`~ufsmm_sim.twin.excite.free_speed_m_s` at the pose), stopped where the probe
+    meets the wall (its resting deflection ignored), held by static friction at zero
+    current. Independent of MuJoCo's integration and of ``compare``."""
+    from ufsmm_sim.catalog import load_robot, rig_from_dict
+    from ufsmm_sim.geometry import robot_shape
+    from ufsmm_sim.sim import SimBackend
+    from ufsmm_sim.twin import apply_params
+    from ufsmm_sim.twin.excite import free_speed_m_s
+
+    base, _ = load_rig_dict(None)
+    sim = SimBackend(robot=ROBOT, rig=rig_from_dict(apply_params(base, params), "y"))
+    y_stop = WALL_FACE_Y_M - robot_shape(load_robot(ROBOT)).probe_front_m
+    y, out = 0.0, []
+    try:
+        for cmd, dur in schedule:
+            if cmd[0] or cmd[1]:
+                break
+            sign = 1.0 if cmd[2] else (-1.0 if cmd[3] else 0.0)
+            for _ in range(round(dur * 40.0)):
+                out.append(y)
+                v = free_speed_m_s(sim, cmd, (0.0, y, 0.0)) if sign else 0.0
+                y = min(y + sign * v / 40.0, y_stop)
+    finally:
+        sim.close()
+    return np.array(out)
+
+
 def test_compare_with_default_rig_shows_clear_discrepancy(sessions, tmp_path):
     r = compare_session(sessions["train"], tmp_path, rig=data_path("rig_default.yaml"))
     res = min(r["robot"]["resolution_uN"])
     fm = r["forces"]["session_vs_twin_true"]
-    # hidden: +y pulls x1.16 (Ni) x0.81 (gain^2) = 0.94, others x1.16, friction x0.7: the
-    # default twin is off by ~100 um and pushes the wall ~0.5 uN harder
-    assert r["trajectory"]["position_rms_um"] > 50
+    # hidden: +y pulls x1.4 (Ni) x0.81 (gain^2) = 1.13, others x1.4, friction x0.7. The
+    # expected discrepancy: the overdamped law's y under the hidden and the default values
+    # over the opening +y / -y runs; those frames alone give the RMS (over all compared
+    # frames) a floor, the later diagonals add to it. (This asserted > 50 um before the
+    # 60 nm film, a measurement of the older, faster robot.)
+    e = np.abs(_y_track(TRAIN, HIDDEN) - _y_track(TRAIN, TwinParams())) * 1e6
+    floor_um = math.sqrt(np.sum(e**2) / r["trajectory"]["frames"])
+    assert floor_um > 3 * 6.17  # the schedule makes a clear (3 px) difference
+    assert r["trajectory"]["position_rms_um"] > 0.8 * floor_um
     assert fm["rmse_uN"] > res
     assert not r["force_rmse_below_resolution"]
     assert fm["contact_frames"] > 20
@@ -147,14 +195,36 @@ def test_compare_with_default_rig_shows_clear_discrepancy(sessions, tmp_path):
     assert "Twin vs session" in (tmp_path / "report.md").read_text()
 
 
-def test_fit_recovers_hidden_parameters_within_5_percent(fitted):
+def test_fit_recovers_hidden_parameters_within_5_percent(fitted, sessions):
+    """The Ni moment, the coil gains and the drag within 5 % of the hidden values; friction
+    within 5 % or reported as not determined to 5 % (its 95 % interval wider than x0.95-1.05
+    and a note saying so); every finite 95 % interval covers the truth.
+
+    Friction needs the exception since the 60 nm film: the session's free frames see it only
+    through mu W' / c (0.36 uN / 9.6e-3 N s/m: 0.9 um per frame per unit of log friction, so
+    a 5 % change costs ~0.002 against the objective's stick-slip jitter of ~0.08), and a
+    push's resting force F - mu W' cannot tell it from a 0.5 % force-scale change (fitted
+    here: 0.83 for 0.7, interval 0.68-1.01)."""
     res, _ = fitted
     got = dict(zip(res.names, res.scales, strict=True))
     assert set(got) == set(HIDDEN_SCALES)
     for name, want in HIDDEN_SCALES.items():
+        lo, hi = res.ci95[res.names.index(name)]
+        if np.isfinite(lo) and np.isfinite(hi):
+            assert lo <= want <= hi, (name, want, (lo, hi))
+        if name == "friction" and max(got[name] / lo, hi / got[name]) > 1.05:
+            assert any(n.startswith("friction: 95 % interval") for n in res.notes), res.notes
+            continue
         assert got[name] == pytest.approx(want, rel=0.05), (name, got)
     assert np.all(np.isfinite(res.sigma)) and np.all(res.sigma > 0)
-    assert res.cost_after < 1e-3 * res.cost_before
+    # the global-optimum oracle: not worse than the hidden truth beyond the objective's own
+    # jitter (the truth's cost is ~0.6 % of the default rig's on this session: tracker noise;
+    # this asserted cost_after < 1e-3 cost_before before the 60 nm film)
+    from ufsmm_sim.twin import FitProblem
+
+    base, _ = load_rig_dict(None)
+    c_truth = FitProblem([load_session(sessions["train"])], base, res.names).cost(HIDDEN)
+    assert res.cost_after <= c_truth + 3 * res.cost_jitter, (res.cost_after, c_truth)
     for b, a in zip(res.validation_before, res.validation_after, strict=True):
         assert a["position_rms_um"] < 0.2 * b["position_rms_um"]
         assert a["force_rmse_uN"] < b["force_rmse_uN"]

@@ -202,9 +202,23 @@ class ExcitationPolicy:
         return None
 
 
-def identification_plans(level: float = 1.0) -> dict[str, list]:
+PLAN_LEVEL = 1.75
+"""Default current scale of :func:`identification_plans` (its first push: 0.8 A x 1.75 =
+1.4 A). Sized with :func:`free_speed_m_s` for robot 6 at the starts below, 0.1 mm from the
+obstacle, over the corners of :data:`~ufsmm_sim.twin.params.PRIOR`: the slowest robot (Ni
+x0.6, gains x0.85, friction x1.5, drag x2: 0.09 mm/s) touches within 1.1 s (the pushes
+wait up to 1.5 s), the strongest (Ni x1.5, gains x1.15, friction x0.5, drag x0.5) rests at
+12.7 uN, inside robot 6's 25 uN y range; the default robot reads 5.9 uN. The first version
+pushed at 0.8 A from 0.25-0.33 mm: with the 60 nm film (drag 9.6e-3 N s/m) the default
+robot needs 2.3 s for that, so the first push never touched and the adaptation guessed."""
+
+PUSH_MAX_S = 1.5
+"""How long a :class:`Push` of the shipped plans waits for contact (see :data:`PLAN_LEVEL`)."""
+
+
+def identification_plans(level: float = PLAN_LEVEL) -> dict[str, list]:
     """Two plans for the shipped identification scene (:func:`identification_scene`) and a
-    held-out check, currents scaled by ``level``.
+    held-out check, currents scaled by ``level`` (:data:`PLAN_LEVEL`).
 
     ``"wall"`` starts with the probe facing +y 0.25 mm from the wall: pushes with the +y coil
     at two levels, free pulls with -y at two levels and +y, diagonal pulls. ``"post"`` starts
@@ -217,46 +231,46 @@ def identification_plans(level: float = 1.0) -> dict[str, list]:
 
     wall = [
         Hold(c(0, 0, 0, 0), 0.15),
-        Push(c(0, 0, 0.8, 0), 0.25, 1.2),
+        Push(c(0, 0, 0.8, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 1.1, 0), 0.3),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0, 0, 0.9), 0.35, 0.5e-3),
         Pull(c(0, 0, 0, 0.6), 0.3, 0.3e-3),
-        Push(c(0, 0, 0.9, 0), 0.25, 1.2),
+        Push(c(0, 0, 0.9, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0, 0, 0.8), 0.35, 0.5e-3),
         Pull(c(0.5, 0, 0, 0.5), 0.25, 0.3e-3),
         Pull(c(0, 0, 0, 0.5), 0.15, 0.15e-3),
         Pull(c(0, 0.5, 0, 0.5), 0.25, 0.3e-3),
         Pull(c(0, 0, 0, 0.5), 0.2, 0.2e-3),
-        Push(c(0, 0, 1.0, 0), 0.25, 1.2),
+        Push(c(0, 0, 1.0, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
     ]
     post = [
         Hold(c(0, 0, 0, 0), 0.15),
-        Push(c(0.8, 0, 0, 0), 0.25, 1.2),
+        Push(c(0.8, 0, 0, 0), 0.25, PUSH_MAX_S),
         Hold(c(1.1, 0, 0, 0), 0.3),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0.9, 0, 0), 0.35, 0.5e-3),
         Pull(c(0, 0.6, 0, 0), 0.3, 0.3e-3),
-        Push(c(0.9, 0, 0, 0), 0.25, 1.2),
+        Push(c(0.9, 0, 0, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0.8, 0, 0), 0.35, 0.5e-3),
         Pull(c(0, 0.5, 0.5, 0), 0.25, 0.3e-3),
         Pull(c(0, 0.5, 0, 0), 0.15, 0.15e-3),
         Pull(c(0, 0.5, 0, 0.5), 0.25, 0.3e-3),
         Pull(c(0, 0.5, 0, 0), 0.2, 0.2e-3),
-        Push(c(1.0, 0, 0, 0), 0.25, 1.2),
+        Push(c(1.0, 0, 0, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
     ]
     check = [
         Hold(c(0, 0, 0, 0), 0.15),
-        Push(c(0, 0, 0.85, 0), 0.3, 1.2),
+        Push(c(0, 0, 0.85, 0), 0.3, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0, 0, 0.8), 0.35, 0.4e-3),
         Pull(c(0, 0.6, 0, 0.6), 0.3, 0.3e-3),
         Pull(c(0, 0, 0, 0.5), 0.2, 0.2e-3),
-        Push(c(0, 0, 1.05, 0), 0.3, 1.2),
+        Push(c(0, 0, 1.05, 0), 0.3, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
     ]
     return {"wall": wall, "post": post, "check": check}
@@ -275,8 +289,9 @@ def identification_scene():
 
 
 IDENTIFICATION_STARTS = {
-    # probe front 0.6 mm ahead of the robot origin: 0.25 mm of free run before contact
-    "wall": (0.0, 0.55e-3, 0.0),
-    "post": (0.6e-3, -0.9e-3, -math.pi / 2),
-    "check": (-0.8e-3, 0.5e-3, 0.0),
+    # robot 6's probe front is 0.572 mm ahead of its origin: 0.1 mm of free run before the
+    # wall's face (y = 1.4 mm) or the post's (x = 1.45 mm); see PLAN_LEVEL
+    "wall": (0.0, 0.728e-3, 0.0),
+    "post": (0.778e-3, -0.9e-3, -math.pi / 2),
+    "check": (-0.8e-3, 0.728e-3, 0.0),
 }

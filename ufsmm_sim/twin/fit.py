@@ -830,7 +830,8 @@ class FitResult:
     """Outcome of :func:`fit`. Scales are relative to the base rig.
 
     ``ci95`` holds the 95 % bootstrap intervals (NaN where not identifiable), ``sigma`` the
-    bootstrap standard deviation of each scale, ``sigma_iid`` the i.i.d. Gauss-Newton value
+    1-sigma of each scale (bootstrap, systematic and roughness terms in quadrature, as in the
+    interval), ``sigma_iid`` the i.i.d. Gauss-Newton value
     (for comparison only: it ignores the correlation of residuals within a segment).
     """
 
@@ -1201,7 +1202,22 @@ def fit(
             },
         }
         scales = np.exp(x)
-        sigma = scales * np.sqrt(sd_log**2 + sys_sd**2)
+        # the 1-sigma carries the roughness term too (as the interval does): without it a
+        # parameter the objective cannot resolve (friction at the 60 nm film: a 5 % change
+        # moves the robot 0.05 um per frame, below the stick-slip jitter) reported 2.6 % for
+        # a 19 % error
+        sigma = scales * np.sqrt(sd_log**2 + sys_sd**2 + (rough / 1.959964) ** 2)
+        for k, nm in enumerate(names):
+            lo_k, hi_k = ci[k]
+            if (
+                np.isfinite(lo_k)
+                and np.isfinite(hi_k)
+                and max(scales[k] / lo_k, hi_k / scales[k]) > 1.05
+            ):
+                notes.append(
+                    f"{nm}: 95 % interval {lo_k:.3g}-{hi_k:.3g} (x{lo_k / scales[k]:.3f}-"
+                    f"{hi_k / scales[k]:.3f}): these sessions do not determine it to 5 %"
+                )
         m = len(r_all)
         s2 = float(r_all @ r_all) / max(m - n, 1)
         try:
