@@ -115,6 +115,37 @@ def test_identifiability_free_motion_only_leaves_the_force_scale_open():
 
 
 # ---------------------------------------------------------------------------- the twin
+def test_free_speed_predicts_the_twins_travel():
+    """:func:`~ufsmm_sim.twin.excite.free_speed_m_s` (the overdamped law every schedule
+    here is sized with) against the twin: random coil, current 0.8-2.5 A, start within
+    1 mm of the centre, robot turned along the pull (no turn to make); the travel over
+    0.3 s is the mean of the law's speed at both ends times 0.3 s, within 2 %."""
+    from ufsmm_sim.sim import SimBackend
+    from ufsmm_sim.twin.excite import free_speed_m_s
+
+    rng = np.random.default_rng(11)
+    sim = SimBackend(robot=ROBOT)
+    probe = SimBackend(robot=ROBOT)
+    try:
+        for _ in range(5):
+            k = int(rng.integers(4))
+            cmd = np.zeros(4)
+            cmd[k] = rng.uniform(0.8, 2.5)
+            ax = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]][k], float)
+            pose = (*rng.uniform(-1e-3, 1e-3, 2), math.atan2(ax[1], ax[0]) - math.pi / 2)
+            sim.reset(pose=pose)
+            sim.set_currents(cmd)
+            sim.step(round(0.3 / sim.timestep_s) * sim.timestep_s)
+            x, y, _ = sim.robot_pose()
+            travel = math.hypot(x - pose[0], y - pose[1])
+            v0 = free_speed_m_s(probe, cmd, pose)
+            v1 = free_speed_m_s(probe, cmd, (x, y, pose[2]))
+            assert travel == pytest.approx(0.5 * (v0 + v1) * 0.3, rel=0.02), (cmd, pose)
+    finally:
+        sim.close()
+        probe.close()
+
+
 @pytest.fixture(scope="module")
 def free_session(tmp_path_factory):
     """A short truth-observed session: rest, two free pulls at two levels, a push on the
