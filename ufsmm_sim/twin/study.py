@@ -163,7 +163,7 @@ def identification_draw(cfg: DrawConfig) -> dict:
             {
                 k: v
                 for k, v in st.items()
-                if k in ("stage", "seconds", "evaluations", "cost", "nfev", "njev")
+                if k in ("stage", "seconds", "evaluations", "cost", "nfev", "njev", "message")
             }
             for st in res.stages
         ],
