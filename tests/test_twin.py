@@ -3,9 +3,10 @@
 "Real" sessions are made by the twin under hidden parameters (Ni moment x1.4, friction
 x0.7, coil 2 (+y) gain x0.9), camera noise on (the default camera effects), with commands
 that excite them: pushes against a fixed wall at two current levels (force, saturation of
-nothing: F ~ gain^2 x Ni), a weak pull where Coulomb friction (~1 uN) is a large share of the
-~2 uN magnetic force, free pulls in four directions (drag: speed ~ force), diagonal pulls
-(two coils at once: relative gains, unambiguous turns).
+nothing: F ~ gain^2 x Ni), free pulls at two levels (drag: speed ~ force; friction: the
+offset mu W' = 0.36 uN, 5-10 % of these pulls' force), diagonal pulls (two coils at once:
+relative gains, unambiguous turns). The schedules are sized for the 60 nm film (see
+TRAIN); friction is the weakly determined parameter (test_fit_recovers_...).
 
 Identifiability (checked by the Jacobian's singular values): below saturation the force is
 ~ gain^2 x kappa(Ni), so the Ni moment trades against a common factor on all gains; the fit
