@@ -34,6 +34,12 @@ import numpy as np
 from ufsmm_sim import units as U
 from ufsmm_sim.model import GRAVITY
 
+RIG_SAFE_A = 2.0
+"""Per-coil current cap of the adapted plans (:class:`ExcitationPolicy` default): the coil
+driver board's continuous I^2t rating (``I2T_RATING_MA`` in hardware/firmware/src/config.h,
+a running mean of I^2 over 8.2 s). A plan that never exceeds it cannot latch the board's
+I2T fault; at 3 A the re-sized plans did, on the emulated board, within two sessions."""
+
 FRICTION_GUESS_N = 0.7e-6
 """A typical friction force of a robot on the floor (~mu W: 0.4 x its ~2 uN apparent weight),
 for the current adaptation only (what the fit identifies is not this)."""
@@ -117,7 +123,8 @@ class ExcitationPolicy:
         friction) then still pushes well above the tracker's ~0.2 px bias and moves in its
         pulls; a strong one stays inside the sensing range and slow enough to track.
     max_A : float
-        Per-coil current limit the adapted currents respect, A.
+        Per-coil current limit the adapted currents respect, A (default
+        :data:`RIG_SAFE_A`, the board's continuous rating).
     """
 
     def __init__(
@@ -125,7 +132,7 @@ class ExcitationPolicy:
         plan,
         contact_N: float,
         target_N: float | None = None,
-        max_A: float = 3.0,
+        max_A: float = RIG_SAFE_A,
         gain_range: tuple[float, float] = (0.6, 2.0),
     ) -> None:
         self.plan = list(plan)
