@@ -31,9 +31,57 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ufsmm_sim import units as U
+from ufsmm_sim.model import GRAVITY
+
+RIG_SAFE_A = 2.0
+"""Per-coil current cap of the adapted plans (:class:`ExcitationPolicy` default): the coil
+driver board's continuous I^2t rating (``I2T_RATING_MA`` in hardware/firmware/src/config.h,
+a running mean of I^2 over 8.2 s). A plan that never exceeds it cannot latch the board's
+I2T fault; at 3 A the re-sized plans did, on the emulated board, within two sessions."""
+
 FRICTION_GUESS_N = 0.7e-6
 """A typical friction force of a robot on the floor (~mu W: 0.4 x its ~2 uN apparent weight),
 for the current adaptation only (what the fit identifies is not this)."""
+
+
+def apparent_weight_N(sim) -> float:
+    """Weight minus buoyancy of robot + probe in the liquid, N: sum of m g (1 - gravcomp)
+    over the two bodies of a :class:`~ufsmm_sim.sim.SimBackend`'s compiled model (the model
+    adds buoyancy as ``gravcomp = rho_fluid / rho_body``)."""
+    mj, m = sim._mj, sim.model
+    w = 0.0
+    for name in ("robot", "probe"):
+        b = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, name)
+        w += float(m.body_mass[b]) * (1.0 - float(m.body_gravcomp[b]))
+    return w / U.MASS * GRAVITY
+
+
+def free_speed_m_s(sim, currents_A, pose=(0.0, 0.0, 0.0)) -> float:
+    """Overdamped free speed of the robot under ``currents_A`` at ``pose``, m/s.
+
+    ``v = max(|F_mag| - mu W', 0) / c``: the in-plane magnetic pull at the pose (the coil
+    model, robot at its heading there), Coulomb friction of the apparent weight, and the film
+    drag ``c = mu_f A / h`` (:func:`ufsmm_sim.geometry.film_drag_N_s_m`). This is how the
+    command plans here and the test schedules are sized (a pull's travel = v x duration, a
+    push's approach time = gap / v) instead of by trial; the inertial time m / c is ~0.1 ms,
+    so the robot is at this speed within a frame. Resets ``sim`` at ``pose``.
+
+    Parameters
+    ----------
+    sim : SimBackend
+        The twin (its rig carries the coil gains, Ni moment, drag and friction in use).
+    currents_A : array_like, shape (4,)
+    pose : (x_m, y_m, theta_rad)
+    """
+    from ufsmm_sim.geometry import film_drag_N_s_m
+
+    sim.reset(pose=tuple(float(v) for v in pose))
+    sim.set_currents(currents_A)
+    f = float(np.hypot(*sim.magnetic_wrench()[0][:2]))
+    sim.set_currents(np.zeros(4))
+    mu_w = sim.rig.substrate.friction * apparent_weight_N(sim)
+    return max(f - mu_w, 0.0) / film_drag_N_s_m(sim.robot, sim.rig)
 
 
 @dataclass(frozen=True)
@@ -75,7 +123,8 @@ class ExcitationPolicy:
         friction) then still pushes well above the tracker's ~0.2 px bias and moves in its
         pulls; a strong one stays inside the sensing range and slow enough to track.
     max_A : float
-        Per-coil current limit the adapted currents respect, A.
+        Per-coil current limit the adapted currents respect, A (default
+        :data:`RIG_SAFE_A`, the board's continuous rating).
     """
 
     def __init__(
@@ -83,7 +132,7 @@ class ExcitationPolicy:
         plan,
         contact_N: float,
         target_N: float | None = None,
-        max_A: float = 3.0,
+        max_A: float = RIG_SAFE_A,
         gain_range: tuple[float, float] = (0.6, 2.0),
     ) -> None:
         self.plan = list(plan)
@@ -160,9 +209,23 @@ class ExcitationPolicy:
         return None
 
 
-def identification_plans(level: float = 1.0) -> dict[str, list]:
+PLAN_LEVEL = 1.75
+"""Default current scale of :func:`identification_plans` (its first push: 0.8 A x 1.75 =
+1.4 A). Sized with :func:`free_speed_m_s` for robot 6 at the starts below, 0.1 mm from the
+obstacle, over the corners of :data:`~ufsmm_sim.twin.params.PRIOR`: the slowest robot (Ni
+x0.6, gains x0.85, friction x1.5, drag x2: 0.09 mm/s) touches within 1.1 s (the pushes
+wait up to 1.5 s), the strongest (Ni x1.5, gains x1.15, friction x0.5, drag x0.5) rests at
+12.7 uN, inside robot 6's 25 uN y range; the default robot reads 5.9 uN. The first version
+pushed at 0.8 A from 0.25-0.33 mm: with the 60 nm film (drag 9.6e-3 N s/m) the default
+robot needs 2.3 s for that, so the first push never touched and the adaptation guessed."""
+
+PUSH_MAX_S = 1.5
+"""How long a :class:`Push` of the shipped plans waits for contact (see :data:`PLAN_LEVEL`)."""
+
+
+def identification_plans(level: float = PLAN_LEVEL) -> dict[str, list]:
     """Two plans for the shipped identification scene (:func:`identification_scene`) and a
-    held-out check, currents scaled by ``level``.
+    held-out check, currents scaled by ``level`` (:data:`PLAN_LEVEL`).
 
     ``"wall"`` starts with the probe facing +y 0.25 mm from the wall: pushes with the +y coil
     at two levels, free pulls with -y at two levels and +y, diagonal pulls. ``"post"`` starts
@@ -175,46 +238,46 @@ def identification_plans(level: float = 1.0) -> dict[str, list]:
 
     wall = [
         Hold(c(0, 0, 0, 0), 0.15),
-        Push(c(0, 0, 0.8, 0), 0.25, 1.2),
+        Push(c(0, 0, 0.8, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 1.1, 0), 0.3),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0, 0, 0.9), 0.35, 0.5e-3),
         Pull(c(0, 0, 0, 0.6), 0.3, 0.3e-3),
-        Push(c(0, 0, 0.9, 0), 0.25, 1.2),
+        Push(c(0, 0, 0.9, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0, 0, 0.8), 0.35, 0.5e-3),
         Pull(c(0.5, 0, 0, 0.5), 0.25, 0.3e-3),
         Pull(c(0, 0, 0, 0.5), 0.15, 0.15e-3),
         Pull(c(0, 0.5, 0, 0.5), 0.25, 0.3e-3),
         Pull(c(0, 0, 0, 0.5), 0.2, 0.2e-3),
-        Push(c(0, 0, 1.0, 0), 0.25, 1.2),
+        Push(c(0, 0, 1.0, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
     ]
     post = [
         Hold(c(0, 0, 0, 0), 0.15),
-        Push(c(0.8, 0, 0, 0), 0.25, 1.2),
+        Push(c(0.8, 0, 0, 0), 0.25, PUSH_MAX_S),
         Hold(c(1.1, 0, 0, 0), 0.3),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0.9, 0, 0), 0.35, 0.5e-3),
         Pull(c(0, 0.6, 0, 0), 0.3, 0.3e-3),
-        Push(c(0.9, 0, 0, 0), 0.25, 1.2),
+        Push(c(0.9, 0, 0, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0.8, 0, 0), 0.35, 0.5e-3),
         Pull(c(0, 0.5, 0.5, 0), 0.25, 0.3e-3),
         Pull(c(0, 0.5, 0, 0), 0.15, 0.15e-3),
         Pull(c(0, 0.5, 0, 0.5), 0.25, 0.3e-3),
         Pull(c(0, 0.5, 0, 0), 0.2, 0.2e-3),
-        Push(c(1.0, 0, 0, 0), 0.25, 1.2),
+        Push(c(1.0, 0, 0, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
     ]
     check = [
         Hold(c(0, 0, 0, 0), 0.15),
-        Push(c(0, 0, 0.85, 0), 0.3, 1.2),
+        Push(c(0, 0, 0.85, 0), 0.3, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
         Pull(c(0, 0, 0, 0.8), 0.35, 0.4e-3),
         Pull(c(0, 0.6, 0, 0.6), 0.3, 0.3e-3),
         Pull(c(0, 0, 0, 0.5), 0.2, 0.2e-3),
-        Push(c(0, 0, 1.05, 0), 0.3, 1.2),
+        Push(c(0, 0, 1.05, 0), 0.3, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
     ]
     return {"wall": wall, "post": post, "check": check}
@@ -233,8 +296,9 @@ def identification_scene():
 
 
 IDENTIFICATION_STARTS = {
-    # probe front 0.6 mm ahead of the robot origin: 0.25 mm of free run before contact
-    "wall": (0.0, 0.55e-3, 0.0),
-    "post": (0.6e-3, -0.9e-3, -math.pi / 2),
-    "check": (-0.8e-3, 0.5e-3, 0.0),
+    # robot 6's probe front is 0.572 mm ahead of its origin: 0.1 mm of free run before the
+    # wall's face (y = 1.4 mm) or the post's (x = 1.45 mm); see PLAN_LEVEL
+    "wall": (0.0, 0.728e-3, 0.0),
+    "post": (0.778e-3, -0.9e-3, -math.pi / 2),
+    "check": (-0.8e-3, 0.728e-3, 0.0),
 }
