@@ -19,6 +19,7 @@ import pytest
 
 from tests.conftest import REPO
 from ufsmm_sim.errors import ConfigError
+from ufsmm_sim.geometry import film_drag_N_s_m
 from ufsmm_sim.scenario import LOG_COLUMNS, SUMMARY_KEYS, run_scenario
 from ufsmm_sim.scenario_spec import load_scenario, resolve_scenario_path, shipped_scenarios
 
@@ -283,16 +284,25 @@ def test_shadow_mode_reports_discrepancy(tmp_path):
 
 def test_scripted_commands_replay_teleop_inputs(tmp_path):
     """Scripted-command mode replays requested forces (t_s,fx_uN,fy_uN, dish frame, as the
-    teleop console records them): 1.5 s of a 6 uN pull along +x moves the robot towards +x,
-    at roughly the film-drag speed (F - friction) / c ~ 2 mm/s."""
-    (tmp_path / "cmds.csv").write_text("t_s,fx_uN,fy_uN\n0.0,6.0,0.0\n1.5,0.0,0.0\n")
+    teleop console records them): 1.5 s of a pull along +x moves the robot towards +x, at
+    roughly the film-drag speed (F - friction) / c.
+
+    The pull is sized from the rig's film drag ``c = mu A / h`` for 1.5 mm/s (it was a fixed
+    6 uN, sized for the first wave's thicker film; at the rig file's 60 nm gap robot 3's drag
+    is ~9.7 mN s/m and 6 uN moved it ~0.5 mm, not the 2 mm it was meant to show). The robot's
+    friction (mu W', under 1 uN) takes at most a few percent off the speed. Guiding is off:
+    with it the loop's limiter caps a pushing pull at 80% of MINI's 3 uN threshold plus
+    friction (~0.3 mm/s), which is the limiter's job, not the replay's."""
+    sc0 = load_scenario(write(tmp_path, MINI))
+    pull_uN = 1.5e-3 * film_drag_N_s_m(sc0.robot_config, sc0.rig_config) * 1e6
+    (tmp_path / "cmds.csv").write_text(f"t_s,fx_uN,fy_uN\n0.0,{pull_uN:.3f},0.0\n1.5,0.0,0.0\n")
     text = MINI.replace(
         "tasks:\n  - {push: P, to: {x_um: 0, y_um: 500}, tolerance_um: 50}\n",
         "tasks:\n  - {push: P, to: {x_um: 0, y_um: 500}, tolerance_um: 50}\n"
         "controller: {type: scripted, commands: cmds.csv}\n",
     )
     sc = load_scenario(write(tmp_path, text))
-    s = run_scenario(sc, tmp_path / "out", max_frames=80).summary
+    s = run_scenario(sc, tmp_path / "out", max_frames=80, guiding=False).summary
     with open(tmp_path / "out" / "log.csv") as fh:
         rows = list(csv.DictReader(fh))
     x0, x1 = float(rows[5]["true_x_um"]), float(rows[-1]["true_x_um"])
