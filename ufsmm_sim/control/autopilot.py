@@ -432,8 +432,17 @@ class Autopilot:
             self.planner.set_obstacles(obstacles)
             others = {k: v for k, v in obstacles.items() if k != task.part}
             try:
+                # a final push may stop up to half the tolerance short, where the part first
+                # touches what its goal lies against (a re-plan after a slip is slanted)
                 plans = push_candidates(
-                    self.planner, task.part, self.shapes[task.part], pose, goal, others, self.s.push
+                    self.planner,
+                    task.part,
+                    self.shapes[task.part],
+                    pose,
+                    goal,
+                    others,
+                    self.s.push,
+                    end_slack_m=0.5 * task.tolerance_m,
                 )
             except NoPush as exc:
                 return self._plan_failed(t, th, f"{task.part}: {exc}")

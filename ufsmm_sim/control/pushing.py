@@ -286,11 +286,15 @@ def straight_candidates(
     others: dict[str, np.ndarray],
     settings: PushSettings,
     limit: int = 4,
+    end_slack_m: float = 0.0,
 ) -> tuple[list[PushSegment], str]:
     """Up to ``limit`` feasible straight pushes of ``part`` from ``pose`` to ``end``, in
     order of preference (twice the push margin before the margin itself, small offsets
     before large ones, long lead-ins before short), and the reason the centred push fails
-    when none is feasible."""
+    when none is feasible.
+
+    A final push (``final``) whose part would touch something before ``end`` ends where it
+    first touches, if that is within ``end_slack_m`` of ``end`` (:func:`_cut_end`)."""
     start = np.asarray(pose[:2], dtype=float)
     end = np.asarray(end, dtype=float)
     if np.hypot(*(end - start)) < 1e-6:
@@ -303,6 +307,10 @@ def straight_candidates(
         shape, float(pose[2]), th, planner.footprint.probe_half_width_m, settings.stable_fraction
     )
     why = part_sweep_blocker(planner, shape, pose, end, th, others)
+    if why is not None and final and end_slack_m > 0:
+        cut = _cut_end(planner, shape, pose, end, th, others, end_slack_m)
+        if cut is not None:
+            end, why = cut, None
     if why is not None:
         return [], why  # no offset or lead-in changes where the part goes
     first_reason = ""
@@ -336,6 +344,40 @@ def straight_candidates(
     return found, first_reason
 
 
+def _cut_end(
+    planner: Planner,
+    shape: PartShape,
+    pose,
+    end: np.ndarray,
+    heading: float,
+    others: dict[str, np.ndarray],
+    slack_m: float,
+) -> np.ndarray | None:
+    """Where a push of the part towards ``end`` first makes it touch one of ``others``, if
+    that is within ``slack_m`` of ``end`` (else None).
+
+    A part pushed at a slant into a goal beside a face (a dock, a placed part) turns flush
+    with the probe, so at the goal its corner would cross the face by a few um: on the rig
+    it stops there, short of the goal by about that much. A re-planned push after a slip
+    (the part 50 um off the line, 20 degrees turned) is such a slant; refusing it left the
+    part 300 um from a dock goal with no plan (transport, 7 of 10 seeds). Found by bisection
+    along the line (the sweep only grows with the push length)."""
+    start = np.asarray(pose[:2], dtype=float)
+    L = float(np.hypot(*(end - start)))
+    lo = max(0.0, L - slack_m)
+    if part_sweep_blocker(planner, shape, pose, start + (end - start) * (lo / L), heading, others):
+        return None
+    hi = L
+    for _ in range(12):  # slack / 4096: sub-um
+        mid = 0.5 * (lo + hi)
+        q = start + (end - start) * (mid / L)
+        if part_sweep_blocker(planner, shape, pose, q, heading, others) is None:
+            lo = mid
+        else:
+            hi = mid
+    return start + (end - start) * (lo / L)
+
+
 def straight_segments(
     planner: Planner,
     part: str,
@@ -345,10 +387,13 @@ def straight_segments(
     final: bool,
     others: dict[str, np.ndarray],
     settings: PushSettings,
+    end_slack_m: float = 0.0,
 ) -> tuple[PushSegment | None, str]:
     """The preferred feasible straight push (see :func:`straight_candidates`), or
     ``(None, reason of the centred push)``."""
-    found, why = straight_candidates(planner, part, shape, pose, end, final, others, settings, 1)
+    found, why = straight_candidates(
+        planner, part, shape, pose, end, final, others, settings, 1, end_slack_m
+    )
     return (found[0], "") if found else (None, why)
 
 
@@ -361,6 +406,7 @@ def push_candidates(
     others: dict[str, np.ndarray],
     settings: PushSettings | None = None,
     limit: int = 6,
+    end_slack_m: float = 0.0,
 ) -> list[list[PushSegment]]:
     """Up to ``limit`` push plans taking ``part`` (detected at ``pose``) to ``goal``, best
     first: straight pushes (different offsets and lead-ins: different approach poses, for
@@ -368,6 +414,8 @@ def push_candidates(
     feasible intermediate points.
 
     ``planner`` must hold the obstacles and every part (this one included, under ``part``).
+    A final push may end up to ``end_slack_m`` short of ``goal`` where the part first
+    touches something there (the autopilot passes half the task's tolerance).
 
     Raises
     ------
@@ -376,7 +424,9 @@ def push_candidates(
     """
     s = settings or PushSettings()
     goal = np.asarray(goal, dtype=float)
-    straight, why = straight_candidates(planner, part, shape, pose, goal, True, others, s, limit)
+    straight, why = straight_candidates(
+        planner, part, shape, pose, goal, True, others, s, limit, end_slack_m
+    )
     plans: list[list[PushSegment]] = [[seg] for seg in straight]
     if len(plans) >= limit:
         return plans
@@ -399,7 +449,9 @@ def push_candidates(
         if part_sweep_blocker(planner, shape, pose, q, h1, others) is not None:
             continue
         q_pose = (q[0], q[1], aligned_heading(shape, float(pose[2]), h1))
-        if part_sweep_blocker(planner, shape, q_pose, goal, h2, others) is not None:
+        if part_sweep_blocker(planner, shape, q_pose, goal, h2, others) is not None and (
+            _cut_end(planner, shape, q_pose, goal, h2, others, end_slack_m) is None
+        ):
             continue
         first, _ = straight_segments(planner, part, shape, pose, q, False, others, s)
         if first is None:
@@ -410,7 +462,9 @@ def push_candidates(
         moved[part] = shape.at(q_pose)
         planner.set_obstacles(moved)
         try:
-            second, _ = straight_segments(planner, part, shape, q_pose, goal, True, others, s)
+            second, _ = straight_segments(
+                planner, part, shape, q_pose, goal, True, others, s, end_slack_m
+            )
         finally:
             planner.obstacles = saved
         if second is not None:
