@@ -258,11 +258,13 @@ def test_transport_and_obstacle_assembly_on_seeds_0_to_9(shipped_runs, seed):
         assert s["violations"] == 0 and s["max_true_force_uN"] < s["threshold_uN"]
 
 
-def test_transport_guiding_keeps_force_under_threshold(tmp_path):
+@pytest.mark.slow
+def test_transport_guiding_keeps_force_under_threshold(shipped_runs, tmp_path):
     """Fig. 7: with guiding the true force stays under the 20 uN threshold; without it the
-    same pushes go clearly above (the paper: ~25 uN guided vs ~50 uN unguided)."""
+    same pushes go clearly above (the paper: ~25 uN guided vs ~50 uN unguided). The guided
+    run is the shipped runs' seed 0 (the file's own seed)."""
     sc = load_scenario(REPO / "scenarios" / "transport.yaml")
-    on = run_scenario(sc, tmp_path / "on", guiding=True).summary
+    on = shipped_runs[("transport", sc.seed)]
     off = run_scenario(sc, tmp_path / "off", guiding=False).summary
     assert on["success"] and on["violations"] == 0
     assert 10.0 < on["max_true_force_uN"] < 20.0

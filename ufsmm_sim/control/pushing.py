@@ -110,7 +110,11 @@ class PushSettings:
     """Gap between the probe front and the part at the approach pose (first clear one)."""
     push_margin_m: float = 20e-6
     stable_fraction: float = 0.25
-    via_distances_m: tuple[float, ...] = (0.5e-3, 0.9e-3, 1.4e-3)
+    via_distances_m: tuple[float, ...] = (0.1e-3, 0.2e-3, 0.5e-3, 0.9e-3, 1.4e-3)
+    """Distances of the intermediate points from the goal (on 16 rays). The short ones
+    square up a part that ended near a goal beside a face at a slant (a slip, a diagonal
+    re-plan): pushed diagonally into a dock its corner jams tens of um short, and the
+    robot cannot stand between the part and the dock to push it back out."""
     via_directions: int = 16
     min_push_m: float = 150e-6
     """Shortest push to an intermediate point (a shorter one ends within its own end
