@@ -509,10 +509,49 @@ def _start_pose(d: _Draw, rid: int):
     return None
 
 
+TASK_TIME_S = 30.0
+"""Time per task for turns, back-offs, verification and one retry, on top of its driving."""
+
+
+def duration_s(d: _Draw, rid: int, threshold_uN: float, start, travel_m_s, push_m_s) -> float:
+    """The layout's time limit, s: 30 s, plus per task :data:`TASK_TIME_S` and its driving at
+    the speed guiding allows.
+
+    With guiding the loop's limiter caps every forward pull at 80% of the threshold plus the
+    robot's friction, so the robot moves at most ``0.8 T / c`` (``c`` the film drag,
+    ``mu A / h``): 0.17 mm/s for a 2 uN threshold at the rig file's 60 nm gap. A flat 30 s per
+    task (the first generator) ran out of time on such layouts with every push on its line
+    (a square at 2 uN: the fourth push two thirds done at 150 s). A push task drives from
+    where the last one ended to behind its part (the straight distance plus 1 mm for the
+    approach round it) and pushes the part to its goal; a press task adds only its time.
+    """
+    from ufsmm_sim.catalog import load_rig, load_robot
+    from ufsmm_sim.geometry import film_drag_N_s_m
+
+    c = film_drag_N_s_m(load_robot(rid), load_rig())
+    v_cap = 0.8 * threshold_uN * 1e-6 / c
+    v_travel, v_push = min(travel_m_s, v_cap), min(push_m_s, v_cap)
+    parts = {p.name: np.asarray(p.pose[:2]) for p in d.parts}
+    at = np.asarray(start[:2], dtype=float)
+    total = 30.0
+    for t in d.tasks:
+        total += TASK_TIME_S
+        if "push" not in t:
+            continue
+        p, g = parts[t["push"]], np.asarray(t["to"], dtype=float)
+        total += (float(np.hypot(*(p - at))) + 1e-3) / v_travel
+        total += float(np.hypot(*(g - p))) / v_push
+        at = g
+    return float(10 * math.ceil(total / 10))
+
+
 def _document(kind, seed, attempt, d: _Draw, rid, thr, axis, start, rng) -> dict:
     from ufsmm_sim import __version__
 
     n_tasks = len(d.tasks)
+    # drawn here, in the order the first generator drew them (same layouts for a seed)
+    travel_um_s = round(float(rng.uniform(1000, 2000)))
+    push_um_s = round(float(rng.uniform(300, 1000)))
     parts = []
     for p in d.parts:
         e = {"name": p.name, "shape": p.shape}
@@ -565,7 +604,7 @@ def _document(kind, seed, attempt, d: _Draw, rid, thr, axis, start, rng) -> dict
         "description": f"generated {kind.replace('_', ' ')} layout, seed {seed}: {len(d.parts)} part(s), {n_tasks} task(s)",
         "robot": rid,
         "seed": int(seed),
-        "duration_s": 30 + 30 * n_tasks,
+        "duration_s": duration_s(d, rid, thr, start, travel_um_s * 1e-6, push_um_s * 1e-6),
         "threshold_uN": thr,
         "threshold_axis": axis,
         "start_pose": {
@@ -579,8 +618,8 @@ def _document(kind, seed, attempt, d: _Draw, rid, thr, axis, start, rng) -> dict
         "controller": {
             "type": "autopilot",
             "guiding": True,
-            "travel_speed_um_s": round(float(rng.uniform(1000, 2000))),
-            "push_speed_um_s": round(float(rng.uniform(300, 1000))),
+            "travel_speed_um_s": travel_um_s,
+            "push_speed_um_s": push_um_s,
             "max_pull_uN": 20,
         },
         "tracker": {"type": "color"},
