@@ -60,7 +60,8 @@ def _check_ranges(doc, sc) -> None:
             assert np.all((ext >= 180e-6 - 0.5e-6) & (ext <= 300e-6 + 0.5e-6))
     for t in sc.tasks:
         if t.kind == "push":
-            assert 40e-6 <= t.tolerance_m <= 60e-6
+            # um -> m in the loader: 40 um reads as 3.9999999999999996e-05 m
+            assert 40e-6 - 1e-15 <= t.tolerance_m <= 60e-6 + 1e-15
 
 
 def _check_kind(kind, sc) -> None:
@@ -82,7 +83,11 @@ def _check_kind(kind, sc) -> None:
         assert np.allclose(dist[4:], side * math.sqrt(2), atol=1e-6)
     elif kind == "l_shape":
         c, a, b = goals
-        assert abs(np.dot(a - c, b - c)) < 1e-12  # right angle at the corner part
+        # right angle at the corner part, to the file's 0.1 um rounding of the goals (an
+        # angle error up to ~0.1 um / 400 um = 2.5e-4 rad; an absolute 1e-12 m^2 on the dot
+        # product was tighter than that rounding and failed on an l_shape draw)
+        cos = np.dot(a - c, b - c) / (np.hypot(*(a - c)) * np.hypot(*(b - c)))
+        assert abs(cos) < 1e-3
         assert np.hypot(*(a - c)) == pytest.approx(np.hypot(*(b - c)), abs=1e-6)
         assert np.hypot(*(a - c)) >= 400e-6 - 1e-6
     elif kind in ("against_obstacle", "transport"):
