@@ -154,6 +154,7 @@ def test_force_action_steers_and_pulls():
     env.close()
 
 
+@pytest.mark.slow
 def test_scripted_policy_solves_push():
     """Success rate of the scripted policy over 20 seeds (reported; asserted > 80 %).
     Measured 20/20 on seeds 0-19 (and 20/20 on 100-119, not part of this test)."""

@@ -185,6 +185,7 @@ def test_plan_check_refuses_a_goal_the_robot_cannot_reach(tmp_path):
     assert why is not None and why.startswith("task 1: no straight push reaches the goal")
 
 
+@pytest.mark.slow
 def test_generate_cli(tmp_path):
     out = tmp_path / "g.yaml"
     cmd = [sys.executable, "-m", "ufsmm_sim.cli", "generate"]

@@ -59,6 +59,7 @@ def _run(rid, effects, rng, poses=5, per_pose=8):
     return np.array(errs), np.array(ferr), fails, sim.robot
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["clean", "noisy"])
 def test_deflection_accuracy_all_robots(kind):
     """Clean: pooled mean <= 0.1 px, p99 <= 0.3 px (issue 4); per-robot mean <= 0.13 px.
