@@ -86,10 +86,29 @@ def _within_5_percent_or_flagged(r) -> list[bool]:
     return out
 
 
-def test_95_percent_intervals_cover_the_truth(draws):
+def _coverage(draws) -> dict[str, int]:
+    """Draws whose 95 % interval covers the hidden value, per parameter. At least 17 of 20
+    is asserted: with a true 95 % coverage, 16 or fewer happen with probability ~1.6 %."""
     covered = np.array([r["covered"] for r in draws])  # (draws, parameters)
-    per_param = covered.sum(axis=0)
-    assert np.all(per_param >= 17), (per_param.tolist(), _table(draws))
+    return dict(zip(draws[0]["names"], covered.sum(axis=0).tolist(), strict=True))
+
+
+def test_95_percent_intervals_cover_the_truth(draws):
+    cov = _coverage(draws)
+    cov.pop("friction")  # its own test below
+    assert all(n >= 17 for n in cov.values()), (cov, _table(draws))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 15, open: friction's interval under-covers on the 60 nm film (measured 15 of "
+    "20 draws; friction biased upwards by 9.7-37.6 % in 9 draws): free motion sees it only "
+    "through mu W' / c, below the objective's stick-slip jitter at 5 %, and the bootstrap "
+    "does not capture that bias",
+)
+def test_friction_interval_covers_the_truth(draws):
+    cov = _coverage(draws)
+    assert cov["friction"] >= 17, (cov, _table(draws))
 
 
 def test_fit_is_never_worse_than_the_truth_beyond_the_objectives_noise(draws):

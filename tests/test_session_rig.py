@@ -34,9 +34,11 @@ from ufsmm_sim.twin.excite import (
 from ufsmm_sim.twin.params import TwinParams
 
 MISSING = missing_tools()
-pytestmark = pytest.mark.skipif(
-    bool(MISSING), reason="firmware emulator needs: " + ", ".join(MISSING)
-)
+pytestmark = [
+    # an emulated board session (~20 s) feeds every test here
+    pytest.mark.slow,
+    pytest.mark.skipif(bool(MISSING), reason="firmware emulator needs: " + ", ".join(MISSING)),
+]
 ROBOT = 6
 HIDDEN = TwinParams(
     ni_moment_scale=0.8, coil_gain=(1.0, 1.0, 0.93, 1.0), drag_scale=1 / 1.3, friction_scale=1.25
@@ -204,7 +206,6 @@ def test_rig_session_without_readings_is_tracked_then_fitted(short_rig_session, 
     assert rc == 0
 
 
-@pytest.mark.slow
 def test_rig_sessions_are_fitted_to_the_hidden_values(tmp_path_factory, tmp_path):
     """The wall and post identification sessions through the rig: ``fit`` recovers issue
     15's hidden values within 5 % and the fitted rig brings ``compare`` under the robot's

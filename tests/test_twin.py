@@ -82,6 +82,9 @@ VALIDATE = [
     ((0, 0, 1.6, 0), 0.6),
 ]
 
+# every test but the last reads the recorded sessions (~30 s) and the fit (~20 s)
+pytestmark = pytest.mark.slow
+
 
 def _frames(schedule) -> int:
     return sum(round(d * 40.0) for _, d in schedule)
