@@ -21,7 +21,9 @@ All public methods take and return SI; :mod:`ufsmm_sim.units` converts at this b
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 
 import numpy as np
 
@@ -54,6 +56,26 @@ _HOLD_PLAN = 0.75  # plan holds for 75 % of the bounds: velocity drifts and chat
 
 HOLD_DAMPING_FACTOR = 1e6
 """How much a held robot's in-plane film damping is raised (``apply_probe_force``)."""
+
+
+def _steps_within(bound: float) -> int:
+    """Whole steps within a (possibly infinite) bound on the step count."""
+    return int(bound) if bound < 1e9 else 10**9
+
+
+def _locked(method):
+    """Run ``method`` under the backend's data lock. The console steps the twin in its loop
+    thread while other threads read its state, reset it or grab a frame; MuJoCo's ``mjData``
+    is not safe to read while ``mj_step`` writes it (a contact list read mid-step raised
+    IndexError). ``set_currents`` stays unlocked: the watchdog's zeroing must not wait for a
+    step, and replacing the currents array is atomic."""
+
+    @functools.wraps(method)
+    def run(self, *args, **kwargs):
+        with self._data_lock:
+            return method(self, *args, **kwargs)
+
+    return run
 
 
 class SimBackend:
@@ -96,6 +118,7 @@ class SimBackend:
     ) -> None:
         import mujoco
 
+        self._data_lock = threading.RLock()
         self._mj = mujoco
         self.robot: Robot = robot if isinstance(robot, Robot) else load_robot(robot)
         self.rig: Rig = rig if isinstance(rig, Rig) else load_rig(rig)
@@ -149,6 +172,7 @@ class SimBackend:
         self._free_damping = m.dof_damping[[self._v_robot[i] for i in (0, 1, 3)]].copy()
 
     # ------------------------------------------------------------------------------ interface
+    @_locked
     def reset(
         self,
         pose: tuple[float, float, float] | None = None,
@@ -209,6 +233,7 @@ class SimBackend:
         )
         self._cache_p = None
 
+    @_locked
     def step(self, dt_s: float) -> None:
         """Integrate the physics for ``dt_s`` seconds.
 
@@ -236,6 +261,7 @@ class SimBackend:
                 left -= self._advance(left)
         self._check_finite()
 
+    @_locked
     def state(self) -> State:
         """Ground truth now (SI; see :class:`~ufsmm_sim.backend.State`)."""
         d = self.data
@@ -265,6 +291,7 @@ class SimBackend:
             parts=parts,
         )
 
+    @_locked
     def grab_frame(self, roi=None):
         """Render the overhead camera at the current instant, the full sensor or only the
         window ``roi`` = ``(col0, row0, w, h)`` (see :mod:`ufsmm_sim.camera`)."""
@@ -344,6 +371,7 @@ class SimBackend:
                 return bid
         raise KeyError(f"no part {name!r}; parts are {[p[0] for p in self._parts]}")
 
+    @_locked
     def set_deflection(self, deflection_m) -> None:
         """Set the spring deflection kinematically (robot frame, m), e.g. for rendering a
         given force; must lie within the hard stops."""
@@ -526,10 +554,11 @@ class SimBackend:
         # evaluate at the mid-point of the predicted path from the hold's start to its end:
         # both ends then lie v k dt / 2 from it, within the bounds if k <= 2 bound / (v dt)
         # (planned with margin, _HOLD_PLAN)
+        # (compared as floats: a denormal speed or rate makes the bound inf, not an int)
         if k > 1 and speed > 0.0:
-            k = max(1, min(k, int(2.0 * _HOLD_PLAN * HOLD_POSITION_M / (speed * dt))))
+            k = max(1, min(k, _steps_within(2.0 * _HOLD_PLAN * HOLD_POSITION_M / (speed * dt))))
         if k > 1 and rate > 0.0:
-            k = max(1, min(k, int(2.0 * _HOLD_PLAN * HOLD_HEADING_RAD / (rate * dt))))
+            k = max(1, min(k, _steps_within(2.0 * _HOLD_PLAN * HOLD_HEADING_RAD / (rate * dt))))
         half = 0.5 * k * dt
         pmx, pmy, thm = px + vx * half, py + vy * half, th + w * half
         fs, ts, e, et = U.FORCE, U.TORQUE, self._extra_force, self._extra_torque
