@@ -133,6 +133,7 @@ def test_same_kind_and_seed_give_the_same_file():
     assert to_yaml(draw_layout("transport", 8)) != a
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["row", "through_gap"])
 def test_generated_layout_is_valid_feasible_and_in_range(tmp_path, kind):
     doc = draw_layout(kind, 0)

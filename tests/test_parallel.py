@@ -77,6 +77,7 @@ def test_bad_workers_are_config_errors(bad):
         map_tasks(seeded_record, ITEMS, workers=bad)
 
 
+@pytest.mark.slow
 def test_ray_gives_the_same_records_as_the_pool():
     ray = pytest.importorskip("ray", reason="the Ray path needs the 'ray' package")
     here = os.path.dirname(os.path.abspath(__file__))

@@ -272,6 +272,7 @@ def test_transport_guiding_keeps_force_under_threshold(shipped_runs, tmp_path):
     assert not off["success"]
 
 
+@pytest.mark.slow
 def test_shadow_mode_reports_discrepancy(tmp_path):
     """--shadow: a second twin on the same commands. Against the twin backend itself the
     discrepancy is the tracker's error only: well under the robot's 3x-resolution bound."""

@@ -225,6 +225,7 @@ def _occluder(kind: str, rng):
     return paint
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("rid", "kind"), [(2, "probe"), (3, "body"), (5, "probe_all")])
 def test_occluded_fiducial_in_motion_rejected(rid, kind):
     """During a top-speed drive, a fiducial half covered (or wholly) by something on top is
