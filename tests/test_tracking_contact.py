@@ -68,6 +68,7 @@ def _baselined(sim, rid, pose):
     return tr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("rid", "forces_uN", "pose", "width_um"),
     [

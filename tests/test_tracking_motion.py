@@ -145,6 +145,7 @@ def _check_drive(s):
     assert s["worst_force_res"] <= 3.0
 
 
+@pytest.mark.slow
 def test_top_speed_drive_holds_track():
     """Two drives (robots drawn), default effects: 0 lost frames of 160, every force within
     3x resolution, and the p99 target (0.3 px) pooled over the drives. Measured over all 7
