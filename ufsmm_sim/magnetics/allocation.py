@@ -180,6 +180,43 @@ def _initial_guess(model: _Model, cap: np.ndarray, f_req: np.ndarray) -> np.ndar
     return x
 
 
+def _refine_lm(residual, x: np.ndarray, cap, total, max_iter: int):
+    """Levenberg-Marquardt from ``x`` on ``residual(x) -> (r, J)``, in scaled variables
+    ``x / cap`` (so the damping treats coils alike), projected onto the current limits.
+
+    Converged when the cost stalls, or when force and alignment (``r[:3]``) are met to 1e-4
+    and only the current regularisation still improves slowly (it crawls along the curved
+    valley of equivalent solutions, < 1 % per step). Returns ``(cost, x, r)``."""
+    cap = np.asarray(cap, dtype=float)
+    r, J = residual(x)
+    cost = float(r @ r)
+    Js = J * cap
+    mu = 1e-3 * float(np.max(np.sum(Js * Js, axis=0))) + 1e-12
+    eye = np.eye(len(x))
+    for _ in range(max_iter):
+        Js = J * cap
+        step = np.linalg.solve(Js.T @ Js + mu * eye, -(Js.T @ r)) * cap
+        x_new = x + step
+        if np.any(np.abs(x_new) > cap) or (total is not None and np.abs(x_new).sum() > total):
+            x_new = _project_limits(x_new, cap, total)
+        r_new, J_new = residual(x_new)
+        cost_new = float(r_new @ r_new)
+        if cost_new < cost:
+            gain = cost - cost_new
+            done = gain <= 1e-7 * cost + 1e-16 or (
+                gain <= 1e-2 * cost and float(np.max(np.abs(r_new[:3]))) < 1e-4
+            )
+            x, r, J, cost = x_new, r_new, J_new, cost_new
+            mu *= 0.3
+            if done:
+                break
+        else:
+            mu *= 10.0
+            if mu > 1e10:
+                break
+    return cost, x, r
+
+
 def allocate_currents(
     system: CoilSystem,
     magnet: SoftMagnet,
@@ -331,36 +368,7 @@ def allocate_currents(
         return _project_limits(x, cap, total)
 
     def solve(x: np.ndarray) -> tuple[float, np.ndarray]:
-        r, J = residual(x)
-        cost = float(r @ r)
-        # Levenberg-Marquardt in scaled variables x / cap, so the damping treats coils alike.
-        Js = J * cap
-        mu = 1e-3 * float(np.max(np.sum(Js * Js, axis=0))) + 1e-12
-        eye = np.eye(n)
-        for _ in range(max_iter):
-            Js = J * cap
-            step = np.linalg.solve(Js.T @ Js + mu * eye, -(Js.T @ r)) * cap
-            x_new = x + step
-            if np.any(np.abs(x_new) > cap) or (total is not None and np.abs(x_new).sum() > total):
-                x_new = _project_limits(x_new, cap, total)
-            r_new, J_new = residual(x_new)
-            cost_new = float(r_new @ r_new)
-            if cost_new < cost:
-                # converged when the cost stalls, or when force and alignment are met to
-                # 1e-4 and only the current regularisation still improves slowly (it crawls
-                # along the curved valley of equivalent solutions, < 1 % per step)
-                gain = cost - cost_new
-                done = gain <= 1e-7 * cost + 1e-16 or (
-                    gain <= 1e-2 * cost and float(np.max(np.abs(r_new[:3]))) < 1e-4
-                )
-                x, r, J, cost = x_new, r_new, J_new, cost_new
-                mu *= 0.3
-                if done:
-                    break
-            else:
-                mu *= 10.0
-                if mu > 1e10:
-                    break
+        cost, x, _ = _refine_lm(residual, x, cap, total, max_iter)
         return cost, x
 
     # Deterministic multi-start (the force is about quadratic in I, so there are local
@@ -549,32 +557,7 @@ class WarmAllocator:
 
         x_prev, f_prev = self._warm[:2]
         x = _project_limits(x_prev * math.sqrt(f_mag / f_prev), cap, total)
-        r, J = residual(x)
-        cost = float(r @ r)
-        Js = J * cap
-        mu = 1e-3 * float(np.max(np.sum(Js * Js, axis=0))) + 1e-12
-        eye = np.eye(n)
-        for _ in range(self.warm_iter):
-            Js = J * cap
-            step = np.linalg.solve(Js.T @ Js + mu * eye, -(Js.T @ r)) * cap
-            x_new = x + step
-            if np.any(np.abs(x_new) > cap) or (total is not None and np.abs(x_new).sum() > total):
-                x_new = _project_limits(x_new, cap, total)
-            r_new, J_new = residual(x_new)
-            cost_new = float(r_new @ r_new)
-            if cost_new < cost:
-                gain = cost - cost_new
-                done = gain <= 1e-7 * cost + 1e-16 or (
-                    gain <= 1e-2 * cost and float(np.max(np.abs(r_new[:3]))) < 1e-4
-                )
-                x, r, J, cost = x_new, r_new, J_new, cost_new
-                mu *= 0.3
-                if done:
-                    break
-            else:
-                mu *= 10.0
-                if mu > 1e10:
-                    break
+        _, x, r = _refine_lm(residual, x, cap, total, self.warm_iter)
         if float(np.max(np.abs(r[:3]))) < self.accept_tol:
             return x
         return None
