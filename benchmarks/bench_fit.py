@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ufsmm_sim.machine import cpu_name
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 ISSUE_HIDDEN = {
@@ -35,14 +37,7 @@ def machine() -> str:
     import mujoco
     import numpy as np
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     from ufsmm_sim.parallel import available_cores
 
     return (

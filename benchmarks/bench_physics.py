@@ -42,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import mujoco  # noqa: E402
 
 from ufsmm_sim.catalog import data_path, rig_from_dict  # noqa: E402
+from ufsmm_sim.machine import cpu_name
 from ufsmm_sim.scene import ObstacleSpec, PartSpec, SceneSpec  # noqa: E402
 from ufsmm_sim.sim import SimBackend  # noqa: E402
 
@@ -56,14 +57,7 @@ WALL_Y = ROW_Y0 + 3 * (PART + GAP) + PART / 2 + GAP + 50e-6  # 100 um thick wall
 
 
 def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    model = cpu_name()
     import cv2
 
     aff = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

@@ -38,6 +38,8 @@ import time
 from io import BytesIO
 from pathlib import Path
 
+from ufsmm_sim.machine import cpu_name
+
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "benchmarks" / "results" / "scene.md"
 SIZES = (1, 4, 8, 16)
@@ -150,14 +152,7 @@ def export(rev: str, into: Path) -> Path:
 
 
 def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    model = cpu_name()
     import mujoco
     import numpy as np
 

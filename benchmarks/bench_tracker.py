@@ -49,6 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ufsmm_sim.camera import CameraEffects  # noqa: E402
+from ufsmm_sim.machine import cpu_name  # noqa: E402
 from ufsmm_sim.sim import SimBackend  # noqa: E402
 from ufsmm_sim.tracking.color import ColorTracker  # noqa: E402
 from ufsmm_sim.tracking.feature import FeatureTracker  # noqa: E402
@@ -121,14 +122,7 @@ def load_before(rev: str):
 
 
 def machine_line(core: int) -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     return (
         f"{cpu}, {os.cpu_count()} cores (shared with other jobs), pinned to core {core}; "
         f"Python {platform.python_version()}, OpenCV {cv2.__version__}, NumPy {np.__version__}"

@@ -348,19 +348,12 @@ def machine_line() -> str:
     import os
     import platform
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    except OSError:
-        load = "?"
-    return f"{cpu}, {os.cpu_count()} cores, load average {load}, Python {platform.python_version()}"
+    from ufsmm_sim.machine import cpu_name, load_average
+
+    return (
+        f"{cpu_name()}, {os.cpu_count()} cores, load average {load_average()}, "
+        f"Python {platform.python_version()}"
+    )
 
 
 def _pct(g: dict | None, key: str) -> str:
