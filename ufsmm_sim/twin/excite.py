@@ -26,6 +26,7 @@ inside the robot's sensing range for the whole prior (x0.43-2 of the default mag
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -253,22 +254,11 @@ def identification_plans(level: float = PLAN_LEVEL) -> dict[str, list]:
         Push(c(0, 0, 1.0, 0), 0.25, PUSH_MAX_S),
         Hold(c(0, 0, 0, 0), 0.1),
     ]
+    # the post plan is the wall plan with the x and y coil pairs swapped (+y -> +x, -y -> -x,
+    # +x -> +y, -x -> -y): the same excitation seen by the other axis
     post = [
-        Hold(c(0, 0, 0, 0), 0.15),
-        Push(c(0.8, 0, 0, 0), 0.25, PUSH_MAX_S),
-        Hold(c(1.1, 0, 0, 0), 0.3),
-        Hold(c(0, 0, 0, 0), 0.1),
-        Pull(c(0, 0.9, 0, 0), 0.35, 0.5e-3),
-        Pull(c(0, 0.6, 0, 0), 0.3, 0.3e-3),
-        Push(c(0.9, 0, 0, 0), 0.25, PUSH_MAX_S),
-        Hold(c(0, 0, 0, 0), 0.1),
-        Pull(c(0, 0.8, 0, 0), 0.35, 0.5e-3),
-        Pull(c(0, 0.5, 0.5, 0), 0.25, 0.3e-3),
-        Pull(c(0, 0.5, 0, 0), 0.15, 0.15e-3),
-        Pull(c(0, 0.5, 0, 0.5), 0.25, 0.3e-3),
-        Pull(c(0, 0.5, 0, 0), 0.2, 0.2e-3),
-        Push(c(1.0, 0, 0, 0), 0.25, PUSH_MAX_S),
-        Hold(c(0, 0, 0, 0), 0.1),
+        dataclasses.replace(step, currents_A=tuple(step.currents_A[k] for k in (2, 3, 0, 1)))
+        for step in wall
     ]
     check = [
         Hold(c(0, 0, 0, 0), 0.15),
