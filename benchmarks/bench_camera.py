@@ -41,19 +41,26 @@ POSE = (0.5e-3, 0.3e-3, 0.7)
 MOVING_MM_S = 5.0  # robot speed for the motion-blur rows (the 1.5 A pull crosses ~5 mm/s)
 
 
-def rates(fn, n: int, repeats: int) -> list[float]:
+def rates(fn, n: int, repeats: int, cpu: list | None = None) -> list[float]:
+    """Calls per wall second of each repeat; per CPU second of this process (llvmpipe's
+    threads included) appended to ``cpu`` if given (the one-core cost on a loaded machine)."""
     out = []
     fn()  # warm-up (creates the renderer of this size)
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for _ in range(n):
             fn()
         out.append(n / (time.perf_counter() - t))
+        if cpu is not None:
+            cpu.append(n / max(time.process_time() - c, 1e-9))
     return out
 
 
 def times_ms(fn, n: int, repeats: int) -> list[float]:
-    return [1e3 / r for r in rates(fn, n, repeats)]
+    """ms of CPU time per call (this process, llvmpipe's threads included)."""
+    cpu: list[float] = []
+    rates(fn, n, repeats, cpu)
+    return [1e3 / r for r in cpu]
 
 
 def fmt(vals: list[float], nd: int = 0) -> str:
@@ -79,10 +86,12 @@ def blur_samples(sim: SimBackend) -> int:
     return int(min(eff.max_blur_samples, max(1, math.ceil(px))))
 
 
-def render_parts(sim: SimBackend, roi, n: int, repeats: int) -> tuple[list, list, list]:
+def render_parts(sim: SimBackend, roi, n: int, repeats: int) -> tuple[list, ...]:
     """ms per call of mj_camlight + Renderer.update_scene, of bending the drawn spring in the
-    scene (``CameraTwin._bend_spring``) and of Renderer.render (incl. the read-back), the
-    window set up as CameraTwin._render_exposure does."""
+    scene (``CameraTwin._bend_spring``), of Renderer.render (incl. the read-back) of the
+    scene as updated (the backlight drawn as the floor plane: the direct way) and of the
+    absorbance drawing (``CameraTwin._absorbance_scene``, render, ``B - render``), the window
+    set up as CameraTwin._render_exposure does."""
     twin = sim.camera
     m, d, mj = sim.model, sim.data, twin._mj
     c0, r0, w, h = roi
@@ -97,15 +106,23 @@ def render_parts(sim: SimBackend, roi, n: int, repeats: int) -> tuple[list, list
         mj.mj_camlight(m, d)
         rend.update_scene(d, camera=twin._cam_id, scene_option=twin._option)
 
+    def absorbance():
+        upd()
+        backlight = twin._absorbance_scene(rend.scene)
+        img = rend.render()
+        cv2.subtract(backlight, img, dst=img)
+
     try:
         t_upd = times_ms(upd, n, repeats)
         upd()
         t_bend = times_ms(lambda: twin._bend_spring(rend.scene), n, repeats)
         t_ren = times_ms(rend.render, n, repeats)
+        t_abs = times_ms(absorbance, n, repeats)
+        t_abs = [a - u for a, u in zip(t_abs, t_upd, strict=True)]
     finally:
         m.cam_pos[twin._cam_id] = twin._cam_pos0
         m.cam_fovy[twin._cam_id] = twin._fovy0
-    return t_upd, t_bend, t_ren
+    return t_upd, t_bend, t_ren, t_abs
 
 
 def effects_parts(sim: SimBackend, roi, n: int, repeats: int) -> dict[str, list]:
@@ -193,27 +210,29 @@ def main() -> None:
     for name, (roi, n) in sizes.items():
         for label, eff in (("clean", CameraEffects.clean()), ("default", CameraEffects())):
             twin.effects = eff
-            r = rates(lambda roi=roi: twin.grab(roi), n, k)
-            rows.append((f"{name}, {label} effects, robot at rest", fmt(r), targets[name], r))
+            cpu: list[float] = []
+            r = rates(lambda roi=roi: twin.grab(roi), n, k, cpu)
+            rows.append((f"{name}, {label} effects, robot at rest", r, targets[name], cpu))
         # motion blur: the robot moving at 5 mm/s during the exposure
         twin.effects = CameraEffects()
         vy = sim._v_robot[1]
         sim.data.qvel[vy] = MOVING_MM_S * 1e-3 * U.LENGTH
         ns = blur_samples(sim)
-        r = rates(lambda roi=roi: twin.grab(roi), max(10, n // 3), k)
+        cpu = []
+        r = rates(lambda roi=roi: twin.grab(roi), max(10, n // 3), k, cpu)
         sim.data.qvel[vy] = 0.0
         rows.append(
             (
                 f"{name}, default effects, robot moving {MOVING_MM_S:g} mm/s ({ns} sub-renders)",
-                fmt(r),
-                targets[name],
                 r,
+                targets[name],
+                cpu,
             )
         )
         win = roi or (0, 0, 1280, 1024)
-        t_upd, t_bend, t_ren = render_parts(sim, win, n, k)
+        parts = render_parts(sim, win, n, k)
         eff_t = effects_parts(sim, win, max(10, n // 2), k)
-        brk.append((name, t_upd, t_bend, t_ren, eff_t))
+        brk.append((name, *parts, eff_t))
     sim.close()
 
     psim = SimBackend(robot=ROBOT, scene=push_scene())
@@ -229,21 +248,23 @@ def main() -> None:
 
     w0 = max(len(r[0]) for r in rows)
     t1 = [
-        f"| {'frame':<{w0}} | frames/s, median (min-max) | target (issue 3) | meets |",
-        f"|{'-' * (w0 + 2)}|---|---|---|",
+        f"| {'frame':<{w0}} | frames per CPU second, median (min-max) | frames/s wall | "
+        "target (issues 3, 18) | meets (CPU) |",
+        f"|{'-' * (w0 + 2)}|---|---|---|---|",
     ]
-    for a, b, c, r in rows:
-        ok = statistics.median(r) >= float(c.split()[-1])
-        t1.append(f"| {a:<{w0}} | {b} | {c} | {'yes' if ok else '**no**'} |")
+    for a, wall, c, cpu in rows:
+        ok = statistics.median(cpu) >= float(c.split()[-1])
+        t1.append(f"| {a:<{w0}} | {fmt(cpu)} | {fmt(wall)} | {c} | {'yes' if ok else '**no**'} |")
     t2 = [
-        "| window | update_scene + camlight (ms) | spring bend (ms) | render + read-back (ms) | "
-        "default effects (ms) | vignetting | defocus | shot + read noise |",
-        "|---|---|---|---|---|---|---|---|",
+        "| window | update_scene + camlight (ms) | spring bend (ms) | render direct, floor "
+        "drawn (ms) | render absorbance, B - render (ms) | default effects (ms) | "
+        "vignetting | defocus | shot + read noise |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, t_upd, t_bend, t_ren, e in brk:
+    for name, t_upd, t_bend, t_ren, t_abs, e in brk:
         t2.append(
             f"| {name} | {fmt(t_upd, 3)} | {fmt(t_bend, 3)} | {fmt(t_ren, 2)} | "
-            f"{fmt(e['default effects (all)'], 2)} | "
+            f"{fmt(t_abs, 2)} | {fmt(e['default effects (all)'], 2)} | "
             f"{statistics.median(e['vignetting only']):.2f} | "
             f"{statistics.median(e['defocus only']):.2f} | "
             f"{statistics.median(e['shot + read noise only']):.2f} |"
@@ -268,11 +289,14 @@ def main() -> None:
             "",
             *t1,
             "",
-            "## Render vs effects (ms per call, robot at rest)",
+            "## Render vs effects (ms of CPU time per call, robot at rest)",
             "",
             "Render: `mj_camlight` + `Renderer.update_scene`, the spring bent to the probe's "
             "deflection in the scene (`CameraTwin._bend_spring`, issue 14), and "
-            "`Renderer.render` (rasterise and read back). Effects: `CameraTwin._effects` on a clean render of the window; "
+            "`Renderer.render` (rasterise and read back), of the scene as MuJoCo updates it "
+            "(the backlight drawn as a floor plane) and of the absorbance drawing the camera "
+            "uses (`CameraTwin._absorbance_scene`, render, `B - render`; ufsmm_sim.camera, "
+            '"Speed"). Effects: `CameraTwin._effects` on a clean render of the window; '
             "the last three columns are each default effect alone (medians). `grab` also "
             "copies the render and builds the truth record, so render + effects is a little "
             "less than 1 / (frames/s).",

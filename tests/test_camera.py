@@ -9,6 +9,7 @@ material colours converted to OpenCV HSV by hand, and the recorded frames themse
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -309,3 +310,89 @@ def test_drawn_spring_at_rest_is_the_geometry_spring(robot_id):
     cen, ang, half = dr.driven((0.0, 0.0))
     rest = np.array([[b.centre[0], b.centre[1], b.half[0], b.half[1]] for b in dr.driven_rest])
     np.testing.assert_allclose(np.c_[cen, half], rest, atol=1e-12)
+
+
+def _direct(cam):
+    """Context for a frame drawn the direct way (the backlight drawn as the floor plane)."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def ctx():
+        cam._absorbance_scene = lambda scene: None
+        try:
+            yield
+        finally:
+            del cam._absorbance_scene
+
+    return ctx()
+
+
+def test_absorbance_render_equals_the_drawn_backlight():
+    """Issue 18 item 4: the camera draws the scene in absorbance (B - c on black) and
+    returns B - render instead of filling the window with the floor (ufsmm_sim.camera,
+    "Speed"). Rendering is linear in colour, so on random robots, poses and deflections,
+    point-sampled frames equal the direct drawing exactly, and multisampled and
+    motion-blurred frames (coverage blends) within one grey level; also with parts and
+    obstacles (the shipped scenarios' scenes)."""
+    from ufsmm_sim.scenario import build_backend
+    from ufsmm_sim.scenario_spec import load_scenario
+
+    rng = np.random.default_rng(18)
+    sims = []
+    for rid in rng.choice(np.arange(1, 8), 3, replace=False):
+        sim = SimBackend(robot=int(rid))
+        pose = (rng.uniform(-2e-3, 2e-3), rng.uniform(-1.5e-3, 1.5e-3), rng.uniform(-np.pi, np.pi))
+        sim.reset(pose=pose)
+        sim.set_deflection(rng.uniform(-1, 1, 2) * np.asarray(sim.robot.deflection_limit_m))
+        sims.append(sim)
+    for name in ("obstacle_assembly", "square_assembly"):
+        sims.append(build_backend(load_scenario(f"scenarios/{name}.yaml"), seed=0))
+    for sim in sims:
+        cam = sim.camera
+        for eff, tol in (
+            (CameraEffects.clean(), 0),
+            (replace(CameraEffects.clean(), antialias_samples=4), 1),
+        ):
+            cam.effects = eff
+            fast = cam.grab().rgb.astype(int)
+            with _direct(cam):
+                direct = cam.grab().rgb.astype(int)
+            diff = np.abs(fast - direct)
+            assert diff.max() <= tol, (sim.robot.id, eff.antialias_samples, diff.max())
+            assert diff.mean() < 1e-3
+    # motion blur: sub-exposure renders averaged the same way
+    sim = sims[0]
+    from ufsmm_sim.geometry import film_drag_N_s_m
+
+    sim.apply_robot_force([film_drag_N_s_m(sim.robot, sim.rig) * 10e-3, 0.0], at_centroid=True)
+    sim.step(0.1)
+    sim.camera.effects = replace(CameraEffects.clean(), motion_blur=True)
+    fast = sim.camera.grab().rgb.astype(int)
+    with _direct(sim.camera):
+        direct = sim.camera.grab().rgb.astype(int)
+    assert np.abs(fast - direct).max() <= 1
+
+
+@pytest.mark.parametrize("full_well_e, read_noise_dn", [(8000.0, 1.0), (2000.0, 3.0)])
+def test_sensor_noise_follows_the_shot_and_read_noise_model(full_well_e, read_noise_dn):
+    """Noise of a frame about its noise-free render, at the backlight (240) and on the
+    silicon (18): variance = DN * 255 / full_well + read_noise^2 (Poisson-Gaussian sensor
+    model) + 1/12 (rounding to 8 bits) within 3 % (the variance of ~10^5 samples is known to
+    0.5 %), mean within 0.05 DN (the noise is unbiased)."""
+    sim = SimBackend(robot=2, seed=5)
+    sim.reset(pose=(0.0, 0.0, 0.3))
+    quiet = CameraEffects(
+        motion_blur=False, vignetting=0.0, defocus_sigma_px=0.0, full_well_e=0.0,
+        read_noise_dn=0.0, backlight_ramp=0.0,
+    )  # fmt: skip
+    sim.camera.effects = quiet
+    clean = sim.camera.grab().rgb.astype(float)
+    sim.camera.effects = replace(quiet, full_well_e=full_well_e, read_noise_dn=read_noise_dn)
+    noisy = np.concatenate([sim.camera.grab().rgb.astype(float)[None] for _ in range(3)])
+    for level in (240.0, 18.0):
+        inside = cv2.erode((clean[..., 1] == level).astype(np.uint8), np.ones((5, 5))) > 0
+        assert inside.sum() > 2000, level
+        resid = (noisy - clean)[:, inside, :].ravel()
+        expected = level * 255.0 / full_well_e + read_noise_dn**2 + 1.0 / 12.0
+        assert resid.var() == pytest.approx(expected, rel=0.03), (level, resid.var(), expected)
+        assert abs(resid.mean()) < 0.05, (level, resid.mean())

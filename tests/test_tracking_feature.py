@@ -56,24 +56,30 @@ def _run(rid, effects, rng, poses=3, per_pose=8):
             assert abs(math.remainder(r.theta_rad - f.truth["theta_rad"], 2 * math.pi)) < 0.01
             # sign as the colour tracker: f = -K d
             assert math.isclose(r.fy_uN, -sim.robot.k_N_per_m[1] * r.dy_um, rel_tol=1e-5)
-    assert len(fails) <= 0.1 * poses * per_pose, fails
-    return np.array(errs)
+    return np.array(errs), fails
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["clean", "noisy"])
 def test_feature_tracker_accuracy(kind):
     """Bounds (justified by the module docstring): clean mean <= 0.3 px and max <= 0.75 px;
-    with noise + defocus mean <= 0.4 px and max <= 1.0 px."""
+    with noise + defocus mean <= 0.4 px and max <= 1.0 px. Honest failures (too few RANSAC
+    inliers under noise) at most 8 % of the 72 frames, pooled over the three robots: the
+    rate is ~3 % (measured 2-4 of 96 frames of robot 7 on other draws), and 24 frames of one
+    robot cannot bound a 3 % rate (P(>= 3 of 24) ~ 4 % per robot and noise realisation; the
+    per-robot 10 % bound this test had failed when issue 18's 8-bit noise changed the
+    realisation, not the statistics: tests/test_camera.py checks those)."""
     rng = np.random.default_rng(11)
     eff = CameraEffects.clean() if kind == "clean" else CameraEffects(motion_blur=False)
     mean_max, worst_max = (0.3, 0.75) if kind == "clean" else (0.4, 1.0)
-    pooled = []
+    pooled, fails = [], []
     for rid in (2, 5, 7):
-        e = _run(rid, eff, rng)
+        e, f = _run(rid, eff, rng)
         print(f"feature robot {rid} {kind}: mean {e.mean():.3f} px  max {e.max():.3f} px")
         assert e.mean() <= mean_max and e.max() <= worst_max
         pooled.append(e)
+        fails += f
+    assert len(fails) <= 0.08 * 72, fails
     print(f"feature pooled {kind}: mean {np.concatenate(pooled).mean():.3f} px")
 
 

@@ -16,6 +16,26 @@ illumination non-uniformity (radial vignetting of the LED ring and a linear back
 defocus (Gaussian), Bayer
 mosaic + demosaic, sensor shot noise (Gaussian approximation of Poisson at ``full_well_e``)
 and read noise, then quantisation to 8 bits.
+
+Speed (issue 18; benchmarks/bench_camera.py)
+--------------------------------------------
+Two choices keep a full frame with the default effects inside ~16 ms on one core:
+
+* **The backlight is not drawn.** Filling the 1280 x 1024 window with the floor plane cost
+  llvmpipe more than every other geom together (6.6 of 10.8 ms). The scene is drawn instead
+  in *absorbance* ``B - c`` (``B`` the floor's colour, ``c`` each geom's) on the black clear
+  colour, and the frame is ``B - render``. Rendering is linear in colour (MSAA resolve,
+  alpha blending and the motion-blur average are all convex combinations), so this equals
+  the drawn-floor render exactly for every pixel a geom covers fully and to within one grey
+  level where coverages blend. If a geom is brighter than the backlight (impossible for a
+  transmittance; :mod:`ufsmm_sim.model` keeps every colour below it) the frame is drawn the
+  direct way.
+* **The effects run on 8-bit images** (OpenCV's fixed-point multiply and Gaussian): the noise
+  is ``sigma(v) * n`` with ``sigma`` a 256-entry table of the pre-noise grey level ``v``
+  (quantised to 1/64 DN or finer for the default sensor) and ``n`` a slice of a bank of
+  standard normal samples stored in 1/16 steps (clipped at +-7.9). The rounding after
+  vignetting and after defocus adds 2/12 DN^2 to the ~8.6 DN^2 noise variance of the
+  backlight (+1 %).
 """
 
 from __future__ import annotations
@@ -33,6 +53,8 @@ from ufsmm_sim.pixels import px_to_world, world_to_px
 from ufsmm_sim.spring_drawing import spring_drawing
 
 __all__ = ["CameraEffects", "CameraTwin", "px_to_world", "world_to_px"]
+
+NORMAL_STEPS = 16  # the noise bank's standard normal samples are stored in 1/16 steps
 
 
 @dataclass(frozen=True)
@@ -150,7 +172,15 @@ class CameraTwin:
         self._fovy0 = float(sim.model.cam_fovy[self._cam_id])
         self._index = 0
         self._option = mujoco.MjvOption()
+        # every group but the collision class's (group 3, rgba 0: invisible, yet drawn they
+        # still wrote depth and punched black holes of a few pixels where they z-fought the
+        # visual box they shadow)
         self._option.geomgroup[:] = 1
+        self._option.geomgroup[3] = 0
+        # sites are markers for the physics (magnet centre, probe tip), not things the camera
+        # sees; drawn, with the lights off they came out as black 20 um dots
+        self._option.sitegroup[:] = 0
+        self._floor_id = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_GEOM, "floor_vis")
         self._init_spring()
 
     # ------------------------------------------------------------------------------ public
@@ -239,6 +269,8 @@ class CameraTwin:
 
     def _render_exposure(self, c0: int, r0: int, w: int, h: int) -> np.ndarray:
         """Render the window, averaging sub-exposure poses of the robot for motion blur."""
+        import cv2
+
         sim, eff = self.sim, self.effects
         mj, m, d = self._mj, sim.model, sim.data
         cam = self.cam
@@ -260,7 +292,11 @@ class CameraTwin:
                 mj.mj_camlight(m, d)
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
                 self._bend_spring(rend.scene)
-                return rend.render().copy()
+                backlight = self._absorbance_scene(rend.scene)
+                img = rend.render()
+                if backlight is not None:
+                    cv2.subtract(backlight, img, dst=img)
+                return img
             qa, va = sim._q_robot, sim._v_robot
             q0 = d.qpos.copy()
             acc = np.zeros((h, w, 3), dtype=np.float32)
@@ -272,7 +308,12 @@ class CameraTwin:
                 mj.mj_camlight(m, d)
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
                 self._bend_spring(rend.scene)
-                acc += rend.render()
+                backlight = self._absorbance_scene(rend.scene)
+                if backlight is None:
+                    acc += rend.render()
+                else:
+                    acc -= rend.render()
+                    acc += np.asarray(backlight[:3], dtype=np.float32)
             d.qpos[:] = q0
             mj.mj_kinematics(m, d)
             return (acc / n).astype(np.uint8)
@@ -337,6 +378,38 @@ class CameraTwin:
         self._slots = (key, found)
         return [(scene.geoms[j], k) for j, k in found]
 
+    def _absorbance_scene(self, scene) -> tuple[float, float, float, float] | None:
+        """Turn ``scene`` (an updated ``mjvScene``) into its absorbance drawing: the floor
+        (the backlight) taken out of the view and every other geom's colour ``c`` replaced
+        by ``B - c`` in 8-bit steps, ``B`` the floor's colour (module docstring, "Speed").
+
+        Returns the backlight ``B`` in grey levels as an OpenCV scalar (the frame is then
+        ``B - render``), or None, with the scene untouched, if there is no floor in the
+        scene or a geom is brighter than the backlight in some channel."""
+        geom_kind = self._mj.mjtObj.mjOBJ_GEOM
+        floor, others = None, []
+        for j in range(scene.ngeom):
+            g = scene.geoms[j]
+            if g.objtype == geom_kind and g.objid == self._floor_id:
+                floor = g
+            else:
+                others.append(g)
+        if floor is None:
+            return None
+        b8 = np.rint(floor.rgba[:3] * 255.0)
+        rgba = np.array([g.rgba for g in others], dtype=np.float64).reshape(-1, 4)
+        c8 = np.rint(rgba[:, :3] * 255.0)
+        if np.any(c8 > b8):
+            return None
+        # the GL writes round(x * 255); (B8 - c8) / 255 makes it write B8 - c8 exactly
+        absorb = (b8 - c8) / 255.0
+        for g, a in zip(others, absorb, strict=True):
+            g.rgba[:3] = a
+        # zero-area and far below the camera: no fragment of the floor is drawn
+        floor.size[:] = 1e-9
+        floor.pos[2] -= 1e6
+        return (float(b8[0]), float(b8[1]), float(b8[2]), 0.0)
+
     def _effects(self, img: np.ndarray, c0: int, r0: int) -> np.ndarray:
         import cv2
 
@@ -345,14 +418,15 @@ class CameraTwin:
         lit = eff.vignetting > 0 or eff.backlight_ramp > 0
         if not (lit or eff.defocus_sigma_px > 0 or eff.bayer or noisy):
             return img
-        # cv2 array ops: ~3x faster than the numpy equivalents on a 1280 x 1024 x 3 frame
-        out = img.astype(np.float32)
+        # 8-bit OpenCV ops throughout (module docstring, "Speed"); each rounds to nearest
+        # and saturates to 0-255
+        out = img
         h, w = out.shape[:2]
         if lit:
-            cv2.multiply(out, self._vignette(c0, r0, w, h), dst=out)
+            out = cv2.multiply(out, self._vignette(c0, r0, w, h), dtype=cv2.CV_8U)
         if eff.defocus_sigma_px > 0:
-            # kernel radius 2 sigma, not OpenCV's 4 sigma for float images: the dropped tail
-            # is < 0.5% of the weight and the blur costs ~half
+            # kernel radius 2 sigma, not OpenCV's 4 sigma: the dropped tail is < 0.5% of the
+            # weight and the blur costs ~half
             k = 2 * math.ceil(2 * eff.defocus_sigma_px) + 1
             out = cv2.GaussianBlur(
                 out, (k, k), eff.defocus_sigma_px, borderType=cv2.BORDER_REPLICATE
@@ -361,14 +435,31 @@ class CameraTwin:
             out = _bayer_roundtrip(out, c0, r0)
         if noisy:
             # shot noise (Poisson of N = DN / 255 * full well electrons, Gaussian approximation:
-            # variance DN * 255 / full_well in DN^2) plus read noise, as one Gaussian draw
-            gain = 255.0 / eff.full_well_e if eff.full_well_e > 0 else 0.0
-            sigma = cv2.max(out, 0.0) * gain + eff.read_noise_dn**2
-            cv2.sqrt(sigma, dst=sigma)
-            cv2.multiply(sigma, self._normal(out.size).reshape(out.shape), dst=sigma)
-            cv2.add(out, sigma, dst=out)
-        cv2.max(out, 0.0, dst=out)
-        return cv2.convertScaleAbs(out)  # rounds and saturates to uint8
+            # variance DN * 255 / full_well in DN^2) plus read noise, as one Gaussian draw of
+            # sigma(DN) from a table of the 256 grey levels
+            lut, scale = self._sigma_table()
+            sigma_q = cv2.LUT(out, lut)
+            noise_q = cv2.multiply(
+                sigma_q, self._normal(out.size).reshape(out.shape), dtype=cv2.CV_16S
+            )
+            out = cv2.addWeighted(out, 1.0, noise_q, 1.0 / (scale * NORMAL_STEPS), 0.0)
+        return out
+
+    def _sigma_table(self) -> tuple[np.ndarray, float]:
+        """Noise sigma of each grey level 0-255, as uint8 in steps of ``1 / scale`` DN, and
+        ``scale`` (at most 64 steps per DN, fewer when the largest sigma needs them).
+        uint8 x int8 products then fit int16 (255 x 127)."""
+        eff = self.effects
+        key = (eff.full_well_e, eff.read_noise_dn)
+        cached = self.__dict__.get("_sigma_lut")
+        if cached is not None and cached[0] == key:
+            return cached[1], cached[2]
+        gain = 255.0 / eff.full_well_e if eff.full_well_e > 0 else 0.0
+        sigma = np.sqrt(np.arange(256) * gain + eff.read_noise_dn**2)
+        scale = min(64.0, 255.0 / float(sigma.max()))
+        lut = np.rint(sigma * scale).astype(np.uint8)
+        self._sigma_lut = (key, lut, scale)
+        return lut, scale
 
     def _vignette(self, c0: int, r0: int, w: int, h: int) -> np.ndarray:
         """Illumination map: the radial fall-off of the LED ring's light, 1 at the sensor
@@ -396,32 +487,34 @@ class CameraTwin:
         return cache[key]
 
     def _normal(self, n: int) -> np.ndarray:
-        """``n`` standard normal samples (float32): a slice at a random offset of a bank drawn
-        once from the seeded generator. Drawing 4 M fresh samples per full frame cost ~40 ms;
-        the bank (4 x a full frame) makes successive frames' noise independent in practice."""
+        """``n`` standard normal samples times ``NORMAL_STEPS`` (int8, rounded, clipped at
+        +-127, i.e. +-7.9 sigma): a slice at a random offset of a bank drawn once from the
+        seeded generator. Drawing 4 M fresh samples per full frame cost ~40 ms; the bank
+        (4 x a full frame) makes successive frames' noise independent in practice."""
         bank = self.__dict__.get("_bank")
         if bank is None or bank.size < 2 * n:
             size = max(4 * self.cam.width_px * self.cam.height_px * 3, 2 * n)
-            bank = self.rng.standard_normal(size, dtype=np.float32)
+            normal = self.rng.standard_normal(size, dtype=np.float32)
+            normal *= NORMAL_STEPS
+            bank = np.clip(np.rint(normal), -127, 127).astype(np.int8)
             self._bank = bank
         start = int(self.rng.integers(0, bank.size - n))
         return bank[start : start + n]
 
 
 def _bayer_roundtrip(img: np.ndarray, c0: int, r0: int) -> np.ndarray:
-    """RGGB mosaic (phase from the full-sensor origin) and OpenCV bilinear demosaic."""
+    """RGGB mosaic (phase from the full-sensor origin) and OpenCV bilinear demosaic of a
+    uint8 image (h, w, 3)."""
     import cv2
 
     h, w = img.shape[:2]
-    mosaic = np.empty((h, w), dtype=np.float32)
     rr = (np.arange(h)[:, None] + r0) % 2
     cc = (np.arange(w)[None, :] + c0) % 2
-    mosaic[:] = np.where(
+    m8 = np.where(
         (rr == 0) & (cc == 0),
         img[..., 0],
         np.where((rr == 1) & (cc == 1), img[..., 2], img[..., 1]),
-    )
-    m8 = np.clip(np.rint(mosaic), 0, 255).astype(np.uint8)
+    ).astype(np.uint8)
     # OpenCV names Bayer patterns by the second row's first two pixels; shift for odd origins
     code = {
         (0, 0): cv2.COLOR_BayerBG2RGB,
@@ -429,4 +522,4 @@ def _bayer_roundtrip(img: np.ndarray, c0: int, r0: int) -> np.ndarray:
         (1, 0): cv2.COLOR_BayerGR2RGB,
         (1, 1): cv2.COLOR_BayerRG2RGB,
     }[(r0 % 2, c0 % 2)]
-    return cv2.cvtColor(m8, code).astype(np.float32)
+    return cv2.cvtColor(m8, code)
