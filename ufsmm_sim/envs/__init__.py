@@ -8,6 +8,10 @@ id                                 class                           robot        
 ``ufsmm_sim/SquareAssembly-v0``    :class:`push.SquareAssemblyEnv`  3 (3 uN)    2400
 =================================  ==============================  ===========  ==========
 
+Each id also has a ``vector_entry_point``: ``gymnasium.make_vec(id, num_envs=N)`` builds the
+batched env of :mod:`ufsmm_sim.envs.vector` (N twins stepped in native threads, bit-identical
+to N single envs; ``vectorization_mode="sync"`` still gives Gymnasium's own SyncVectorEnv).
+
 Registration uses entry-point strings, so importing this package imports neither MuJoCo nor
 the environment modules; ``gymnasium.make`` does that on first use.
 """
@@ -20,6 +24,11 @@ ENV_SPECS: dict[str, tuple[str, int]] = {
     "ufsmm_sim/SquareAssembly-v0": ("ufsmm_sim.envs.push:SquareAssemblyEnv", 2400),
 }
 ENV_IDS = tuple(ENV_SPECS)
+VECTOR_ENTRY_POINTS: dict[str, str] = {
+    "ufsmm_sim/Push-v0": "ufsmm_sim.envs.vector:PushVectorEnv",
+    "ufsmm_sim/ForceLimitedPush-v0": "ufsmm_sim.envs.vector:ForceLimitedPushVectorEnv",
+    "ufsmm_sim/SquareAssembly-v0": "ufsmm_sim.envs.vector:SquareAssemblyVectorEnv",
+}
 
 
 def register_envs() -> None:
@@ -29,7 +38,12 @@ def register_envs() -> None:
     for env_id, (entry_point, steps) in ENV_SPECS.items():
         if env_id in gymnasium.registry:
             continue
-        gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+        gymnasium.register(
+            id=env_id,
+            entry_point=entry_point,
+            vector_entry_point=VECTOR_ENTRY_POINTS[env_id],
+            max_episode_steps=steps,
+        )
 
 
 def __getattr__(name: str):
@@ -37,4 +51,13 @@ def __getattr__(name: str):
         from ufsmm_sim.envs import push
 
         return getattr(push, name)
+    if name in (
+        "MicroPushVectorEnv",
+        "PushVectorEnv",
+        "ForceLimitedPushVectorEnv",
+        "SquareAssemblyVectorEnv",
+    ):
+        from ufsmm_sim.envs import vector
+
+        return getattr(vector, name)
     raise AttributeError(name)

@@ -230,11 +230,23 @@ class MicroPushEnv(gym.Env):
         return obs, self._info(st, obs, np.zeros(self.action_space.shape))
 
     def step(self, action):
+        pending = self._step_begin(action)
+        self.loop.advance()
+        return self._step_end(pending)
+
+    # A step in three parts, so that :mod:`ufsmm_sim.envs.vector` can run the physics of N envs
+    # in threads between the (Python) actuation and sensing; ``step`` is exactly the three.
+    def _step_begin(self, action) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Check the action and command the coils; returns what :meth:`_step_end` needs."""
         a = np.asarray(action, dtype=float)
         if a.shape != self.action_space.shape or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite with shape {self.action_space.shape}")
         currents, scaled = self._actuate(a)
-        self.loop.advance()
+        return a, currents, scaled
+
+    def _step_end(self, pending: tuple[np.ndarray, np.ndarray, bool]):
+        """After the physics advanced one control period: sense, observe, reward."""
+        a, currents, scaled = pending
         self._steps += 1
         st = self._sense()
         obs = self._obs(st)
