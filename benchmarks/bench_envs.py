@@ -48,7 +48,12 @@ NOTES = """
   request do too.
 - Ways further (not done): the per-sheet basis from the physics' field map instead of the
   exact loop sums, a cheaper saturated answer (warm start accepted when it is no worse than
-  the full solver's last saturated answer), the batched vector env of issue 18 item 2.
+  the full solver's last saturated answer).
+- Batched: `gymnasium.make_vec(id, num_envs=N)` steps N twins in worker threads
+  (`ufsmm_sim.envs.vector`, bit-identical to N single envs); its throughput against N is in
+  benchmarks/results/vector_env.md (benchmarks/bench_vector_env.py). A control step is
+  mostly Python (allocation, hold bookkeeping); only its `mj_step` share runs beside other
+  threads, which bounds what threads gain on 2 cores.
 - Vision (512 px ROI render + `ColorTracker` per step): the render and the tracker each cost
   a few ms. Tracked vs true force on a 16 uN wall push (robot 2): -3.3 %
   (tests/test_envs.py::test_vision_force_source).

@@ -185,3 +185,7 @@ def test_bad_input_is_refused_with_a_clear_error():
         venv.close()
     with pytest.raises(RuntimeError, match="closed"):
         venv.reset()
+    # camera-based batches step in the calling thread (a GL context belongs to its thread)
+    vis = PushVectorEnv(2, num_threads=2, force_source="vision")
+    assert vis.num_threads == 1 and vis._pool is None
+    vis.close()
