@@ -254,6 +254,8 @@ single-env rate measured beside each N.
   vectorization_mode="async")`) do not share a GIL and use both cores; they pay pickling
   and pipes per step and one process (and MuJoCo model) per env.
 - Steps per CPU-second is the figure least disturbed by other jobs on the shared machine.
+  At N = 1 the "threads" rows run one thread too (the pool is capped at N): their spread
+  against the serial row is the run's measurement noise in the wall column.
 """
 
 

@@ -66,8 +66,8 @@ def test_make_vec_builds_the_threaded_batch_with_batched_spaces():
     ("parallel", "threads", "kwargs"),
     [
         ("physics", 2, {}),
-        ("step", 3, {}),
-        ("physics", 2, {"action_type": "currents"}),
+        pytest.param("step", 3, {}, marks=pytest.mark.slow),
+        pytest.param("physics", 2, {"action_type": "currents"}, marks=pytest.mark.slow),
     ],
 )
 def test_batch_is_bit_identical_to_single_envs(parallel, threads, kwargs):
@@ -106,7 +106,7 @@ def test_batch_is_bit_identical_to_single_envs(parallel, threads, kwargs):
             env.close()
 
 
-@pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
+@pytest.mark.parametrize("mode", ["NextStep", pytest.param("SameStep", marks=pytest.mark.slow)])
 def test_autoreset_and_infos_match_gymnasium_sync_vector_env(mode):
     """Against Gymnasium's SyncVectorEnv of the same single envs, over several episodes
     (truncated after 6 steps), in both autoreset modes: observations, rewards, flags and the
