@@ -13,9 +13,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.envs.registration import load_env_creator
 from gymnasium.vector import AutoresetMode
 
 import ufsmm_sim  # noqa: F401 - registers the envs
+from ufsmm_sim.envs import ENV_IDS
 from ufsmm_sim.envs.vector import MicroPushVectorEnv, PushVectorEnv
 
 
@@ -58,6 +60,21 @@ def test_make_vec_builds_the_threaded_batch_with_batched_spaces():
         obs, _ = venv.reset(seed=1)
         assert venv.observation_space.contains(obs)
         single.close()
+    finally:
+        venv.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_every_id_has_its_batched_env(env_id):
+    """Each registered id's vector entry point batches that id's own env class, with the
+    id's episode length."""
+    spec = gym.spec(env_id)
+    venv = gym.make_vec(env_id, num_envs=2, num_threads=2)
+    try:
+        single_cls = load_env_creator(spec.entry_point)
+        assert all(type(e) is single_cls for e in venv.envs)
+        assert venv.max_episode_steps == spec.max_episode_steps
+        assert venv.num_threads == 2
     finally:
         venv.close()
 
