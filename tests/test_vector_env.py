@@ -206,3 +206,21 @@ def test_bad_input_is_refused_with_a_clear_error():
     vis = PushVectorEnv(2, num_threads=2, force_source="vision")
     assert vis.num_threads == 1 and vis._pool is None
     vis.close()
+
+
+def test_a_worker_failure_surfaces_in_the_caller():
+    """An error in one env's physics (e.g. a diverged simulation) reaches ``step``'s caller;
+    the other workers' envs finish their step first."""
+    venv = PushVectorEnv(4, num_threads=2)
+    try:
+        venv.reset(seed=0)
+
+        def diverged() -> None:
+            raise FloatingPointError("simulation diverged")
+
+        venv.envs[3].loop.advance = diverged
+        with pytest.raises(FloatingPointError, match="diverged"):
+            venv.step(np.zeros((4, 2), np.float32))
+        assert venv.envs[0].sim.state().t_s == pytest.approx(0.025)
+    finally:
+        venv.close()

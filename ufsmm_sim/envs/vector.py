@@ -40,7 +40,7 @@ thread that made it: such batches step in the calling thread (``num_threads`` is
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from copy import deepcopy
 from typing import Any
 
@@ -172,7 +172,9 @@ class MicroPushVectorEnv(VectorEnv):
         if self._pool is None:
             share(np.arange(self.num_envs))
         else:
-            for f in [self._pool.submit(share, idx) for idx in self._shares]:
+            futures = [self._pool.submit(share, idx) for idx in self._shares]
+            wait(futures)  # every worker done before a failure surfaces: no env mid-step
+            for f in futures:
                 f.result()  # re-raises a worker's exception here
         return out
 
