@@ -136,7 +136,12 @@ def effects_parts(sim: SimBackend, roi, n: int, repeats: int) -> dict[str, list]
     out = {}
     for name, eff in (
         ("default effects (all)", d),
-        ("vignetting only", CameraEffects(**{**_off(), "vignetting": d.vignetting})),
+        (
+            "vignetting only",
+            CameraEffects(
+                **{**_off(), "vignetting": d.vignetting, "backlight_ramp": d.backlight_ramp}
+            ),
+        ),
         (
             "defocus only",
             CameraEffects(**{**_off(), "defocus_sigma_px": d.defocus_sigma_px}),
@@ -163,6 +168,7 @@ def _off() -> dict:
         "bayer": c.bayer,
         "full_well_e": c.full_well_e,
         "read_noise_dn": c.read_noise_dn,
+        "backlight_ramp": c.backlight_ramp,
     }
 
 
