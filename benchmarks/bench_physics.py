@@ -154,17 +154,19 @@ def episode(sim: SimBackend, scene: str, seconds: float) -> dict:
     (outside the timed region)."""
     start(sim, scene)
     n = round(seconds / CHUNK_S)
-    wall = 0.0
+    wall = cpu = 0.0
     ncon, kinds = [], set()
     for _ in range(n):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         sim.step(CHUNK_S)
         wall += time.perf_counter() - t
+        cpu += time.process_time() - c
         ncon.append(sim.data.ncon)
         kinds |= contact_kinds(sim)
     st = sim.state()
     return {
         "rtf": n * CHUNK_S / wall,
+        "rtf_cpu": n * CHUNK_S / max(cpu, 1e-9),
         "ncon": float(np.mean(ncon)),
         "kinds": kinds,
         "probe_force_uN": float(st.probe_force_N[1] * 1e6),
@@ -331,6 +333,7 @@ def main() -> None:
                     (
                         f"{label}, {name}",
                         f"{dt * 1e3:g}",
+                        fmt_rtf([x["rtf_cpu"] for x in e]),
                         fmt_rtf([x["rtf"] for x in e]),
                         f"{e[0]['ncon']:.1f}",
                         ", ".join(sorted(kinds)),
@@ -364,22 +367,23 @@ def main() -> None:
             for mode in res:
                 res[mode].append(scaling(n_parts, mode, secs))
         scale_rows.append(
-            f"| {n_parts} | {fmt_rtf([x['rtf'] for x in res['per_step']])} | "
-            f"{fmt_rtf([x['rtf'] for x in res['hold']])} | "
+            f"| {n_parts} | {fmt_rtf([x['rtf_cpu'] for x in res['per_step']])} | "
+            f"{fmt_rtf([x['rtf_cpu'] for x in res['hold']])} | "
             f"{np.mean([x['ncon'] for x in res['hold']]):.1f} |"
         )
     table_scale = [
-        "| parts | x real time, before (per-step) | x real time, after (held) | mean ncon |",
+        "| parts | x real time by CPU time, before (per-step) | x real time by CPU time, after "
+        "(held) | mean ncon |",
         "|---|---|---|---|",
         *scale_rows,
     ]
 
     w0 = max(len(r[0]) for r in rows)
     table = [
-        f"| {'scene, magnetics':<{w0}} | step (ms) | x real time, median (min-max) | mean ncon | "
-        "contact kinds seen |",
-        f"|{'-' * (w0 + 2)}|---|---|---|---|",
-        *[f"| {a:<{w0}} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in rows],
+        f"| {'scene, magnetics':<{w0}} | step (ms) | x real time by CPU time, median (min-max) "
+        "| x real time, wall | mean ncon | contact kinds seen |",
+        f"|{'-' * (w0 + 2)}|---|---|---|---|---|",
+        *[f"| {a:<{w0}} | {b} | {c} | {w} | {d} | {e} |" for a, b, c, w, d, e in rows],
     ]
     table2 = [
         "| step (ms) | magnetics | mj_step (us/step) | magnetics (us/step) | whole loop (us/step) | "
@@ -427,7 +431,9 @@ def main() -> None:
             "# Physics real-time factor",
             "",
             f"`taskset -c 0 env PYTHONPATH=. python benchmarks/bench_physics.py --seconds {secs:g} "
-            f"--repeats {reps}`: simulated seconds per wall second, one process on one core, "
+            f"--repeats {reps}`: simulated seconds per second of this process's CPU time (the "
+            "one-core cost, which other jobs on a loaded machine do not inflate much) and per "
+            "wall second, one process pinned to one core, "
             f"medians (min-max) of {reps} episodes of {secs:g} s (robot {ROBOT}, +y coil at "
             f"{CURRENTS[2]} A, 25 ms chunks). *Before*: the magnetics recomputed in Python every "
             'physics step (`magnetics_mode = "per_step"`, the scheme up to issue 18); *after*: '
@@ -493,11 +499,10 @@ the pipeline) is not broken down further here.
   same run. The error this allows (the wrench is that of a pose within 5 um and 2 mrad of the
   true one at every step) is tested in tests/test_physics.py; the end states agree with the
   per-step scheme to ~0.2 % in probe force and 0.03 um in position (above).
-- **mj_step is.** The *mj_step alone* column is the ceiling with free magnetics; with ~28
-  contacts (most of them floor contacts of the robot's and parts' boxes) and ~96 constraint
-  rows it sits below the 25x target at 0.5 ms even on a quiet core (~30-40 us per step):
-  fewer contacts (the planar pushing model of the manipulation issue) are the next step, and
-  the cost grows with the scene (the scene-size table).
+- **mj_step is.** The *mj_step alone* column is the ceiling with free magnetics; with the
+  planar pushing model (issue 13: one floor contact per part, the robot's floor contacts)
+  there are ~21 contacts and ~64 constraint rows while pushing, and the cost grows with the
+  scene (the scene-size table).
 - **At 1 ms** the contacts change: the model sets `solref = max(2 dt, 1 ms)`, so they are
   twice as soft; the deepest penetration during the impact rises, at rest both steps are
   < 0.5 um. 1 ms is usable for quasi-static pushing, not as a silent default.
