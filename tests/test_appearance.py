@@ -4,15 +4,19 @@ Reference: the raw colour rig frame of the paper's Fig. 6c, in
 ``../shared/reference/fig6-trackers-on-rig-frames.png`` at the place
 ``tests/test_tracking_rig_frame.py`` documents (columns 2-129, rows 250-426). One function,
 :func:`ufsmm_sim.appearance.frame_statistics`, measures both it and twin frames cut and
-resampled to its scale (the spring's span sets the scale, its centroid the place): backlight
-level and gradient, spring and fiducial contrast against the backlight, fiducial diameter.
-The fiducial compared is the body fiducial, green on both. Each must lie within 15 % of the
-reference's (the issue's bound). The reference image is read in place, never copied.
+resampled to its scale (the robot's outer width sets the scale: the paper's W1 = 719-735 um,
+the twin's 730; the spring's centroid sets the place): backlight level and gradient, spring
+and fiducial contrast against the backlight, fiducial diameter. The fiducial compared is the
+body fiducial, green on both. Each must lie within 15 % of the reference's (the issue's
+bound). The reference image is read in place, never copied.
 
-Measured (robot 2, default effects): backlight 239 vs 240, gradient 1.00 vs 0.96 DN per
-100 px, spring contrast 0.52 vs 0.47, fiducial contrast 0.46 vs 0.50; fiducial diameter
-7.5 vs 12.3 px, which the camera model cannot change (the geometry's reading of d2 = 80 um;
-at the spring's scale the rig's fiducial is ~52 um): a strict xfail below.
+Measured (robot 2, default effects): the rig's robot is 78 px wide (9.36 um per px), the
+twin's 118-119 sensor px (730 um / 6.17 um). Backlight 239 vs 237-239, gradient 1.00 vs
+0.97-1.01 DN per 100 px (centred crop), spring contrast 0.52 vs 0.47, fiducial contrast 0.46
+vs 0.50; fiducial diameter 7.5 px (70 um) vs 8.8-9.3 px for the twin's d2 = 80 um disc,
++18 to +24 %: a strict xfail below. The paper's own masks 2 and 3 of the same frame give
+7.9 and 7.7 px (74 and 72 um), so the rig's fiducials are 68-74 um, nearer d2 = 80 than
+any other of Fig. 2's labels (d1 = 45, l1 = 50): the geometry keeps d2.
 """
 
 from __future__ import annotations
@@ -21,7 +25,14 @@ import cv2
 import numpy as np
 import pytest
 
-from ufsmm_sim.appearance import frame_statistics, twin_crop_like_reference
+from ufsmm_sim.appearance import (
+    _largest_pair,
+    _mask,
+    frame_statistics,
+    robot_width_px,
+    twin_crop_like_reference,
+)
+from ufsmm_sim.catalog import PIXEL_SIZE_M
 from ufsmm_sim.sim import SimBackend
 from ufsmm_sim.tracking.colours import FIDUCIAL_HSV, RIG_FIG6_HSV, SPRING_HSV
 
@@ -50,6 +61,26 @@ def _twin_stats(ref_rgb, ref_stats, pose, seed):
     return frame_statistics(crop, boxes, FIDUCIAL_HSV["green"])
 
 
+def _centred_pose(ref_rgb, ref):
+    """The pose whose reference-like crop is centred on the optical axis (sensor centre):
+    there the radial vignetting adds no plane to the backlight. The crop sits where the
+    spring's centroid puts it, so one render at the origin says how far to move (image +x is
+    world +x, image +row world -y, PIXEL_SIZE_M per sensor px)."""
+    sim = SimBackend(robot=ROBOT, seed=0)
+    boxes = SPRING_HSV[sim.robot.spring_colour]
+    sim.reset(pose=(0.0, 0.0, 0.0))
+    rgb = sim.camera.grab().rgb
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    col, row = np.argwhere(_largest_pair(_mask(hsv, boxes))).mean(axis=0)[::-1]
+    scale = ref["robot_width"] / robot_width_px(rgb)  # ref px per sensor px
+    h, w = ref_rgb.shape[:2]
+    centre_col = col + ((w - 1) / 2 - ref["spring_centroid"][0]) / scale
+    centre_row = row + ((h - 1) / 2 - ref["spring_centroid"][1]) / scale
+    dc = (rgb.shape[1] - 1) / 2 - centre_col
+    dr = (rgb.shape[0] - 1) / 2 - centre_row
+    return (dc * PIXEL_SIZE_M, -dr * PIXEL_SIZE_M, 0.0)
+
+
 def test_level_and_contrasts_within_15_percent(reference):
     """Backlight level, spring contrast and fiducial contrast of twin frames at random
     places in the central view (default effects, random noise seeds)."""
@@ -68,8 +99,9 @@ def test_backlight_gradient_within_15_percent(reference):
     so this compares the backlight ramp itself (magnitude, mean of three noise seeds, within
     15 %; direction within 20 degrees on each)."""
     ref_rgb, ref = reference
+    pose = _centred_pose(ref_rgb, ref)
     # mean of three noise seeds: shot noise moves one crop's plane by ~8 % (0.08 DN / 100 px)
-    runs = [_twin_stats(ref_rgb, ref, (0.0, 0.0, 0.0), seed=k) for k in range(3)]
+    runs = [_twin_stats(ref_rgb, ref, pose, seed=k) for k in range(3)]
     grad = float(np.mean([t["gradient"] for t in runs]))
     assert abs(grad / ref["gradient"] - 1) <= TOL, (grad, ref["gradient"])
     for t in runs:
@@ -80,13 +112,26 @@ def test_backlight_gradient_within_15_percent(reference):
 @pytest.mark.xfail(
     strict=True,
     reason="issue 14 item 5: the twin's fiducial is drawn at the geometry's d2 = 80 um "
-    "(models/robot_geometry.yaml): 12.3 px at the reference's scale against the rig's 7.5 px "
-    "(~52 um at the spring's scale); the camera model cannot change a drawn size",
+    "(models/robot_geometry.yaml): 8.8 px at the reference's scale (the robot's width) "
+    "against the rig's 7.5 px (70 um; the paper's own masks 72-74 um); no Fig. 2 label is "
+    "nearer, and drawing the size measured here would test the figure against itself",
 )
 def test_fiducial_diameter_within_15_percent(reference):
     ref_rgb, ref = reference
     twin = _twin_stats(ref_rgb, ref, (0.3e-3, 0.2e-3, 0.0), seed=2)
     assert abs(twin["fiducial_diameter"] / ref["fiducial_diameter"] - 1) <= TOL
+
+
+def test_robot_width_is_the_drawn_width():
+    """robot_width_px on twin frames at random places in the view, against the drawn width:
+    W1 = 730 um over PIXEL_SIZE_M is 118.3 px; the half-level edge of the defocused, noisy
+    silhouette may move each side by up to half a pixel."""
+    rng = np.random.default_rng(11)
+    sim = SimBackend(robot=ROBOT, seed=3)
+    for _ in range(3):
+        sim.reset(pose=(rng.uniform(-2e-3, 2e-3), rng.uniform(-1.5e-3, 1.5e-3), 0.0))
+        width = robot_width_px(sim.camera.grab().rgb)
+        assert abs(width - 730e-6 / PIXEL_SIZE_M) <= 1.0, width
 
 
 def test_statistics_refuse_bad_frames():

@@ -14,11 +14,16 @@ percentile), and returns, in grey levels (OpenCV's BGR -> grey weights) and pixe
 ``fiducial_diameter``
     equivalent diameter ``sqrt(4 A / pi)`` of the fiducial's largest component, px;
 ``spring_span``
-    horizontal extent of the spring class, px (gives the frame's scale).
+    horizontal extent of the spring class, px;
+``robot_width``
+    outer width of the robot's dark silhouette, px (:func:`robot_width_px`): the frame's
+    scale, since the paper gives the robot's width (W1 = 719-735 um) and the twin draws 730.
 
 :func:`twin_crop_like_reference` renders a twin frame and cuts and resamples it to the scale
-of a reference crop (the spring's span sets it), so that both go through
-:func:`frame_statistics` at the same pixel size.
+of a reference crop (the robot's width sets it), so that both go through
+:func:`frame_statistics` at the same pixel size. The spring's span would not do: the rig's
+meander reaches past its frame (Fig. 6c: 88 px against a 78 px robot), the twin's sits
+inside its window (611 of 730 um), so scaling by it shrank the rig's pixels by 1.36.
 """
 
 from __future__ import annotations
@@ -31,6 +36,10 @@ BACKGROUND_FLOOR = 0.8
 
 BACKGROUND_MAX_SATURATION = 40
 """Backlight pixels have an HSV saturation below this (keeps out coloured annotations)."""
+
+SILHOUETTE_LEVEL = 0.5
+"""Silhouette pixels are darker than this fraction of the frame's 95th grey percentile (the
+half-level edge of a blurred dark body against the backlight)."""
 
 STAT_NAMES = (
     "background",
@@ -55,6 +64,34 @@ def _largest(mask: np.ndarray) -> np.ndarray:
     return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
 
 
+def robot_width_px(rgb: np.ndarray) -> float:
+    """Outer width of the robot's silhouette, px.
+
+    The largest connected region darker than ``SILHOUETTE_LEVEL`` x the 95th grey percentile
+    (the robot's silicon frame and body; annotation digits and the pink spring are separate
+    or lighter); its horizontal extent in each row, and the median of the widest quarter of
+    rows (the rails and the body's widest band; the rig's outline is irregular, so one row's
+    extent would not do).
+
+    Parameters
+    ----------
+    rgb : ndarray, shape (h, w, 3), uint8
+        A frame with the robot upright (probe up), as Fig. 6c.
+
+    Returns
+    -------
+    float
+        Width in px.
+    """
+    grey = cv2.cvtColor(np.asarray(rgb), cv2.COLOR_RGB2GRAY).astype(np.float64)
+    dark = grey < SILHOUETTE_LEVEL * np.percentile(grey, 95)
+    body = _largest(dark)
+    rows = np.nonzero(body.any(axis=1))[0]
+    extent = np.array([np.ptp(np.nonzero(body[r])[0]) + 1 for r in rows], float)
+    widest = np.sort(extent)[-max(1, len(extent) // 4) :]
+    return float(np.median(widest))
+
+
 def frame_statistics(rgb: np.ndarray, spring_hsv, fiducial_hsv) -> dict[str, float]:
     """The statistics of the module docstring for one frame.
 
@@ -67,7 +104,7 @@ def frame_statistics(rgb: np.ndarray, spring_hsv, fiducial_hsv) -> dict[str, flo
     Returns
     -------
     dict
-        ``STAT_NAMES``, ``spring_span`` (px), ``gradient_deg`` (direction of increasing
+        ``STAT_NAMES``, ``spring_span`` and ``robot_width`` (px), ``gradient_deg`` (direction of increasing
         backlight, image degrees: 0 = +column, 90 = +row) and ``spring_centroid``
         ((col, row) of the spring's pixels).
     """
@@ -96,6 +133,7 @@ def frame_statistics(rgb: np.ndarray, spring_hsv, fiducial_hsv) -> dict[str, flo
         "fiducial_contrast": (background - float(np.median(grey[fid]))) / background,
         "fiducial_diameter": float(np.sqrt(4 * fid.sum() / np.pi)),
         "spring_span": float(xs.max() - xs.min() + 1),
+        "robot_width": robot_width_px(rgb),
         "gradient_deg": float(np.degrees(np.arctan2(coef[1], coef[0]))),
         "spring_centroid": tuple(float(v) for v in np.argwhere(spring).mean(axis=0)[::-1]),
     }
@@ -112,9 +150,9 @@ def twin_crop_like_reference(sim, pose, ref_shape, ref_stats: dict, spring_hsv) 
     ref_shape : (h, w)
         Size of the reference crop, px.
     ref_stats : dict
-        :func:`frame_statistics` of the reference: its spring's span sets the scale, its
+        :func:`frame_statistics` of the reference: its robot's width sets the scale, its
         spring's centroid the place.
-    spring_hsv : HSV boxes of the twin's spring (its span and centroid at the sensor's scale).
+    spring_hsv : HSV boxes of the twin's spring (its centroid places the crop).
 
     Returns
     -------
@@ -124,8 +162,7 @@ def twin_crop_like_reference(sim, pose, ref_shape, ref_stats: dict, spring_hsv) 
     rgb = sim.camera.grab().rgb
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
     spring = _largest_pair(_mask(hsv, spring_hsv))
-    xs = np.nonzero(spring.any(axis=0))[0]
-    scale = ref_stats["spring_span"] / float(xs.max() - xs.min() + 1)  # ref px per twin px
+    scale = ref_stats["robot_width"] / robot_width_px(rgb)  # ref px per twin px
     anchor = np.argwhere(spring).mean(axis=0)[::-1]
     ref_anchor = ref_stats["spring_centroid"]
     h, w = ref_shape

@@ -63,8 +63,8 @@ class CameraEffects:
         Linear fall-off of the backlight across the sensor, fraction of its level per 100 px
         (0 = none), brighter towards ``backlight_ramp_deg``. The rig's Fig. 6c frame has a
         plane of 1.0 grey levels per 100 of its px on its 239 backlight
-        (``ufsmm_sim.appearance``); at its scale (1.125 sensor px per px, from the spring's
-        span) that is 0.37 % per 100 sensor px. Its wider Fig. 6a view falls off much more
+        (``ufsmm_sim.appearance``); at its scale (1.53 sensor px per px, from the robot's
+        width: 119 sensor px against its 78) that is 0.28 % per 100 sensor px. Its wider Fig. 6a view falls off much more
         (about 2x across the field), which the twin leaves out (the colour classes would not
         hold there).
     backlight_ramp_deg : float
@@ -80,7 +80,7 @@ class CameraEffects:
     full_well_e: float = 8000.0
     read_noise_dn: float = 1.0
     antialias_samples: int = 0
-    backlight_ramp: float = 0.0037
+    backlight_ramp: float = 0.0028
     backlight_ramp_deg: float = 170.0
 
     @classmethod
