@@ -59,7 +59,7 @@ import numpy as np
 from ufsmm_sim import units as U
 from ufsmm_sim.catalog import Rig, Robot
 from ufsmm_sim.geometry import Box, robot_shape
-from ufsmm_sim.scene import PartSpec, SceneSpec
+from ufsmm_sim.scene import PartSpec, SceneSpec, polygon_centroid
 from ufsmm_sim.spring_drawing import spring_drawing
 
 SILICON_DENSITY = 2329.0
@@ -91,6 +91,7 @@ SILICON_RGB = (0.07, 0.07, 0.08)
 NICKEL_RGB = (0.04, 0.04, 0.04)
 PART_RGBA = (0.16, 0.16, 0.18, 1.0)  # SU-8 parts: dark, slightly lighter than silicon
 OBSTACLE_RGBA = (0.05, 0.05, 0.06, 1.0)
+HOLE_RISE_M = 1e-6  # a part's drawn hole stands this far above its top face (drawn over it)
 
 # Where each fiducial colour sits. Fig. 6c's spring mask also picks up the probe fiducial
 # (the dot between the meanders), so the probe fiducial shares the spring's red family; the
@@ -649,7 +650,7 @@ def _add_part(world: ET.Element, asset: ET.Element, p: PartSpec, rig: Rig) -> fl
         from ufsmm_sim.convex import convex_pieces
 
         v = p.outline_m()
-        v = v - _polygon_centroid(v)
+        v = v - polygon_centroid(v)
         # MuJoCo meshes collide as their convex hull: a non-convex part (an L) is its convex
         # pieces, one mesh each (a convex polygon is one piece, named as before)
         pieces = convex_pieces(v)
@@ -679,6 +680,20 @@ def _add_part(world: ET.Element, asset: ET.Element, p: PartSpec, rig: Rig) -> fl
             material="part",
             **shape,
         )
+    # drawn through-holes: backlight-coloured discs through the part and 1 um above it (the
+    # renderer draws exact material colours, so they read as the bare backlight); visual
+    # class only, so contacts and mass are those of the solid outline (PartSpec.holes_m)
+    for k, (hx, hy, hd) in enumerate(p.holes_m):
+        ET.SubElement(
+            body,
+            "geom",
+            {"class": "visual"},
+            name=f"part_{p.name}_hole{k}",
+            type="cylinder",
+            pos=_mm([hx, hy, (t + HOLE_RISE_M) / 2]),
+            size=_mm([hd / 2, (t + HOLE_RISE_M) / 2]),
+            material="floor",
+        )
     return c_lin
 
 
@@ -696,14 +711,6 @@ def _fiducial(
         size=_mm([radius, FIDUCIAL_HEIGHT_M / 2]),
         material=material,
     )
-
-
-def _polygon_centroid(v: np.ndarray) -> np.ndarray:
-    x, y = v.T
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
-    c = x * y1 - x1 * y
-    a = c.sum() / 2
-    return np.array([np.sum((x + x1) * c), np.sum((y + y1) * c)]) / (6 * a)
 
 
 def compile_model(info: ModelInfo):

@@ -35,6 +35,13 @@ class PartSpec:
     density_kg_m3 : float
     vertices_m : tuple of (float, float)
         Polygon vertices (``shape="polygon"`` only).
+    holes_m : tuple of (float, float, float)
+        Round through-holes ``(x, y, diameter)`` in the part frame (about the outline's
+        centroid for a polygon, as the model places it), m: **drawn only** (the backlight shows
+        through them, as through the SU-8 parts of the paper's Fig. 6a). Contacts, mass and
+        film drag stay those of the solid outline: a hole inside the footprint changes no
+        contact, and its mass (a few %) and drag area are left out. Each hole lies wholly
+        inside the outline and apart from the others.
     """
 
     name: str
@@ -44,6 +51,7 @@ class PartSpec:
     thickness_m: float = 70e-6
     density_kg_m3: float = SU8_DENSITY
     vertices_m: tuple[tuple[float, float], ...] = ()
+    holes_m: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         where = f"part {self.name!r}"
@@ -68,6 +76,28 @@ class PartSpec:
                     f"{where}: polygon vertices must form a simple polygon (convex, or not, "
                     "like an L-part; no crossing edges, no zero-length edges)"
                 )
+
+        if self.holes_m:
+            self._check_holes(where)
+
+    def _check_holes(self, where: str) -> None:
+        h = np.asarray(self.holes_m, dtype=float)
+        if h.ndim != 2 or h.shape[1] != 3 or not np.all(np.isfinite(h)) or np.any(h[:, 2] <= 0):
+            raise ConfigError(f"{where}: holes_m must be finite (x, y, diameter > 0) triples")
+        v = self.outline_m()
+        if self.shape == "polygon":
+            v = v - polygon_centroid(v)
+        for x, y, d in h:
+            inside = _point_in_polygon(np.array([x, y]), v)
+            if not inside or _distance_to_outline(np.array([x, y]), v) < d / 2:
+                raise ConfigError(
+                    f"{where}: hole at ({x * 1e6:.1f}, {y * 1e6:.1f}) um, diameter "
+                    f"{d * 1e6:.1f} um, is not wholly inside the part's outline"
+                )
+        for i in range(len(h)):
+            for j in range(i + 1, len(h)):
+                if np.hypot(*(h[i, :2] - h[j, :2])) < (h[i, 2] + h[j, 2]) / 2:
+                    raise ConfigError(f"{where}: holes {i} and {j} overlap")
 
     def outline_m(self) -> np.ndarray:
         """Footprint outline in the part frame, shape (k, 2), metres (disk: 32-gon)."""
@@ -112,6 +142,118 @@ class PartSpec:
         return self.area_m2 * self.thickness_m * self.density_kg_m3
 
 
+def polygon_centroid(v: np.ndarray) -> np.ndarray:
+    """Area centroid of the simple polygon ``v`` (k, 2), same units."""
+    x, y = np.asarray(v, float).T
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    c = x * y1 - x1 * y
+    a = c.sum() / 2
+    return np.array([np.sum((x + x1) * c), np.sum((y + y1) * c)]) / (6 * a)
+
+
+def _point_in_polygon(p: np.ndarray, v: np.ndarray) -> bool:
+    """Even-odd ray test of point ``p`` (2,) against polygon ``v`` (k, 2)."""
+    x, y = v.T
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    crosses = (y > p[1]) != (y1 > p[1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = x + (p[1] - y) * (x1 - x) / (y1 - y)
+    return bool(np.count_nonzero(crosses & (p[0] < xc)) % 2)
+
+
+def _distance_to_outline(p: np.ndarray, v: np.ndarray) -> float:
+    """Least distance from ``p`` (2,) to the closed polyline ``v`` (k, 2)."""
+    a, b = v, np.roll(v, -1, 0)
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    return float(np.min(np.hypot(*(a + t[:, None] * ab - p).T)))
+
+
+FIG6A_UM_PER_PX = 21.0
+"""Scale of the paper's Fig. 6a view as stored in ``../shared/reference``: the robot in the
+green box is ~34 px across (W1 = 719-735 um), i.e. ~21 um per px (+-10 %)."""
+
+
+def fig6a_part(kind: str, name: str, pose=(0.0, 0.0, 0.0), scale: float = 1.0) -> PartSpec:
+    """One of the SU-8 parts of the paper's Fig. 6a, outline and holes as measured there.
+
+    Measured on ``../shared/reference/fig6-trackers-on-rig-frames.png`` (panel a, each part
+    de-rotated; px at ``FIG6A_UM_PER_PX``):
+
+    ``"u"``
+        47 x 56 px (~1.0 x 1.2 mm) with a 7 px slot up the middle from the open side to 0.57
+        of the height, and three ~5 px holes (~110 um): one in the closed end's left corner,
+        one in each leg near its end.
+    ``"l"``
+        an L of 58 x 42 px (~1.2 x 0.9 mm): an 18 px bar and a 22 px leg down from its right
+        end, with three ~6 px holes (~125 um): at the bar's free end, where the bar meets the
+        leg, and at the leg's foot.
+
+    Parameters
+    ----------
+    kind : {"u", "l"}
+    name : str
+    pose : (x_m, y_m, theta_rad)
+    scale : float
+        Size factor on the measured part (1: as Fig. 6a; 150 um / 1.2 mm ~ 0.13 gives the
+        150 um footprint of the experiments of Fig. 8).
+
+    Returns
+    -------
+    PartSpec
+        A ``polygon`` part with ``holes_m``.
+    """
+    if not (np.isfinite(scale) and scale > 0):
+        raise ConfigError(f"fig6a_part: scale must be finite and > 0, got {scale!r}")
+    k = FIG6A_UM_PER_PX * 1e-6 * scale  # m per Fig. 6a px
+    if kind == "u":
+        w, h, slot, depth = 47.0, 56.0, 7.0, 0.57 * 56.0
+        # closed end up (+y), the slot opens at -y
+        verts = [
+            (-w / 2, -h / 2),
+            (-slot / 2, -h / 2),
+            (-slot / 2, -h / 2 + depth),
+            (slot / 2, -h / 2 + depth),
+            (slot / 2, -h / 2),
+            (w / 2, -h / 2),
+            (w / 2, h / 2),
+            (-w / 2, h / 2),
+        ]
+        holes = [
+            (-w / 2 + 10, h / 2 - 9, 5.0),
+            (-w / 2 + 10, -h / 2 + 9, 5.0),
+            (w / 2 - 8, -h / 2 + 9, 5.0),
+        ]
+    elif kind == "l":
+        w, h, bar, leg = 58.0, 42.0, 18.0, 22.0
+        verts = [
+            (-w / 2, h / 2),
+            (-w / 2, h / 2 - bar),
+            (w / 2 - leg, h / 2 - bar),
+            (w / 2 - leg, -h / 2),
+            (w / 2, -h / 2),
+            (w / 2, h / 2),
+        ]
+        holes = [
+            (-w / 2 + 8, h / 2 - 9, 6.0),
+            (w / 2 - 11, h / 2 - 9, 6.0),
+            (w / 2 - 10, -h / 2 + 9, 6.0),
+        ]
+    else:
+        raise ConfigError(f"fig6a_part: kind {kind!r} is not one of ['u', 'l']")
+    v = np.array(verts) * k
+    c = polygon_centroid(v)
+    return PartSpec(
+        name=name,
+        shape="polygon",
+        pose=tuple(float(a) for a in pose),
+        vertices_m=tuple(tuple(float(a) for a in p) for p in v),
+        holes_m=tuple(
+            (float(x * k - c[0]), float(y * k - c[1]), float(d * k)) for x, y, d in holes
+        ),
+    )
+
+
 def _is_simple(v: np.ndarray) -> bool:
     """Whether the closed polyline ``v`` (k, 2) is a simple polygon: non-zero edges, no two
     non-adjacent edges touching, non-zero area."""
@@ -134,7 +276,13 @@ def _is_simple(v: np.ndarray) -> bool:
             c, d = v[j], v[(j + 1) % n]
             d1, d2 = cross(a, b, c), cross(a, b, d)
             d3, d4 = cross(c, d, a), cross(c, d, b)
-            if d1 * d2 <= 0 and d3 * d4 <= 0:
+            if d1 == 0 and d2 == 0:
+                # collinear (e.g. the two leg ends of a U): they touch only if they overlap
+                u = b - a
+                t = sorted((np.dot(c - a, u), np.dot(d - a, u)))
+                if t[1] >= 0 and t[0] <= np.dot(u, u):
+                    return False
+            elif d1 * d2 <= 0 and d3 * d4 <= 0:
                 return False
     return True
 

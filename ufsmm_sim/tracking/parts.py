@@ -163,16 +163,19 @@ class PartDetector:
             area = stats[k, cv2.CC_STAT_AREA]
             if area < 20:
                 continue
-            ys, xs = np.nonzero(
-                labels[
-                    stats[k, 1] : stats[k, 1] + stats[k, 3], stats[k, 0] : stats[k, 0] + stats[k, 2]
-                ]
-                == k
-            )
-            pts = np.stack([xs + stats[k, 0], ys + stats[k, 1]], 1).astype(np.float32)
+            x0, y0 = stats[k, 0], stats[k, 1]
+            blob = (labels[y0 : y0 + stats[k, 3], x0 : x0 + stats[k, 2]] == k).astype(np.uint8)
+            # the part's footprint: the component with its holes filled (SU-8 parts have
+            # through-holes, Fig. 6a; PartSpec.holes_m), so that area and centroid are the
+            # outline's; a component without holes is unchanged
+            outer, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            filled = cv2.drawContours(np.zeros_like(blob), outer, -1, 1, thickness=-1) | blob
+            ys, xs = np.nonzero(filled)
+            area = len(xs)
+            pts = np.stack([xs + x0, ys + y0], 1).astype(np.float32)
             (cx, cy), _, ang = cv2.minAreaRect(pts)
-            # float centroid of the component (sub-pixel); minAreaRect only for orientation
-            centre = cents[k] + [c0, r0]
+            # float centroid of the filled footprint (sub-pixel); minAreaRect for orientation
+            centre = np.array([xs.mean() + x0, ys.mean() + y0]) + [c0, r0]
             blobs.append((area, centre, math.radians(ang)))
         # global greedy assignment, shortest (part, blob) distance first: a part iterated
         # first can no longer take a blob that is another part's own (nearer) continuation
