@@ -48,7 +48,14 @@ import numpy as np
 from ufsmm_sim import convex as cv
 from ufsmm_sim.control.controller import ForceRequest, Observation, heading_of, push_axis, wrap
 from ufsmm_sim.control.planner import Footprint, Leg, NoRoute, Planner, PlannerSettings
-from ufsmm_sim.control.pushing import NoPush, PartShape, PushSegment, PushSettings, push_candidates
+from ufsmm_sim.control.pushing import (
+    NoPush,
+    PartShape,
+    PushSegment,
+    PushSettings,
+    continuation_segment,
+    push_candidates,
+)
 
 ALIGN_PULL_N = 0.6e-6
 """Pull along the wanted heading while turning in place: below static friction, so the robot
@@ -229,6 +236,7 @@ class Autopilot:
         self._mark_contact = False
         self._continuing = False
         self._continued = 0
+        self._rest: list[PushSegment] = []  # the planned pushes after an intermediate one
         self._plans_this_task = 0
         self._trace_t = 0.0
         self._hd_prev: float | None = None
@@ -421,7 +429,8 @@ class Autopilot:
                     return np.zeros(2), th
                 self.attempts[self.task_i] += 1
                 self._attempt_issue = ""
-            self._continuing = False
+            continuing, self._continuing = self._continuing, False
+            rest, self._rest = (self._rest if continuing else []), []
             pose = parts[task.part]
             goal = np.asarray(task.goal_m, dtype=float)
             if float(np.hypot(*(pose[:2] - goal))) <= 0.5 * task.tolerance_m:
@@ -431,10 +440,21 @@ class Autopilot:
             obstacles = self._obstacles(parts)
             self.planner.set_obstacles(obstacles)
             others = {k: v for k, v in obstacles.items() if k != task.part}
+            plans = []
+            if rest:
+                # the planned second push first, from where the part really is (a fresh
+                # plan re-aims it at the goal, a few degrees off: see continuation_segment)
+                seg, why = continuation_segment(
+                    self.planner, rest[0], self.shapes[task.part], pose, others, self.s.push
+                )
+                if seg is not None:
+                    plans.append([seg, *rest[1:]])
+                else:
+                    self._note(t, f"planned second push not continued: {why}")
             try:
                 # a final push may stop up to half the tolerance short, where the part first
                 # touches what its goal lies against (a re-plan after a slip is slanted)
-                plans = push_candidates(
+                plans += push_candidates(
                     self.planner,
                     task.part,
                     self.shapes[task.part],
@@ -445,7 +465,8 @@ class Autopilot:
                     end_slack_m=0.5 * task.tolerance_m,
                 )
             except NoPush as exc:
-                return self._plan_failed(t, th, f"{task.part}: {exc}")
+                if not plans:
+                    return self._plan_failed(t, th, f"{task.part}: {exc}")
         else:  # pragma: no cover - segments are planned afresh at every plan phase
             plans = [self._segments]
         # the first plan whose approach pose the robot can be routed to
@@ -524,7 +545,8 @@ class Autopilot:
                     f"{np.hypot(*(p - goal)) * 1e6:.0f} um from its goal",
                 )
             else:
-                # re-plan the rest from where the part is now
+                # continue with the planned rest from where the part is now
+                self._rest = list(self._segments[1:])
                 self._segments = []
                 self._continuing = True
                 self._start_back_off(t, "plan")

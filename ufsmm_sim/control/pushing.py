@@ -480,6 +480,88 @@ def push_candidates(
     return plans
 
 
+CONTINUE_MAX_MISS_M = 15e-6
+"""Largest sideways miss of the planned second line (the part's centre off it after the first
+push) that :func:`continuation_segment` accepts (the part's sweep allowance grows by the miss; the
+largest seen on the failing layouts was 8 um; a larger miss is left to a fresh plan)."""
+
+
+def continuation_segment(
+    planner: Planner,
+    planned: PushSegment,
+    shape: PartShape,
+    pose,
+    others: dict[str, np.ndarray],
+    settings: PushSettings,
+) -> tuple[PushSegment | None, str]:
+    """The planned second push of a two-push plan, continued from where the first push really
+    left the part (``pose``, detected), or ``(None, why not)``.
+
+    A push to an intermediate point ends a few um off it (measured on the failing layouts:
+    15-17 um in all, 8 um sideways of the second line). Planning afresh from there re-aims the
+    push at the goal, a few degrees off the planned heading; where the goal lies against a face
+    (a dock, a placed part) the slanted push meets the face well before the goal, and where the
+    corridor was tight the turned robot (its far corner swings ~1 mm x the angle) comes within
+    the margin of a neighbour, so the re-plan was refused and the task failed although the
+    planned line was still clear. The continuation keeps the planned *line*, its end and the
+    robot's planned place on it: it starts at the part's projection on the line, the robot
+    stands (and is checked) exactly where the plan put it, and the part sits ``d`` (its
+    sideways miss) off the probe's planned place on its face (the push's steer brings it back
+    onto the line; ``d`` stays inside the push's slip dead band). Every point of the part's
+    sweep then lies within ``d`` of the planned sweep, so only the part's allowance changes,
+    by the measured miss: the sweep from its detected outline to the planned end may overlap
+    others by :data:`PART_TOUCH_M` + ``d``; the robot keeps the full ``push_margin_m`` along
+    the push and the run-in, the approach pose the planner's margin. A miss above
+    :data:`CONTINUE_MAX_MISS_M`, a part already at the line's end, or a probe-to-part offset
+    past the stable limit is refused.
+    """
+    p = np.asarray(pose[:2], dtype=float)
+    theta = float(pose[2])
+    u, n = planned.direction, planned.normal
+    along = float((p - planned.start) @ u)
+    miss = float((p - planned.start) @ n)
+    if abs(miss) > CONTINUE_MAX_MISS_M:
+        return None, (
+            f"the part is {abs(miss) * 1e6:.0f} um off the planned line (at most "
+            f"{CONTINUE_MAX_MISS_M * 1e6:.0f} um)"
+        )
+    if along > planned.length_m - settings.min_push_m / 10:
+        return None, "the part is already at the end of the planned line"
+    start = planned.start + u * along
+    contact = shape.support(theta, -u)
+    # the probe's place relative to the part: the planned offset minus the part's miss
+    rel = planned.offset_m - miss
+    lim = max_offset(
+        shape,
+        theta,
+        planned.heading,
+        planner.footprint.probe_half_width_m,
+        settings.stable_fraction,
+    )
+    if abs(rel) > max(lim, abs(planned.offset_m)) + 1e-12:
+        return None, (
+            f"the probe would push the part {abs(rel) * 1e6:.0f} um off-centre (stable up "
+            f"to {lim * 1e6:.0f} um)"
+        )
+    end_outline = shape.at(
+        (planned.end[0], planned.end[1], aligned_heading(shape, theta, planned.heading))
+    )
+    swept = cv.hull(np.concatenate([shape.at((p[0], p[1], theta)), end_outline]))
+    for name, poly in others.items():
+        if cv.overlap(swept, poly, -(PART_TOUCH_M + abs(miss))):
+            return None, f"the part would run into {name}"
+    why = "no lead-in"
+    for lead in dict.fromkeys((planned.lead_in_m, *settings.lead_in_m)):
+        seg = replace(planned, start=start, contact_m=contact, lead_in_m=lead)
+        why = _robot_blocker(planner, seg, settings)
+        if why is None:
+            room = steer_room(planner, seg, 0.25 * settings.push_margin_m)
+            return replace(seg, max_steer_rad=min(room, planned.max_steer_rad)), ""
+        if "while pushing" in why:
+            break
+    return None, why
+
+
 def plan_push(
     planner: Planner,
     part: str,
