@@ -3,11 +3,11 @@
 autopilot) with 0 frames above the threshold in true force, and every failure has a reason.
 
     env PYTHONPATH=. python benchmarks/campaign_acceptance.py [--seeds 0:34] [--out DIR]
-        [--workers N | --ray auto]
+        [--workers N | --ray auto] [--result FILE.md]
 
 Default: all six kinds x seeds 0-33 = 204 runs on every local core. Writes the campaign's
 outputs to --out (failing runs' folders kept for replay) and the verdict with the per-kind
-table to benchmarks/results/campaign_acceptance.md.
+table to benchmarks/results/campaign_acceptance.md (or --result: a slice gets its own file).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ def main() -> None:
     ap.add_argument("--out", default="runs/campaign_acceptance")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--ray", default=None)
+    ap.add_argument("--result", default=str(OUT), help="the markdown record to write")
     args = ap.parse_args()
     kinds, seeds = parse_kinds(args.kinds), parse_seeds(args.seeds)
 
@@ -49,13 +50,14 @@ def main() -> None:
         f"run(s) had frames above the threshold in true force; {no_reason} failure(s) without "
         "a reason."
     )
+    extra = "" if Path(args.result).resolve() == OUT else f" --result {args.result}"
     text = (
         "# Issue 13 acceptance: generated layouts\n\n"
         f"`env PYTHONPATH=. python benchmarks/campaign_acceptance.py --kinds {args.kinds} "
-        f"--seeds {args.seeds}`\n\n{verdict}\n\n" + markdown(c).split("\n", 1)[1]
+        f"--seeds {args.seeds}{extra}`\n\n{verdict}\n\n" + markdown(c).split("\n", 1)[1]
     )
     print(text)
-    OUT.write_text(text)
+    Path(args.result).write_text(text)
 
 
 if __name__ == "__main__":
