@@ -38,8 +38,6 @@ import time
 from io import BytesIO
 from pathlib import Path
 
-from ufsmm_sim.machine import cpu_name
-
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "benchmarks" / "results" / "scene.md"
 SIZES = (1, 4, 8, 16)
@@ -152,6 +150,9 @@ def export(rev: str, into: Path) -> Path:
 
 
 def machine() -> str:
+    # imported here: the worker also runs in the baseline tree, which predates machine.py
+    from ufsmm_sim.machine import cpu_name
+
     model = cpu_name()
     import mujoco
     import numpy as np
@@ -224,9 +225,9 @@ def main() -> None:
             "contact, the robot on one floor contact). Baseline and current alternate repeat by repeat, "
             "so the ratio of one run is what to compare; the absolute numbers move with the load.",
             "",
-            f"Machine: {info}. The machine is a shared 2-core VM that other jobs load heavily "
-            "while this runs: absolute factors are low and noisy, the CPU-time ratios of this "
-            "one run are the result.",
+            f"Machine: {info}. The machine is a shared 2-core VM: under other jobs' load "
+            "(the load average above) the wall-clock factors drop and scatter, the CPU-time "
+            "factors and the ratios of this one run much less.",
             "",
             "Scene: robot 2 on the +y coil at 1.5 A pushes min(N, 4) 150 um squares into a "
             "wall; the other N - 4 lie at rest in a grid beside its path.",
