@@ -478,7 +478,7 @@ def _least_squares(prob, x, free, which, h, max_nfev, bounds, xtol=3e-3, ftol=1e
 def _scan(
     prob, x, direction, which, bounds, span=(0.4, 2.5), n_coarse: int = 11
 ) -> tuple[np.ndarray, dict]:
-    """Grid search along ``direction`` (log scales, entries 0 or 1) on segments ``which``: ``n_coarse``
+    """Grid search along ``direction`` (log scales) on segments ``which``: ``n_coarse``
     points over ``span`` (factors of the start), then 7 around the best, then the parabola
     through the best points. Every grid of a pass is one parallel batch."""
     lo, hi = math.log(span[0]), math.log(span[1])
@@ -502,9 +502,10 @@ def _scan(
     grid, cost, per_seg = grid[order], cost[order], per_seg[order]
     s_best = _parabola_min(grid, cost)
     bl, bh = math.log(bounds[0]), math.log(bounds[1])
-    # keep every moved parameter inside the bounds (directions here are 0 / +1 per entry)
-    moved = direction > 0
-    s_lo, s_hi = np.max(bl - x[moved]), np.min(bh - x[moved])
+    # keep every moved parameter inside the bounds
+    moved = direction != 0
+    ends = np.sort(np.stack([(bl - x[moved]), (bh - x[moved])]) / direction[moved], axis=0)
+    s_lo, s_hi = np.max(ends[0]), np.min(ends[1])
     s_best = float(np.clip(s_best, s_lo, s_hi))
     info = {
         "grid_log_scale": grid.tolist(),
@@ -514,6 +515,31 @@ def _scan(
         "at_edge": bool(j in (0, len(coarse) - 1)),
     }
     return x + direction * s_best, info
+
+
+def profile_direction(J: np.ndarray, k: int) -> np.ndarray:
+    """Direction of the linearised profile of parameter ``k``: a unit change of log scale
+    ``k`` with every other parameter re-fitted to first order,
+    ``d_o = -(J_o^T J_o)^-1 J_o^T J_k``.
+
+    Parameters
+    ----------
+    J : ndarray (m, n)
+        Jacobian of the (pseudo-)residuals in log scales.
+    k : int
+
+    Returns
+    -------
+    ndarray (n,)
+        ``d[k] = 1``; the others' log-scale changes per unit of log scale ``k``.
+    """
+    n = J.shape[1]
+    d = np.zeros(n)
+    d[k] = 1.0
+    o = [j for j in range(n) if j != k]
+    if o:
+        d[o] = -np.linalg.lstsq(J[:, o], J[:, k], rcond=1e-12)[0]
+    return d
 
 
 def _parabola_min(grid: np.ndarray, cost: np.ndarray) -> float:
@@ -640,14 +666,21 @@ def _small_sample_factor(counts: tuple[int, int]) -> float:
 
 
 def systematic_shifts(
-    prob: FitProblem, J_blocks: list[np.ndarray], r_blocks: list[np.ndarray], sigmas: dict
+    prob: FitProblem,
+    J_blocks: list[np.ndarray],
+    r_blocks: list[np.ndarray],
+    sigmas: dict,
+    per_session: tuple[str, ...] = (),
 ) -> dict[str, np.ndarray]:
     """Log-scale shift of the estimate per 1-sigma systematic error of the observations.
 
     ``sigmas`` maps an error of :meth:`FitProblem.observation_directions` to its 1-sigma
     size: a scalar (common to all sessions) or a list per session. The shift is the
     Gauss-Newton response ``-(J^T J)^+ J^T dr`` to the residual change ``dr`` (through the
-    robust loss' slope); the shifts of different sources add in quadrature.
+    robust loss' slope); the shifts of different sources add in quadrature. An error named
+    in ``per_session`` is independent from session to session: one shift per session
+    (``"name[k]"``), which add in quadrature too (a common error of the same size partly
+    cancels between sessions; independent ones do not).
     """
     n = J_blocks[0].shape[1]
     A = sum(J.T @ J for J in J_blocks if len(J))
@@ -657,14 +690,20 @@ def systematic_shifts(
         per = np.broadcast_to(np.asarray(sig, float), (len(prob.sessions),))
         if not np.any(per):
             continue
-        g = np.zeros(n)
+        g = np.zeros((len(prob.sessions), n))
         for i, (J, rt) in enumerate(zip(J_blocks, r_blocks, strict=True)):
             if not len(J):
                 continue
             v = prob.observation_directions(i)[name]
             v = v * robust_slope(rt, prob.weights.robust_scale)
-            g += per[prob.segments[i].session] * (J.T @ v)
-        out[name] = -Ainv @ g
+            k = prob.segments[i].session
+            g[k] += per[k] * (J.T @ v)
+        if name in per_session:
+            for k in range(len(prob.sessions)):
+                if per[k]:
+                    out[f"{name}[{k}]"] = -Ainv @ g[k]
+        else:
+            out[name] = -Ainv @ g.sum(axis=0)
     return out
 
 
@@ -673,9 +712,13 @@ ROUGHNESS_PROBE = 0.003
 inside the basin, where the smooth part of the cost changes by ~1e-3)."""
 
 TRACKER_OFFSET_SIGMA_PX = 0.2
-"""1-sigma systematic deflection error of the colour tracker in contact, px. Measured on the
-twin's noisy frames of robot 6 (pushes of 1-14 px): the mean error along the force was
--0.25 to +0.02 px per session (mean -0.13 px), an offset rather than a scale."""
+"""1-sigma systematic deflection error of the colour tracker in contact, px, independent from
+session to session. Measured on the twin's noisy frames of robot 6 (pushes of 1-14 px): the
+mean error along the force was -0.25 to +0.02 px per session (mean -0.13 px), an offset
+rather than a scale; on the identification sessions of issue 15 (4 draws) +0.14 to +0.16 px
+on the wall session and -0.06 to -0.02 px on the post session: the offset depends on the
+session (push direction, obstacle), so it is propagated per session
+(:func:`systematic_shifts` ``per_session``), not as one error common to all."""
 
 STIFFNESS_DRIFT_N = 0.08e-6
 """Table I's repeatability: the 8-day spread of a spring's stiffness changes the force of a
@@ -1119,6 +1162,26 @@ def fit(
             t0,
             {"message": str(sol.message), "nfev": int(sol.nfev), "njev": int(sol.njev or 0)},
         )
+        # --- stage D: the friction profile. Free motion sees friction only through the speed
+        # offset mu W' / c, so friction trades against the Ni / drag ratio (a speed scale) at
+        # ~F_mag / (mu W') : 1: in the 20 draws of issue 15 a +0.6 % Ni / drag error held
+        # friction +20 % off, in a valley stage C's 3 % differences do not follow (cost at
+        # the truth 2.07, at C's point 2.21). A grid along the valley (the linearised profile:
+        # friction stepped, every other parameter re-fitted to first order with C's Jacobian)
+        # has no basin to be caught in.
+        if "friction" in names and len(names) > 1 and sol.jac is not None:
+            t0 = time.perf_counter()
+            kf = names.index("friction")
+            d_prof = profile_direction(np.asarray(sol.jac, float), kf)
+            x, info_d = _scan(prob, x, d_prof, None, bounds, span=(1 / 1.5, 1.5), n_coarse=9)
+            info_d.pop("per_segment_cost")
+            info_d["direction"] = dict(zip(names, d_prof.tolist(), strict=True))
+            if info_d["at_edge"]:
+                notes.append(
+                    "stage D: the friction profile's best grid point is at the edge of x0.67-1.5 "
+                    "of stage C's friction; the result may lie outside the scanned range"
+                )
+            log_stage("D: friction profile", x, float(min(info_d["cost"])), t0, {"scan": info_d})
         # --- polish and uncertainty from a Jacobian with a 5 % step (wider than the 3 % of the
         # least-squares stages: it averages over more of the stick-slip roughness)
         t0 = time.perf_counter()
@@ -1174,7 +1237,7 @@ def fit(
             if stiffness_sigma is None
             else stiffness_sigma,
         }
-        shifts = systematic_shifts(prob, Jn, r_blocks, sig_sys)
+        shifts = systematic_shifts(prob, Jn, r_blocks, sig_sys, per_session=("tracker_offset_px",))
         sys_sd = np.sqrt(sum(v**2 for v in shifts.values())) if shifts else np.zeros(n)
         # roughness: parameters whose cost differs from the optimum's by less than twice the
         # objective's jitter are indistinguishable (profile half-width of the quadratic model)
