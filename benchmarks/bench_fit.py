@@ -5,8 +5,9 @@ process) and on a local process pool of every core (and on a local Ray instance 
 Prints a table and writes benchmarks/results/fit.md with the machine line.
 
 Run from the repository root: ``env PYTHONPATH=. python benchmarks/bench_fit.py
-[--repeats 3] [--ray] [--baseline]`` (``--baseline``: also the joint fit without the staged
-start, with 30 least-squares evaluations, as the first version did it).
+[--repeats 3] [--ray] [--baseline] [--without-profile]`` (``--baseline``: also the joint fit
+without the staged start, with 30 least-squares evaluations, as the first version did it;
+``--without-profile``: also the pool fit without stage D, the friction profile).
 """
 
 from __future__ import annotations
@@ -52,6 +53,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--ray", action="store_true", help="also on a local Ray instance")
     ap.add_argument("--baseline", action="store_true", help="also the joint fit alone")
+    ap.add_argument(
+        "--without-profile",
+        action="store_true",
+        help="also the pool fit without stage D (the friction profile), for its cost",
+    )
     args = ap.parse_args()
 
     import numpy as np
@@ -75,6 +81,8 @@ def main() -> None:
     configs = [("inline (1 process)", {"workers": 1}), (f"process pool ({cores})", {})]
     if args.ray:
         configs.append((f"Ray, local ({cores} CPUs)", {"ray_address": "local"}))
+    if args.without_profile:
+        configs.append((f"process pool ({cores}), without stage D", {"friction_profile": False}))
     if args.baseline:
         configs.append(
             (
@@ -121,7 +129,8 @@ def main() -> None:
         "# fit wall time",
         "",
         f"`env PYTHONPATH=. python benchmarks/bench_fit.py --repeats {args.repeats}"
-        f"{' --ray' if args.ray else ''}{' --baseline' if args.baseline else ''}`: the wall "
+        f"{' --ray' if args.ray else ''}{' --baseline' if args.baseline else ''}"
+        f"{' --without-profile' if args.without_profile else ''}`: the wall "
         f"and post identification sessions of robot 6 ({durations[0]:.2f} s + "
         f"{durations[1]:.2f} s at 40 Hz, tracked on noisy frames, recorded in {t_rec:.0f} s) "
         "under issue 15's hidden values, six scales fitted from the default rig "

@@ -22,6 +22,7 @@ from ufsmm_sim.twin.fit import (
     bootstrap_steps,
     expand_params,
     identifiability,
+    profile_direction,
     robust,
     robust_slope,
 )
@@ -73,6 +74,31 @@ def test_segment_bootstrap_matches_the_monte_carlo_spread_iid_does_not():
     assert mc == pytest.approx(1 / math.sqrt(24), rel=0.25)
     assert np.median(boot_sd) == pytest.approx(mc, rel=0.25)
     assert np.median(iid_sd) < 0.3 * mc  # what the Gauss-Newton covariance alone reports
+
+
+def test_profile_direction_follows_a_narrow_valley_to_the_least_squares_optimum():
+    """Linear residuals r0 + J x with a valley like friction's (parameter 2 trades against
+    a small change of parameters 0 and 1): the least-squares optimum over parameter 2 with
+    the others re-fitted lies on the line through the others' optimum along
+    ``profile_direction``, and a change of parameter 2 alone (the others held) is worse."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        A = rng.normal(size=(60, 3))
+        A[:, 2] = 0.03 * (A[:, 0] - A[:, 1]) + 1e-3 * rng.normal(size=60)  # nearly collinear
+        r0 = rng.normal(size=60)
+        x_opt = -np.linalg.lstsq(A, r0, rcond=None)[0]
+        d = profile_direction(A, 2)
+        assert d[2] == 1.0
+        # others re-fitted at parameter 2 = 0, then along d: reaches x_opt exactly
+        x0 = np.zeros(3)
+        x0[:2] = -np.linalg.lstsq(A[:, :2], r0, rcond=None)[0]
+        t = x_opt[2]
+        assert np.allclose(x0 + t * d, x_opt, atol=1e-8)
+        # moving parameter 2 alone from x0 to its optimum (the others held) costs more:
+        # the valley is what a one-parameter scan cannot follow
+        c_opt = 0.5 * float(np.sum((r0 + A @ x_opt) ** 2))
+        c_alone = 0.5 * float(np.sum((r0 + A @ (x0 + t * np.array([0.0, 0.0, 1.0]))) ** 2))
+        assert c_alone > c_opt + 1e-3
 
 
 # ------------------------------------------------------------------------- identifiability

@@ -44,7 +44,16 @@ friction +11 % at cost 95 against 5.2 at the truth in the issue's case). Hence:
   the free-motion cost cannot change along this line.
 * **Stage C, joint polish**: trust-region least squares (scipy ``trf``, log parameters, forward
   differences with a 3 % step, larger than the stick-slip roughness) on all segments from
-  stage B's point, then one Gauss-Newton step with a forward-difference Jacobian (5 % step).
+  stage B's point.
+* **Stage D, the friction profile**: free motion sees friction only through the speed offset
+  ``mu W' / c``, a few % of the speed, so friction trades against the Ni / drag ratio (a
+  speed scale) at about ``F_mag / (mu W')`` to one: a 0.6 % error of that ratio holds friction
+  20 % off (issue 15's draws, seed 1: cost 2.21 at stage C's point, 2.07 at the truth, and
+  the cost along friction with the others at the truth is smallest at the truth). Stage C's
+  3 % differences do not follow that narrow valley. A grid along the linearised profile
+  (friction stepped over x0.67-1.5, every other parameter re-fitted to first order with
+  stage C's Jacobian: :func:`profile_direction`) does; then one Gauss-Newton step with a
+  forward-difference Jacobian (5 % step).
 
 Sessions without both free and contact segments, or fits that do not include the Ni moment
 and the drag, go straight to stage C from the start; the identifiability report then says
@@ -62,8 +71,8 @@ Uncertainty and identifiability
   small-sample factor ``t(0.975, N-S) / 1.96 * sqrt(N / (N-S))`` for the ``N`` segments in
   ``S`` strata that inform a parameter, and combined in quadrature with
   (a) systematic errors of the observations propagated through the Gauss-Newton response
-  (:func:`systematic_shifts`: the tracker's deflection bias in contact,
-  :data:`TRACKER_OFFSET_SIGMA_PX`; a rig session's stiffness drift, :data:`STIFFNESS_DRIFT_N`)
+  (:func:`systematic_shifts`: the tracker's deflection bias in contact, independent per
+  session, :data:`TRACKER_OFFSET_SIGMA_PX`; a rig session's stiffness drift, :data:`STIFFNESS_DRIFT_N`)
   and (b) the objective's roughness: the cost is evaluated 0.3 % away from the solution, and
   parameters whose cost differs by less than twice that jitter are indistinguishable (the
   profile half-width ``sqrt(4 jitter (J^T J)^-1_kk)``).
@@ -78,8 +87,8 @@ Uncertainty and identifiability
 Cost
 ----
 One evaluation replays every segment once (the sessions' length of physics, ~0.07 s per
-simulated second per core on a quiet machine here); a fit takes ~80-110 evaluations
-(A ~45, B 15, C ~25, polish and uncertainty 14), those of one stage in one parallel batch
+simulated second per core on a quiet machine here); a fit takes ~95-150 evaluations
+(A ~45, B 15, C ~25, D 13, polish and uncertainty 14), those of one stage in one parallel batch
 (:mod:`ufsmm_sim.parallel`: all cores, or Ray). ``benchmarks/bench_fit.py`` times it.
 """
 
@@ -999,6 +1008,7 @@ def fit(
     n_boot: int = 2000,
     seed: int = 0,
     staged: bool = True,
+    friction_profile: bool = True,
     errors: bool = True,
     max_segment_frames: int = 24,
     tracker_offset_sigma_px: float | None = None,
@@ -1033,6 +1043,9 @@ def fit(
         Bootstrap resamples for the intervals.
     staged : bool
         Stages A and B before the joint fit (default; False: the joint fit from ``x0``).
+    friction_profile : bool
+        Stage D, the grid along friction's linearised profile after the joint fit (default;
+        False: the fit as before issue 15's friction bias was traced, for comparison).
     tracker_offset_sigma_px : float, optional
         1-sigma systematic deflection error of the tracker in contact (default
         :data:`TRACKER_OFFSET_SIGMA_PX`), propagated into the intervals.
@@ -1169,7 +1182,7 @@ def fit(
         # the truth 2.07, at C's point 2.21). A grid along the valley (the linearised profile:
         # friction stepped, every other parameter re-fitted to first order with C's Jacobian)
         # has no basin to be caught in.
-        if "friction" in names and len(names) > 1 and sol.jac is not None:
+        if friction_profile and "friction" in names and len(names) > 1 and sol.jac is not None:
             t0 = time.perf_counter()
             kf = names.index("friction")
             d_prof = profile_direction(np.asarray(sol.jac, float), kf)
