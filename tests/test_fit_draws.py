@@ -99,14 +99,12 @@ def test_95_percent_intervals_cover_the_truth(draws):
     assert all(n >= 17 for n in cov.values()), (cov, _table(draws))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 15, open: friction's interval under-covers on the 60 nm film (measured 15 of "
-    "20 draws; friction biased upwards by 9.7-37.6 % in 9 draws): free motion sees it only "
-    "through mu W' / c, below the objective's stick-slip jitter at 5 %, and the bootstrap "
-    "does not capture that bias",
-)
 def test_friction_interval_covers_the_truth(draws):
+    """Friction on its own: the weakest parameter (free motion sees it only through the speed
+    offset mu W' / c, so it trades against the Ni / drag ratio at ~F_mag / (mu W') to one).
+    Before the fit's stage D (a grid along friction's linearised profile) it came out biased
+    upwards by 9.7-37.6 % in 9 draws and its interval covered the truth in 15 of 20; with it
+    (measured, 2026-12-16): 18 of 20, errors -1.0 to +30.3 % (above 9.7 % in 6)."""
     cov = _coverage(draws)
     assert cov["friction"] >= 17, (cov, _table(draws))
 
