@@ -147,7 +147,13 @@ def main() -> None:
         *table,
         "",
         "An evaluation replays every segment it needs once; the rows differ in where the "
-        "replays run, not in what is computed (the fits agree to the last digit).",
+        "replays run, not in what is computed (the fits agree to the last digit)"
+        + (
+            "; the row without stage D skips the friction profile (13 evaluations), the "
+            "fit before issue 15's friction bias was traced."
+            if args.without_profile
+            else "."
+        ),
     ]
     text = "\n".join(lines) + "\n"
     print(text)
