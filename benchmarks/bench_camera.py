@@ -327,33 +327,36 @@ def main() -> None:
 
 
 NOTES = """
-Each "alone" effect column includes the float32 conversion and the final uint8 conversion
-that any effect pays, so the three do not add up to the default-effects column.
+The "alone" effect columns each include nothing else (vignetting: the illumination map,
+i.e. radial vignetting times the backlight ramp); their sum is less than the default-effects
+column, which also pays each intermediate 8-bit image's fresh allocation.
 
-## What meets and misses the targets (issue 3)
+## What meets and misses the targets (issues 3 and 18)
 
-- **Full frame >= 60 fps: met only with clean effects** (66-86 fps over three runs on this
-  machine; render 11-14 ms). With the default effects it is 20-26 fps: the effects cost
-  about twice the render, mostly the
-  shot + read noise (sqrt/multiply/add over 3.9 M float32 values plus a slice of the
-  normal bank) and the 0.6 px Gaussian defocus; vignetting is a cached multiply.
-- **ROI >= 300 fps: met at 256 x 256** (clean and default effects). **At 512 x 512 it is
-  borderline with clean effects** (243-333 fps over three runs here) and **missed with
-  the default effects** (114-152 fps): render and effects scale with the pixel count.
+Read from the tables above (frames per CPU second of one pinned core; on a quiet machine the
+wall rates are the same).
+
+- **Full frame with the default effects, robot at rest: about 50 fps, short of 60.** Two
+  changes of issue 18 doubled it (27 -> 52 fps on a quiet core, same machine): the backlight
+  is no longer drawn (the render of the scene in absorbance, `B - render`, costs less than
+  half the direct render that fills the window with the floor plane) and the effects run on
+  8-bit images (~21 -> ~8.5 ms). What is left is ~4 ms of render and read-back, ~8.5 ms of
+  effects (vignetting, defocus, noise: three full passes plus the noise's table and
+  product) and ~3 ms of copies around them.
+- **Clean full frames: ~200 fps; ROI 256 x 256: met** with clean and default effects.
+  **ROI 512 x 512: met clean, ~250 fps with the default effects** (target 300).
 - **Motion blur** renders the robot at up to 6 sub-instants of the exposure: at 5 mm/s that
   is 4 renders plus a float accumulation, and every size misses its target while the robot
-  moves. In the twin loop the robot moves only for the approach, so the mean is ~1.3 renders
-  per frame.
-- **Twin loop at 40 Hz: keeps up with a 512 px ROI frame** (1.8-2.4x real time), **not with a
-  full frame** (0.4-0.6x): a default-effects full frame (40-50 ms) alone exceeds the 25 ms
-  period.
+  moves. In the twin loop the robot moves only for the approach.
+- **Twin loop at 40 Hz** keeps up with a 512 px ROI frame and, on a quiet core, with a full
+  frame too.
 - `update_scene` is negligible for this small scene; the render cost is llvmpipe
   rasterising and reading back the window, single-threaded under `taskset -c 0` (without
-  pinning llvmpipe uses both cores and renders faster, but then the number is not
-  one core's).
-- Ways to the targets (not done): draw noise as uint8/int16 or at lower precision, apply the
-  defocus as a separable 3-tap filter on uint8, and render motion blur once and smear it
-  along the velocity instead of re-rendering.
+  pinning llvmpipe uses both cores and renders faster, but then the number is not one
+  core's).
+- Ways further (not done): render motion blur once and smear it along the velocity instead
+  of re-rendering; fuse the three effect passes (one pass per pixel in compiled code); keep
+  the effects' intermediate images between frames.
 - The machine is a shared 2-core VM: the min-max spread is load from other jobs.
 """
 
