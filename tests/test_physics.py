@@ -509,3 +509,23 @@ def test_held_magnetics_follow_the_exact_per_step_motion(monkeypatch):
     assert out["hold"][1] > 20e-6
     assert np.max(np.linalg.norm(out["hold"][0] - out["per_step"][0], axis=1)) < 2e-6
     assert out["hold"][1] == pytest.approx(out["per_step"][1], rel=2e-3)
+
+
+@pytest.mark.parametrize(
+    "bound, rate, dt, expected",
+    [
+        (3.75e-6, 1e-3, 5e-4, 7),  # 1 mm/s, 0.5 ms steps: 0.5 um a step, 7 whole steps
+        (7.5e-3, 0.5, 5e-4, 30),  # 0.5 rad/s: 0.25 mrad a step
+        (3.75e-6, 0.0, 5e-4, 10**9),  # at rest: no bound from the motion
+        (7.5e-3, 1e-321, 5e-4, 10**9),  # denormal rate: rate * dt underflows to 0.0
+        (7.5e-3, 5e-310, 5e-4, 10**9),  # denormal rate: the quotient overflows
+    ],
+)
+def test_hold_length_bound_survives_denormal_rates(bound, rate, dt, expected):
+    """The held magnetics' step count within a travel bound (``sim._steps_within``): the
+    whole steps of the quotient, and no ZeroDivisionError or OverflowError when the rate is
+    a denormal float (the console's twin at rest produced one: a heading rate that made
+    ``rate * dt`` exactly zero and killed its loop in CI)."""
+    from ufsmm_sim.sim import _steps_within
+
+    assert _steps_within(bound, rate, dt) == expected

@@ -58,9 +58,15 @@ HOLD_DAMPING_FACTOR = 1e6
 """How much a held robot's in-plane film damping is raised (``apply_probe_force``)."""
 
 
-def _steps_within(bound: float) -> int:
-    """Whole steps within a (possibly infinite) bound on the step count."""
-    return int(bound) if bound < 1e9 else 10**9
+def _steps_within(bound: float, rate: float, dt: float) -> int:
+    """Whole steps of ``dt`` over which something changing at ``rate`` moves at most
+    ``bound`` (same units), capped at 10**9. A denormal rate makes ``rate * dt`` zero or
+    the quotient inf (the console's twin hit both: ZeroDivisionError, OverflowError), so the
+    per-step change is compared with the bound before dividing."""
+    per_step = rate * dt
+    if per_step <= bound * 1e-9:
+        return 10**9
+    return int(bound / per_step)
 
 
 def _locked(method):
@@ -554,11 +560,10 @@ class SimBackend:
         # evaluate at the mid-point of the predicted path from the hold's start to its end:
         # both ends then lie v k dt / 2 from it, within the bounds if k <= 2 bound / (v dt)
         # (planned with margin, _HOLD_PLAN)
-        # (compared as floats: a denormal speed or rate makes the bound inf, not an int)
-        if k > 1 and speed > 0.0:
-            k = max(1, min(k, _steps_within(2.0 * _HOLD_PLAN * HOLD_POSITION_M / (speed * dt))))
-        if k > 1 and rate > 0.0:
-            k = max(1, min(k, _steps_within(2.0 * _HOLD_PLAN * HOLD_HEADING_RAD / (rate * dt))))
+        if k > 1:
+            k = max(1, min(k, _steps_within(2.0 * _HOLD_PLAN * HOLD_POSITION_M, speed, dt)))
+        if k > 1:
+            k = max(1, min(k, _steps_within(2.0 * _HOLD_PLAN * HOLD_HEADING_RAD, rate, dt)))
         half = 0.5 * k * dt
         pmx, pmy, thm = px + vx * half, py + vy * half, th + w * half
         fs, ts, e, et = U.FORCE, U.TORQUE, self._extra_force, self._extra_torque
