@@ -12,6 +12,7 @@ import os
 import select
 import subprocess
 import sys
+import termios
 import textwrap
 import time
 import tty
@@ -224,7 +225,10 @@ def test_boot_hello_has_seq_0_which_hosts_never_use():
     port = e.start()
     fd = os.open(port, os.O_RDWR | os.O_NOCTTY)
     try:
-        tty.setraw(fd)
+        # TCSANOW: the default TCSAFLUSH discards input already queued, i.e. the boot HELLO
+        # whenever the firmware booted before this line ran (the test failed ~1 in 5 on a
+        # quiet machine); the emulator's pty is raw already (hardware/emulator/ufsmm_emu.c)
+        tty.setraw(fd, termios.TCSANOW)
         reader = p.FrameReader()
 
         def collect(timeout_s):
