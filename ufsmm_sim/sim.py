@@ -222,6 +222,7 @@ class SimBackend:
         self._extra_torque = np.zeros(3)
         self._hold(False)
         self._cache_p = None
+        self._hold_keep = False
         mj.mj_forward(m, d)
 
     def set_currents(self, currents_A) -> None:
@@ -234,9 +235,14 @@ class SimBackend:
             ``total_max_current_A``. Nothing is clamped.
         """
         coils = self.rig.coils
-        self._currents = validate_currents(
-            currents_A, coils.max_current_A, coils.total_max_current_A
-        )
+        cur = validate_currents(currents_A, coils.max_current_A, coils.total_max_current_A)
+        if np.array_equal(cur, self._currents):
+            return  # the same currents: the held magnetics' state (hold length) stays valid
+        # A small change (< 10 % of the largest current) keeps part of the hold length: the
+        # velocity it was sized from changes little (the end-of-hold check still decides).
+        scale = float(np.max(np.abs(self._currents)))
+        self._hold_keep = scale > 0.0 and float(np.max(np.abs(cur - self._currents))) < 0.1 * scale
+        self._currents = cur
         self._cache_p = None
 
     @_locked
@@ -497,6 +503,7 @@ class SimBackend:
         self._r0_yaw = float(m.qpos_spring[self._qs_yaw])
         self._hold_state = np.empty(mj.mj_stateSize(m, mj.mjtState.mjSTATE_INTEGRATION))
         self._hold_grow = 1
+        self._hold_keep = False  # set_currents: keep part of the hold length (small change)
         self._hold_extra = None
         self._hold_last = None  # (x, y, heading, time) at the start of the previous hold
         self.hold_stats = {"holds": 0, "steps": 0, "rejected": 0}
@@ -540,7 +547,8 @@ class SimBackend:
             self._amps = self.rig.coils.amplitudes(self._currents)[0]
             self._cache_p = ()
             self._hold_extra = self._extra_force
-            self._hold_grow = 1
+            self._hold_grow = max(1, self._hold_grow // 4) if self._hold_keep else 1
+            self._hold_keep = False
             self._hold_last = None
         px, py, pz, vx, vy, th, w = self._pose_now()
         dt = self.rig.timestep_s
