@@ -16,6 +16,7 @@ Layers, bottom to top (as in magpylib: vectorised functions below, objects above
   Aharoni's shape anisotropy and energy-minimising saturation; force ``(m . grad) B`` and
   torque ``m x B``.
 * :mod:`.allocation` -- inverse map: requested in-plane force at a pose -> coil currents.
+* :mod:`.allocation_kernel` -- its compiled (Numba) forward model and Levenberg-Marquardt loop.
 * :mod:`.fieldmap` -- the precomputed per-sheet field map the physics step reads (see
   "Speed" below).
 

@@ -7,10 +7,11 @@ from typing import Any
 
 import numpy as np
 
+from ufsmm_sim.magnetics import allocation_kernel as _k
 from ufsmm_sim.magnetics.coils import CoilBasis, CoilSystem
 from ufsmm_sim.magnetics.core import core_magnetisation
-from ufsmm_sim.magnetics.loops import MU0
-from ufsmm_sim.magnetics.softmagnet import SoftMagnet, magnetic_wrench, rot_z, saturated_lambda
+from ufsmm_sim.magnetics.fieldmap import shared_field_map
+from ufsmm_sim.magnetics.softmagnet import SoftMagnet, magnetic_wrench, rot_z
 
 
 def force_at(
@@ -68,66 +69,109 @@ def _project_limits(y: np.ndarray, cap: np.ndarray, total: float | None) -> np.n
 class _Model:
     """The forward model ``I -> (B, F)`` at one pose and its Jacobian (cached basis).
 
-    Written with plain matrix products on small arrays (``np.tensordot`` costs ~10x more per
-    call at these sizes): one evaluation is ~30 numpy operations."""
+    Each coil's sheets are summed once per pose into two rows of field and gradient per unit
+    amplitude, its windings' (amplitude ``g I``) and its core's (amplitude ``g M(I)``), so an
+    evaluation is a handful of products of (C, 12) arrays rather than per-sheet sums. Written
+    with plain matrix products on small arrays (``np.tensordot`` costs ~10x more per call at
+    these sizes)."""
 
     def __init__(
         self, system: CoilSystem, magnet: SoftMagnet, basis: CoilBasis, R: np.ndarray
     ) -> None:
         self.system = system
         self.magnet = magnet
-        self.bs = basis.B  # (S, 3)
-        self.gs9 = basis.G.reshape(-1, 9)  # (S, 9)
         self.R = R
-        n, ns = system.n, system.n_sheets
+        n = system.n
         own = system.sheet_coil
-        self.win = np.array([s for s in range(ns) if not system.sheet_is_core[s]])
-        self.cor = np.array([s for s in range(ns) if system.sheet_is_core[s]], dtype=int)
-        self.cor_coil = own[self.cor]
+        is_core = np.asarray(system.sheet_is_core, dtype=bool)
+        bg = np.concatenate([basis.B, basis.G.reshape(-1, 9)], axis=1)  # (S, 12)
+        # per coil: windings' and core's field + gradient per unit amplitude, (C, 12) each
+        self.wbg = np.zeros((n, 12))
+        self.cbg = np.zeros((n, 12))
+        np.add.at(self.wbg, own[~is_core], bg[~is_core])
+        np.add.at(self.cbg, own[is_core], bg[is_core])
         self.g = system.gains
         self.h_a = system._h_a
         self.chi, self.n_core, self.ms = system._chi, system._n_core, system._ms_core
-        # per-sheet -> per-coil selection (C, S): row k has 1 at coil k's sheets
-        self.P = np.zeros((n, ns))
-        self.P[own, np.arange(ns)] = 1.0
-        self.n_eff = np.asarray(magnet.n_eff)
-        self.vol_mu0 = magnet.volume_m3 / MU0
+        # the compiled kernel's model arguments (see allocation_kernel)
+        self.kt = (
+            np.ascontiguousarray(self.g, dtype=float),
+            np.ascontiguousarray(self.h_a, dtype=float),
+            np.ascontiguousarray(self.chi, dtype=float),
+            np.ascontiguousarray(self.n_core, dtype=float),
+            np.ascontiguousarray(self.ms, dtype=float),
+            self.wbg,
+            self.cbg,
+            np.ascontiguousarray(R, dtype=float),
+            np.ascontiguousarray(magnet.n_eff, dtype=float),
+            float(magnet.Ms),
+            float(magnet.volume_m3),
+        )
 
-    def amplitudes(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _core(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-coil core magnetisation (..., C), A/m, and dM/dI, A/m per A."""
         m, dm = core_magnetisation(self.h_a * x, self.chi, self.n_core, self.ms)
-        a = np.empty(len(self.bs))
-        da = np.empty(len(self.bs))
-        a[self.win] = self.g * x
-        da[self.win] = self.g
-        if len(self.cor):
-            cc = self.cor_coil
-            a[self.cor] = self.g[cc] * m[cc]
-            da[self.cor] = self.g[cc] * dm[cc] * self.h_a[cc]
-        return a, da
+        return m, dm * self.h_a
+
+    def field_gradient(self, x: np.ndarray) -> np.ndarray:
+        """Field and gradient ``[Bx, By, Bz, G.ravel()]`` (..., 12) at currents x (..., C)."""
+        m, _ = self._core(x)
+        return (self.g * x) @ self.wbg + (self.g * m) @ self.cbg
+
+    def coil_fields(self, x: np.ndarray) -> np.ndarray:
+        """Field of each coil alone (C, 3), T, at currents x (C,) (the others at zero)."""
+        m, _ = self._core(x)
+        return ((self.g * x)[:, None] * self.wbg + (self.g * m)[:, None] * self.cbg)[:, :3]
 
     def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Field B (3,), force F (3,), dB/dI (C, 3) and dF/dI (C, 3) at currents x."""
-        a, da = self.amplitudes(x)
-        B = a @ self.bs
-        G = (a @ self.gs9).reshape(3, 3)
-        R = self.R
-        h = (R.T @ B) / MU0  # body-frame applied H
-        nx, ny, nz = self.n_eff
-        lam = saturated_lambda(h[0], h[1], h[2], nx, ny, nz, self.magnet.Ms)
-        a_inv = 1.0 / (self.n_eff + lam)
-        mb = h * a_inv  # M, body frame
-        jac = np.diag(a_inv)
-        if lam > 0.0:
-            u = a_inv * mb
-            jac -= np.outer(u, u) / float(mb @ u)
-        m = (R @ mb) * self.magnet.volume_m3
-        dm_dB = (R @ jac @ R.T) * self.vol_mu0
-        F = G @ m
-        w = self.P * da  # (C, S)
-        dB = w @ self.bs  # (C, 3)
-        dG = (w @ self.gs9).reshape(-1, 3, 3)  # (C, 3, 3)
-        dF = dG @ m + dB @ (G @ dm_dB).T  # (C, 3)
-        return B, F, dB, dF
+        """Field B (3,), force F (3,), dB/dI (C, 3) and dF/dI (C, 3) at currents x (C,)."""
+        return _k.evaluate(np.asarray(x, dtype=float), *self.kt)
+
+    def forces(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Field B (K, 3) and force F (K, 3) for K current vectors X (K, C)."""
+        out = [_k.evaluate(np.asarray(x, dtype=float), *self.kt)[:2] for x in X]
+        return np.array([o[0] for o in out]), np.array([o[1] for o in out])
+
+    def refine(
+        self,
+        x: np.ndarray,
+        f_req: np.ndarray,
+        cap: np.ndarray,
+        total: float | None,
+        max_iter: int,
+        weights: tuple[float, float, float],
+        b_ref: float,
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """The projected Levenberg-Marquardt refinement of :func:`allocate_currents` from
+        currents ``x`` (C,) for the request ``f_req`` (2,), N, with ``weights`` = (torque,
+        cross, current) and the torque term's scale ``b_ref``, T. Returns ``(cost, x,
+        residuals)``; the first three residuals are the force and alignment terms."""
+        f_mag = float(np.hypot(f_req[0], f_req[1]))
+        u = np.asarray(f_req, dtype=float) / f_mag
+        v = np.array([-u[1], u[0]])
+        ex = np.ascontiguousarray(self.R[:, 0])
+        torque_w, cross_w, current_w = weights
+        cap = np.asarray(cap, dtype=float)
+        cost, x, r = _k.refine_lm(
+            np.asarray(x, dtype=float),
+            self.kt,
+            u,
+            v,
+            ex,
+            f_mag,
+            float(cross_w),
+            float(torque_w) / b_ref,
+            current_w / cap,
+            cap,
+            -1.0 if total is None else float(total),
+            int(max_iter),
+        )
+        return float(cost), x, r
+
+    def b_ref(self, cap: np.ndarray) -> float:
+        """The largest field one coil alone makes here at its full current, T (1 if none)."""
+        b = float(np.max(np.linalg.norm(self.coil_fields(cap), axis=1)))
+        return b if b > 0.0 else 1.0
 
 
 def _initial_guess(model: _Model, cap: np.ndarray, f_req: np.ndarray) -> np.ndarray:
@@ -141,12 +185,10 @@ def _initial_guess(model: _Model, cap: np.ndarray, f_req: np.ndarray) -> np.ndar
     # field, the long-axis response, capped at saturation), i.e. where the robot will face:
     # pulls point at the coils whatever the current heading.
     k_long = float(np.max(model.magnet.kappa))
+    single = model.field_gradient(np.diag(cap))  # (C, 12): coil k alone at its full current
     for k in range(n):
-        x = np.zeros(n)
-        x[k] = cap[k]
-        a, _ = model.amplitudes(x)
-        B = a @ model.bs
-        G = (a @ model.gs9).reshape(3, 3)
+        B = single[k, :3]
+        G = single[k, 3:].reshape(3, 3)
         m = k_long * B
         mm = float(np.linalg.norm(m))
         if mm > model.magnet.m_sat:
@@ -178,43 +220,6 @@ def _initial_guess(model: _Model, cap: np.ndarray, f_req: np.ndarray) -> np.ndar
     if eff[k] > 0.0:
         x[k] = math.sqrt(float(np.hypot(*f_req)) / eff[k])
     return x
-
-
-def _refine_lm(residual, x: np.ndarray, cap, total, max_iter: int):
-    """Levenberg-Marquardt from ``x`` on ``residual(x) -> (r, J)``, in scaled variables
-    ``x / cap`` (so the damping treats coils alike), projected onto the current limits.
-
-    Converged when the cost stalls, or when force and alignment (``r[:3]``) are met to 1e-4
-    and only the current regularisation still improves slowly (it crawls along the curved
-    valley of equivalent solutions, < 1 % per step). Returns ``(cost, x, r)``."""
-    cap = np.asarray(cap, dtype=float)
-    r, J = residual(x)
-    cost = float(r @ r)
-    Js = J * cap
-    mu = 1e-3 * float(np.max(np.sum(Js * Js, axis=0))) + 1e-12
-    eye = np.eye(len(x))
-    for _ in range(max_iter):
-        Js = J * cap
-        step = np.linalg.solve(Js.T @ Js + mu * eye, -(Js.T @ r)) * cap
-        x_new = x + step
-        if np.any(np.abs(x_new) > cap) or (total is not None and np.abs(x_new).sum() > total):
-            x_new = _project_limits(x_new, cap, total)
-        r_new, J_new = residual(x_new)
-        cost_new = float(r_new @ r_new)
-        if cost_new < cost:
-            gain = cost - cost_new
-            done = gain <= 1e-7 * cost + 1e-16 or (
-                gain <= 1e-2 * cost and float(np.max(np.abs(r_new[:3]))) < 1e-4
-            )
-            x, r, J, cost = x_new, r_new, J_new, cost_new
-            mu *= 0.3
-            if done:
-                break
-        else:
-            mu *= 10.0
-            if mu > 1e10:
-                break
-    return cost, x, r
 
 
 def allocate_currents(
@@ -279,7 +284,8 @@ def allocate_currents(
     -----
     Method: bounded nonlinear least squares over the currents ``I``, solved by a projected
     Levenberg-Marquardt iteration (deterministic; analytic Jacobian; Euclidean projection
-    onto the per-coil box intersected with the total-current L1 ball). Starts: the
+    onto the per-coil box intersected with the total-current L1 ball), compiled
+    (:mod:`~ufsmm_sim.magnetics.allocation_kernel`). Starts: the
     adjacent-pair policy and the sign patterns of equal currents, each moved onto the
     aligned set and scaled to the request; the ``n_starts`` cheapest are refined and the best
     result returned. Residuals, all dimensionless::
@@ -324,34 +330,19 @@ def allocate_currents(
 
     # Field one coil makes at full current here (the torque term's scale), and the
     # small-signal across-axis field per ampere (for moving starts onto the aligned set).
-    b_ref = 0.0
-    for k in range(n):
-        x = np.zeros(n)
-        x[k] = cap[k]
-        b_ref = max(b_ref, float(np.linalg.norm(model.evaluate(x)[0])))
-    b_ref = b_ref if b_ref > 0.0 else 1.0
+    b_ref = model.b_ref(cap)
     c_lin = model.evaluate(np.zeros(n))[2] @ ex_body  # (C,) dB_xbody/dI at I = 0
     reg = current_weight / cap
     tw = torque_weight / b_ref
-    rows = np.empty((3 + n, n))
-    rows[3:] = np.diag(reg)
+    weights = (torque_weight, cross_weight, current_weight)
 
-    def residual(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        B, F, dB, dF = model.evaluate(x)
-        rows[0] = (dF[:, :2] @ u) / f_mag
-        rows[1] = cross_weight * (dF[:, :2] @ v) / f_mag
-        rows[2] = tw * (dB @ ex_body)
-        r = np.concatenate(
-            [
-                [
-                    float(F[:2] @ u) / f_mag - 1.0,
-                    cross_weight * float(F[:2] @ v) / f_mag,
-                    tw * float(B @ ex_body),
-                ],
-                reg * x,
-            ]
-        )
-        return r, rows.copy()
+    def cost_of(X: np.ndarray) -> np.ndarray:
+        # the residual's sum of squares for K current vectors X (K, C) at once (no Jacobian)
+        B, F = model.forces(X)
+        along = (F[:, :2] @ u) / f_mag - 1.0
+        cross = cross_weight * (F[:, :2] @ v) / f_mag
+        tq = tw * (B @ ex_body)
+        return along**2 + cross**2 + tq**2 + np.sum((reg * X) ** 2, axis=1)
 
     def start_from(x: np.ndarray) -> np.ndarray:
         # Move a guess onto the (small-signal) aligned set {B_xbody = 0} (nearest point) and
@@ -361,14 +352,14 @@ def allocate_currents(
         if cc > 0.0:
             x = x - c_lin * (float(c_lin @ x) / cc)
         for _ in range(2):  # F ~ I^2 below saturation, ~ I above: two rescalings suffice
-            fu = float(model.evaluate(x)[1][:2] @ u)
+            fu = float(model.forces(x[None])[1][0, :2] @ u)
             if fu <= 0.0:
                 break
             x = x * math.sqrt(f_mag / fu)
         return _project_limits(x, cap, total)
 
     def solve(x: np.ndarray) -> tuple[float, np.ndarray]:
-        cost, x, _ = _refine_lm(residual, x, cap, total, max_iter)
+        cost, x, _ = model.refine(x, f_req, cap, total, max_iter, weights, b_ref)
         return cost, x
 
     # Deterministic multi-start (the force is about quadratic in I, so there are local
@@ -378,7 +369,7 @@ def allocate_currents(
     for k in range(2 ** (n - 1)):
         signs = np.array([1.0] + [-1.0 if (k >> j) & 1 else 1.0 for j in range(n - 1)])
         cands.append(start_from(0.5 * signs * cap))
-    costs = [float(np.sum(residual(c)[0] ** 2)) for c in cands]
+    costs = cost_of(np.array(cands))
     order = np.argsort(costs, kind="stable")[:n_starts]
     best = min((solve(cands[i]) for i in order), key=lambda t: t[0])
     return best[1]
@@ -404,10 +395,16 @@ class WarmAllocator:
     force and alignment residuals (along-track error / |F|, ``cross_weight`` x cross-track
     error / |F|, the weighted across-axis field) below ``accept_tol``. Otherwise
     :func:`allocate_currents` (``n_starts``, ``max_iter``) answers, and its answer becomes the
-    next warm start. So the first request after :meth:`reset`, a pull from the other end of
-    the body (other coils), and requests beyond the coils' reach (which end on the limits,
-    not within ``accept_tol``) always take the full solver; after the full solver fell short
-    of a request, a request at least 98 % as large goes to it directly.
+    next warm start. Each end of the body keeps its own warm start (a pull towards body +y
+    and one towards -y use different coils), so the first request after :meth:`reset` and the
+    first pull from each end, and requests beyond the coils' reach (which end on the limits,
+    not within ``accept_tol``), take the full solver; after the full solver fell short of a
+    request, a request at that end of at least 98 % of the force it reached goes to it
+    directly (the refinement could not meet it either).
+
+    The per-sheet basis at the body comes from the physics' shared field map
+    (:func:`~ufsmm_sim.magnetics.fieldmap.shared_field_map`, < 1e-5 of each sheet's |B| and
+    |G|; exact outside the map) rather than the exact loop sums (~0.2-0.6 ms a point).
 
     Deterministic: the answer depends only on the call sequence since :meth:`reset`.
 
@@ -462,14 +459,26 @@ class WarmAllocator:
         self._cap = system.max_current_A * self.max_fraction
         total = system.total_max_current_A
         self._total = None if total is None else total * self.max_fraction
+        self._map = None  # the shared field map of the last request's plane
         self.stats = {"calls": 0, "warm": 0, "fallback": 0}
         """Counters: non-zero requests, answered warm, answered by the full solver."""
         self.reset()
 
     def reset(self) -> None:
-        """Forget the warm start (a new episode)."""
-        # (currents, |F|, end of the body pulled, whether they fell short of the request)
-        self._warm: tuple[np.ndarray, float, float, bool] | None = None
+        """Forget the warm starts (a new episode)."""
+        # per end of the body pulled (+1: towards body +y, -1: -y): (currents, |F| requested,
+        # the force they reached along the request if the full solver fell short of it, else
+        # None)
+        self._warm: dict[float, tuple[np.ndarray, float, float | None]] = {}
+
+    def basis(self, pos: np.ndarray) -> CoilBasis:
+        """Per-sheet basis at ``pos`` from the physics' shared field map (interpolation error
+        < 1e-5 of each sheet's |B| and |G|, far below ``accept_tol``), exact where the map
+        does not serve the point."""
+        fm = self._map
+        if fm is None or fm.z_m != float(pos[2]):
+            fm = self._map = shared_field_map(self.system, float(pos[2]))
+        return CoilBasis(*fm.sheet_fields(float(pos[0]), float(pos[1]), float(pos[2])))
 
     def __call__(self, position_m: Any, heading_rad: float, force_N: Any) -> np.ndarray:
         """Currents (ncoils,), A, for ``force_N`` (2,), N, on the body at ``position_m``
@@ -495,15 +504,15 @@ class WarmAllocator:
         self.stats["calls"] += 1
         R = rot_z(th)
         end = 1.0 if float(f_req @ R[:2, 1]) >= 0.0 else -1.0  # pulled towards body +y or -y
-        basis = self.system.basis(pos)
+        basis = self.basis(pos)
         model = _Model(self.system, self.magnet, basis, R)
         x = None
-        warm = self._warm
-        if warm is not None and warm[2] == end and not (warm[3] and f_mag >= 0.98 * warm[1]):
-            # (a request no smaller than one the full solver just found beyond reach goes
-            # straight to it: the refinement could not meet it either)
-            x = self._refine(model, f_req, f_mag)
-        short = False
+        warm = self._warm.get(end)
+        if warm is not None and not (warm[2] is not None and f_mag >= 0.98 * warm[2]):
+            # (a request no smaller than ~ the force the full solver could reach at this end
+            # last time goes straight to it: the refinement could not meet it either)
+            x = self._refine(model, f_req, f_mag, warm)
+        reached = None
         if x is None:
             self.stats["fallback"] += 1
             x = allocate_currents(
@@ -521,43 +530,27 @@ class WarmAllocator:
                 basis=basis,
             )
             F = model.evaluate(x)[1]
-            short = float(F[:2] @ f_req) / f_mag**2 < 1.0 - self.accept_tol
+            along = float(F[:2] @ f_req) / f_mag
+            if along < (1.0 - self.accept_tol) * f_mag:
+                reached = along
         else:
             self.stats["warm"] += 1
-        self._warm = (x.copy(), f_mag, end, short)
+        self._warm[end] = (x.copy(), f_mag, reached)
         return x
 
-    def _refine(self, model: _Model, f_req: np.ndarray, f_mag: float) -> np.ndarray | None:
+    def _refine(
+        self,
+        model: _Model,
+        f_req: np.ndarray,
+        f_mag: float,
+        warm: tuple[np.ndarray, float, float | None],
+    ) -> np.ndarray | None:
         """The full solver's refinement from the rescaled last answer; None if not accepted."""
-        n, cap, total = self.system.n, self._cap, self._total
-        u = f_req / f_mag
-        v = np.array([-u[1], u[0]])
-        ex_body = model.R[:, 0]
-        b_ref = 0.0  # as allocate_currents: the largest field one coil makes at full current
-        for k in range(n):
-            xk = np.zeros(n)
-            xk[k] = cap[k]
-            a, _ = model.amplitudes(xk)
-            b_ref = max(b_ref, float(np.linalg.norm(a @ model.bs)))
-        b_ref = b_ref if b_ref > 0.0 else 1.0
-        reg = self.current_weight / cap
-        tw = self.torque_weight / b_ref
-        cw = self.cross_weight
-        rows = np.empty((3 + n, n))
-        rows[3:] = np.diag(reg)
-
-        def residual(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            B, F, dB, dF = model.evaluate(x)
-            rows[0] = (dF[:, :2] @ u) / f_mag
-            rows[1] = cw * (dF[:, :2] @ v) / f_mag
-            rows[2] = tw * (dB @ ex_body)
-            head = [float(F[:2] @ u) / f_mag - 1.0, cw * float(F[:2] @ v) / f_mag]
-            r = np.concatenate([head, [tw * float(B @ ex_body)], reg * x])
-            return r, rows.copy()
-
-        x_prev, f_prev = self._warm[:2]
+        cap, total = self._cap, self._total
+        x_prev, f_prev = warm[:2]
         x = _project_limits(x_prev * math.sqrt(f_mag / f_prev), cap, total)
-        _, x, r = _refine_lm(residual, x, cap, total, self.warm_iter)
+        weights = (self.torque_weight, self.cross_weight, self.current_weight)
+        _, x, r = model.refine(x, f_req, cap, total, self.warm_iter, weights, model.b_ref(cap))
         if float(np.max(np.abs(r[:3]))) < self.accept_tol:
             return x
         return None
