@@ -62,17 +62,18 @@ NOTES = """
 """
 
 
-def paired_rates(fns, steps: int, repeats: int) -> list[float]:
+def paired_rates(fns, steps: int, repeats: int) -> list[tuple[float, float]]:
     """Medians of interleaved repeats (A, B, A, B, ...), so that a shared machine's load
-    changes hit the configurations alike; the ratio is the comparison to quote."""
-    rates: list[list[float]] = [[] for _ in fns]
+    changes hit the configurations alike; the ratio is the comparison to quote. Each entry is
+    (steps per wall second, steps per CPU second of this process)."""
+    rates: list[list[tuple[float, float]]] = [[] for _ in fns]
     for _ in range(repeats):
         for i, fn in enumerate(fns):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             for _ in range(steps):
                 fn()
-            rates[i].append(steps / (time.perf_counter() - t))
-    return [statistics.median(r) for r in rates]
+            rates[i].append((steps / (time.perf_counter() - t), steps / (time.process_time() - c)))
+    return [(statistics.median(w for w, _ in r), statistics.median(c for _, c in r)) for r in rates]
 
 
 def _cold(env) -> None:
@@ -81,23 +82,43 @@ def _cold(env) -> None:
     env.actuator.allocator = None
 
 
-def warm_vs_cold(env_id: str, action, steps: int, repeats: int) -> tuple[float, float, float]:
-    """(cold, warm steps/s, fraction of warm answers) for a constant force action."""
-    envs = [gym.make(env_id).unwrapped for _ in range(2)]
-    _cold(envs[0])
-    a = np.asarray(action, dtype=np.float32)
-    fns = []
-    for env in envs:
-        env.reset(seed=0)
-        fns.append(lambda env=env: env.step(a))
+class _Stepper:
+    """Steps one env through episodes as a user would: ``action(rng)`` each step, a reset on
+    termination or truncation (the registered time limit), seeded."""
+
+    def __init__(self, env, action, seed: int = 0) -> None:
+        self.env, self.action = env, action
+        self.rng = np.random.default_rng(seed)
+        env.reset(seed=seed)
+
+    def __call__(self) -> None:
+        _, _, term, trunc, _ = self.env.step(self.action(self.rng))
+        if term or trunc:
+            self.env.reset()
+
+
+def _constant(a):
+    a = np.asarray(a, dtype=np.float32)
+    return lambda rng: a
+
+
+def _uniform(rng) -> np.ndarray:
+    return rng.uniform(-1.0, 1.0, 2).astype(np.float32)
+
+
+def warm_vs_cold(env_id: str, action, steps: int, repeats: int) -> tuple:
+    """(cold, warm steps/s, fraction of warm answers) for force actions ``action(rng)``."""
+    envs = [gym.make(env_id) for _ in range(2)]
+    _cold(envs[0].unwrapped)
+    fns = [_Stepper(env, action) for env in envs]
     cold, warm = paired_rates(fns, steps, repeats)
-    st = envs[1].actuator.allocator.stats
+    st = envs[1].unwrapped.actuator.allocator.stats
     for env in envs:
         env.close()
     return cold, warm, st["warm"] / max(1, st["calls"])
 
 
-def policy_warm_vs_cold(env_id: str, steps: int, repeats: int) -> tuple[float, float, float]:
+def policy_warm_vs_cold(env_id: str, steps: int, repeats: int) -> tuple:
     """(cold, warm steps/s, fraction of warm answers) for the scripted policy with resets."""
     envs = [gym.make(env_id) for _ in range(2)]
     _cold(envs[0].unwrapped)
@@ -121,21 +142,15 @@ def policy_warm_vs_cold(env_id: str, steps: int, repeats: int) -> tuple[float, f
     return cold, warm, st["warm"] / max(1, st["calls"])
 
 
-def rate(fn, steps: int, repeats: int) -> float:
-    rates = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        for _ in range(steps):
-            fn()
-        rates.append(steps / (time.perf_counter() - t))
-    return statistics.median(rates)
+def rate(fn, steps: int, repeats: int) -> tuple[float, float]:
+    """(steps per wall second, per CPU second), medians over repeats."""
+    return paired_rates([fn], steps, repeats)[0]
 
 
-def env_rate(env_id: str, action, steps: int, repeats: int, **kw) -> float:
-    env = gym.make(env_id, **kw).unwrapped  # no TimeLimit: steady state
-    env.reset(seed=0)
-    a = np.asarray(action, dtype=np.float32)
-    r = rate(lambda: env.step(a), steps, repeats)
+def env_rate(env_id: str, action, steps: int, repeats: int, **kw) -> tuple[float, float]:
+    """Steps/s of an env stepped through episodes with a constant action."""
+    env = gym.make(env_id, **kw)
+    r = rate(_Stepper(env, _constant(action)), steps, repeats)
     env.close()
     return r
 
@@ -156,17 +171,20 @@ def main() -> None:
     ]
     sim.close()
     push = "ufsmm_sim/Push-v0"
-    f_cold, f_warm, f_frac = warm_vs_cold(push, [0.3, 0.2], n, k)
+    f_cold, f_warm, f_frac = warm_vs_cold(push, _constant([0.3, 0.2]), n, k)
+    r_cold, r_warm, r_frac = warm_vs_cold(push, _uniform, n, k)
     p_cold, p_warm, p_frac = policy_warm_vs_cold(push, n, k)
     rows += [
         ("Push-v0 truth, action 0 (coils off, no allocation)", env_rate(push, [0, 0], n, k)),
-        ("Push-v0 truth, force action, full solver each step (before)", f_cold),
-        (f"Push-v0 truth, force action, warm-started ({f_frac:.0%} warm)", f_warm),
         (
             "Push-v0 truth, currents action",
             env_rate(push, [0, 0, 0.5, 0], n, k, action_type="currents"),
         ),
-        ("Push-v0 truth, scripted policy, full solver (before)", p_cold),
+        ("Push-v0 truth, force action, full solver each step", f_cold),
+        (f"Push-v0 truth, force action, warm-started ({f_frac:.0%} warm)", f_warm),
+        ("Push-v0 truth, random force actions, full solver each step", r_cold),
+        (f"Push-v0 truth, random force actions, warm-started ({r_frac:.0%} warm)", r_warm),
+        ("Push-v0 truth, scripted policy, full solver", p_cold),
         (f"Push-v0 truth, scripted policy, warm-started ({p_frac:.0%} warm)", p_warm),
         (
             "SquareAssembly-v0 truth, force action (warm-started)",
@@ -175,7 +193,8 @@ def main() -> None:
     ]
     ratios = (
         f"Warm start / full solver, interleaved repeats in this run: force action "
-        f"x{f_warm / f_cold:.2f}, scripted policy x{p_warm / p_cold:.2f}.\n"
+        f"x{f_warm[0] / f_cold[0]:.2f}, random force actions x{r_warm[0] / r_cold[0]:.2f}, "
+        f"scripted policy x{p_warm[0] / p_cold[0]:.2f} (wall).\n"
     )
     if importlib.util.find_spec("ufsmm_sim.tracking.color") is not None:
         rows.append(
@@ -185,14 +204,15 @@ def main() -> None:
             )
         )
     else:
-        rows.append(("Push-v0 vision: ufsmm_sim.tracking.color not in this checkout", float("nan")))
+        nan = float("nan")
+        rows.append(("Push-v0 vision: ufsmm_sim.tracking.color not in this checkout", (nan, nan)))
     width = max(len(r[0]) for r in rows)
     lines = [
-        f"| {'configuration':<{width}} | steps/s | x real time |",
-        f"|{'-' * (width + 2)}|---------|-------------|",
+        f"| {'configuration':<{width}} | steps/s | steps/CPU s | x real time |",
+        f"|{'-' * (width + 2)}|---------|-------------|-------------|",
     ]
-    for name, r in rows:
-        lines.append(f"| {name:<{width}} | {r:7.0f} | {r * 0.025:11.1f} |")
+    for name, (r, c) in rows:
+        lines.append(f"| {name:<{width}} | {r:7.0f} | {c:11.0f} | {r * 0.025:11.1f} |")
     table = "\n".join(lines)
     print(table)
     print(ratios)

@@ -9,7 +9,6 @@ import numpy as np
 
 from ufsmm_sim.magnetics import allocation_kernel as _k
 from ufsmm_sim.magnetics.coils import CoilBasis, CoilSystem
-from ufsmm_sim.magnetics.core import core_magnetisation
 from ufsmm_sim.magnetics.fieldmap import shared_field_map
 from ufsmm_sim.magnetics.softmagnet import SoftMagnet, magnetic_wrench, rot_z
 
@@ -108,21 +107,6 @@ class _Model:
             float(magnet.volume_m3),
         )
 
-    def _core(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-coil core magnetisation (..., C), A/m, and dM/dI, A/m per A."""
-        m, dm = core_magnetisation(self.h_a * x, self.chi, self.n_core, self.ms)
-        return m, dm * self.h_a
-
-    def field_gradient(self, x: np.ndarray) -> np.ndarray:
-        """Field and gradient ``[Bx, By, Bz, G.ravel()]`` (..., 12) at currents x (..., C)."""
-        m, _ = self._core(x)
-        return (self.g * x) @ self.wbg + (self.g * m) @ self.cbg
-
-    def coil_fields(self, x: np.ndarray) -> np.ndarray:
-        """Field of each coil alone (C, 3), T, at currents x (C,) (the others at zero)."""
-        m, _ = self._core(x)
-        return ((self.g * x)[:, None] * self.wbg + (self.g * m)[:, None] * self.cbg)[:, :3]
-
     def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Field B (3,), force F (3,), dB/dI (C, 3) and dF/dI (C, 3) at currents x (C,)."""
         return _k.evaluate(np.asarray(x, dtype=float), *self.kt)
@@ -168,58 +152,30 @@ class _Model:
         )
         return float(cost), x, r
 
+    def single_coil(self, cap: np.ndarray) -> np.ndarray:
+        """Field and gradient (C, 12) of each coil alone at its current ``cap`` (C,), A."""
+        return _k.single_coil_fields(*self.kt[:7], np.asarray(cap, dtype=float))
+
     def b_ref(self, cap: np.ndarray) -> float:
         """The largest field one coil alone makes here at its full current, T (1 if none)."""
-        b = float(np.max(np.linalg.norm(self.coil_fields(cap), axis=1)))
+        b = float(np.max(np.linalg.norm(self.single_coil(cap)[:, :3], axis=1)))
         return b if b > 0.0 else 1.0
 
 
 def _initial_guess(model: _Model, cap: np.ndarray, f_req: np.ndarray) -> np.ndarray:
     """Adjacent-pair policy: split the request between the two coils whose single-coil pulls
     bracket it (force taken ~ I^2 for the split, cross terms ignored); positive currents, so
-    the pair's fields add towards the pull."""
-    n = len(cap)
-    dirs = np.zeros((n, 2))
-    eff = np.zeros(n)
-    # Each coil's full-current pull on a body already turned to its field (moment along the
-    # field, the long-axis response, capped at saturation), i.e. where the robot will face:
-    # pulls point at the coils whatever the current heading.
-    k_long = float(np.max(model.magnet.kappa))
-    single = model.field_gradient(np.diag(cap))  # (C, 12): coil k alone at its full current
-    for k in range(n):
-        B = single[k, :3]
-        G = single[k, 3:].reshape(3, 3)
-        m = k_long * B
-        mm = float(np.linalg.norm(m))
-        if mm > model.magnet.m_sat:
-            m *= model.magnet.m_sat / mm
-        F = G @ m
-        norm = float(np.hypot(F[0], F[1]))
-        if norm > 0.0:
-            dirs[k] = F[:2] / norm
-            eff[k] = norm / cap[k] ** 2
-    best: tuple[float, np.ndarray] | None = None
-    for a in range(n):
-        for b in range(a + 1, n):
-            mat = np.column_stack([dirs[a], dirs[b]])
-            if eff[a] == 0.0 or eff[b] == 0.0 or abs(np.linalg.det(mat)) < 1e-6:
-                continue
-            alpha, beta = np.linalg.solve(mat, f_req)
-            if alpha < 0.0 or beta < 0.0:
-                continue
-            x = np.zeros(n)
-            x[a] = math.sqrt(alpha / eff[a])
-            x[b] = math.sqrt(beta / eff[b])
-            if best is None or x.sum() < best[0]:
-                best = (float(x.sum()), x)
-    if best is not None:
-        return best[1]
-    # No bracketing pair: the single coil best aligned with the request.
-    k = int(np.argmax(dirs @ f_req))
-    x = np.zeros(n)
-    if eff[k] > 0.0:
-        x[k] = math.sqrt(float(np.hypot(*f_req)) / eff[k])
-    return x
+    the pair's fields add towards the pull. Each coil's pull is taken on a body already
+    turned to its field (moment along the field, the long-axis response, capped at
+    saturation), i.e. where the robot will face: pulls point at the coils whatever the
+    current heading. No bracketing pair: the single coil best aligned with the request."""
+    return _k.initial_guess(
+        model.single_coil(cap),
+        np.asarray(cap, dtype=float),
+        np.asarray(f_req, dtype=float),
+        float(np.max(model.magnet.kappa)),
+        float(model.magnet.m_sat),
+    )
 
 
 def allocate_currents(
@@ -332,46 +288,37 @@ def allocate_currents(
     # small-signal across-axis field per ampere (for moving starts onto the aligned set).
     b_ref = model.b_ref(cap)
     c_lin = model.evaluate(np.zeros(n))[2] @ ex_body  # (C,) dB_xbody/dI at I = 0
-    reg = current_weight / cap
-    tw = torque_weight / b_ref
     weights = (torque_weight, cross_weight, current_weight)
-
-    def cost_of(X: np.ndarray) -> np.ndarray:
-        # the residual's sum of squares for K current vectors X (K, C) at once (no Jacobian)
-        B, F = model.forces(X)
-        along = (F[:, :2] @ u) / f_mag - 1.0
-        cross = cross_weight * (F[:, :2] @ v) / f_mag
-        tq = tw * (B @ ex_body)
-        return along**2 + cross**2 + tq**2 + np.sum((reg * X) ** 2, axis=1)
-
-    def start_from(x: np.ndarray) -> np.ndarray:
-        # Move a guess onto the (small-signal) aligned set {B_xbody = 0} (nearest point) and
-        # rescale it towards the requested magnitude: starting off that set lets the torque
-        # term drag the currents towards I = 0, a stationary point of every force residual.
-        cc = float(c_lin @ c_lin)
-        if cc > 0.0:
-            x = x - c_lin * (float(c_lin @ x) / cc)
-        for _ in range(2):  # F ~ I^2 below saturation, ~ I above: two rescalings suffice
-            fu = float(model.forces(x[None])[1][0, :2] @ u)
-            if fu <= 0.0:
-                break
-            x = x * math.sqrt(f_mag / fu)
-        return _project_limits(x, cap, total)
-
-    def solve(x: np.ndarray) -> tuple[float, np.ndarray]:
-        cost, x, _ = model.refine(x, f_req, cap, total, max_iter, weights, b_ref)
-        return cost, x
 
     # Deterministic multi-start (the force is about quadratic in I, so there are local
     # minima): the pair policy and the 2^(n-1) sign patterns of equal currents (I and -I are
-    # equivalent), each put on the aligned set; LM runs from the n_starts cheapest of them.
-    cands = [start_from(_initial_guess(model, cap, f_req))]
+    # equivalent), each moved onto the aligned set {B_xbody = 0} (nearest point) and rescaled
+    # towards the requested magnitude (starting off that set lets the torque term drag the
+    # currents towards I = 0, a stationary point of every force residual); LM runs from the
+    # n_starts cheapest of them.
+    cands = [_initial_guess(model, cap, f_req)]
     for k in range(2 ** (n - 1)):
         signs = np.array([1.0] + [-1.0 if (k >> j) & 1 else 1.0 for j in range(n - 1)])
-        cands.append(start_from(0.5 * signs * cap))
-    costs = cost_of(np.array(cands))
+        cands.append(0.5 * signs * cap)
+    starts, costs = _k.prepare_starts(
+        np.array(cands),
+        np.ascontiguousarray(c_lin),
+        model.kt,
+        u,
+        v,
+        np.ascontiguousarray(ex_body),
+        f_mag,
+        float(cross_weight),
+        float(torque_weight) / b_ref,
+        current_weight / cap,
+        np.asarray(cap, dtype=float),
+        -1.0 if total is None else float(total),
+    )
     order = np.argsort(costs, kind="stable")[:n_starts]
-    best = min((solve(cands[i]) for i in order), key=lambda t: t[0])
+    best = min(
+        (model.refine(starts[i], f_req, cap, total, max_iter, weights, b_ref)[:2] for i in order),
+        key=lambda t: t[0],
+    )
     return best[1]
 
 

@@ -295,3 +295,105 @@ def refine_lm(x, model, u, v, ex, f_mag, cw, tw, reg, cap, total, max_iter):  # 
             if mu > 1e10:
                 break
     return cost, x, r
+
+
+@njit(**_JIT)
+def prepare_starts(
+    cands, c_lin, model, u, v, ex, f_mag, cw, tw, reg, cap, total
+):  # pragma: no cover
+    """The full solver's starts and their costs, for candidate currents ``cands`` (K, C).
+
+    Each candidate is moved onto the small-signal aligned set ``{c_lin . I = 0}`` (nearest
+    point; ``c_lin`` (C,) is dB_xbody/dI at I = 0), rescaled twice towards the requested
+    magnitude (``F ~ I^2`` below saturation, ~ I above) and projected onto the limits; its
+    cost is the residuals' sum of squares there. Returns ``(starts (K, C), costs (K,))``."""
+    k_n, n = cands.shape
+    starts = np.empty((k_n, n))
+    costs = np.empty(k_n)
+    g, h_a, chi, n_core, ms_core, wbg, cbg, R, n_eff, Ms, volume = model
+    cc = _dot(c_lin, c_lin)
+    for c in range(k_n):
+        x = cands[c].copy()
+        if cc > 0.0:
+            x = x - c_lin * (_dot(c_lin, x) / cc)
+        for _ in range(2):
+            F = evaluate(x, g, h_a, chi, n_core, ms_core, wbg, cbg, R, n_eff, Ms, volume)[1]
+            fu = F[0] * u[0] + F[1] * u[1]
+            if fu <= 0.0:
+                break
+            x = x * math.sqrt(f_mag / fu)
+        x = project_limits(x, cap, total)
+        r = residual(x, model, u, v, ex, f_mag, cw, tw, reg)[0]
+        starts[c] = x
+        costs[c] = _dot(r, r)
+    return starts, costs
+
+
+@njit(**_JIT)
+def single_coil_fields(g, h_a, chi, n_core, ms_core, wbg, cbg, cap):  # pragma: no cover
+    """Field and gradient (C, 12) of each coil alone at its current ``cap`` (C,), A."""
+    n = cap.shape[0]
+    out = np.empty((n, 12))
+    for k in range(n):
+        hk = h_a[k] * cap[k]
+        ax_ = abs(hk)
+        c = chi[k]
+        y = c * ax_ / ms_core[k]
+        b = 1.0 + c * n_core[k] + y
+        t = 1.0 + c * n_core[k] - y
+        m_abs = 2.0 * c * ax_ / (b + math.sqrt(t * t + 4.0 * y))
+        aw = g[k] * cap[k]
+        ac = g[k] * math.copysign(m_abs, hk)
+        for j in range(12):
+            out[k, j] = aw * wbg[k, j] + ac * cbg[k, j]
+    return out
+
+
+@njit(**_JIT)
+def initial_guess(single, cap, f_req, k_long, m_sat):  # pragma: no cover - compiled
+    """The adjacent-pair start of ``allocate_currents`` (see ``_initial_guess`` there) from
+    the single-coil fields ``single`` (C, 12) at full current ``cap`` (C,), for the request
+    ``f_req`` (2,), N; ``k_long`` is the body's long-axis moment per field (A m^2 / T) and
+    ``m_sat`` its saturation moment (A m^2)."""
+    n = cap.shape[0]
+    dirs = np.zeros((n, 2))
+    eff = np.zeros(n)
+    for k in range(n):
+        m0, m1, m2 = k_long * single[k, 0], k_long * single[k, 1], k_long * single[k, 2]
+        mm = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        if mm > m_sat:
+            s = m_sat / mm
+            m0, m1, m2 = m0 * s, m1 * s, m2 * s
+        f0 = single[k, 3] * m0 + single[k, 4] * m1 + single[k, 5] * m2
+        f1 = single[k, 6] * m0 + single[k, 7] * m1 + single[k, 8] * m2
+        norm = math.hypot(f0, f1)
+        if norm > 0.0:
+            dirs[k, 0], dirs[k, 1] = f0 / norm, f1 / norm
+            eff[k] = norm / cap[k] ** 2
+    best = -1.0
+    x_best = np.zeros(n)
+    for a in range(n):
+        for b in range(a + 1, n):
+            det = dirs[a, 0] * dirs[b, 1] - dirs[b, 0] * dirs[a, 1]
+            if eff[a] == 0.0 or eff[b] == 0.0 or abs(det) < 1e-6:
+                continue
+            alpha = (f_req[0] * dirs[b, 1] - dirs[b, 0] * f_req[1]) / det
+            beta = (dirs[a, 0] * f_req[1] - f_req[0] * dirs[a, 1]) / det
+            if alpha < 0.0 or beta < 0.0:
+                continue
+            xa, xb = math.sqrt(alpha / eff[a]), math.sqrt(beta / eff[b])
+            if best < 0.0 or xa + xb < best:
+                best = xa + xb
+                x_best[:] = 0.0
+                x_best[a], x_best[b] = xa, xb
+    if best >= 0.0:
+        return x_best
+    # no bracketing pair: the single coil best aligned with the request
+    k_best, d_best = 0, -np.inf
+    for k in range(n):
+        d = dirs[k, 0] * f_req[0] + dirs[k, 1] * f_req[1]
+        if d > d_best:
+            k_best, d_best = k, d
+    if eff[k_best] > 0.0:
+        x_best[k_best] = math.sqrt(math.hypot(f_req[0], f_req[1]) / eff[k_best])
+    return x_best
