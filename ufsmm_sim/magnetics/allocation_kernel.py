@@ -23,43 +23,22 @@ import numpy as np
 from numba import njit
 
 from ufsmm_sim.magnetics.loops import MU0
-from ufsmm_sim.magnetics.softmagnet import _LAMBDA_MAXIT, _LAMBDA_RTOL
+from ufsmm_sim.magnetics.softmagnet import saturated_lambda
 
 _JIT = {"cache": True, "nogil": True, "fastmath": False}
 
 
 @njit(**_JIT)
-def saturated_lambda(hx, hy, hz, nx, ny, nz, ms):  # pragma: no cover - compiled
-    """:func:`ufsmm_sim.magnetics.softmagnet.saturated_lambda`, compiled (same steps)."""
-    mx, my, mz = hx / nx, hy / ny, hz / nz
-    if mx * mx + my * my + mz * mz <= ms * ms:
-        return 0.0
-    hmag = math.sqrt(hx * hx + hy * hy + hz * hz)
-    n_min = min(nx, min(ny, nz))
-    n_max = max(nx, max(ny, nz))
-    lo = max(0.0, hmag / ms - n_max)
-    hi = hmag / ms - n_min
-    lam = lo
-    inv_ms = 1.0 / ms
-    for _ in range(_LAMBDA_MAXIT):
-        ax, ay, az = 1.0 / (nx + lam), 1.0 / (ny + lam), 1.0 / (nz + lam)
-        m2 = hx * hx * ax * ax + hy * hy * ay * ay + hz * hz * az * az
-        m = math.sqrt(m2)
-        phi = 1.0 / m - inv_ms
-        if phi < 0.0:
-            lo = lam
-        else:
-            hi = lam
-        if abs(m - ms) <= _LAMBDA_RTOL * ms:
-            return lam
-        dphi = (hx * hx * ax**3 + hy * hy * ay**3 + hz * hz * az**3) / (m2 * m)
-        new = lam - phi / dphi
-        if not (lo < new < hi):
-            new = 0.5 * (lo + hi)
-        if new == lam:
-            return lam
-        lam = new
-    return lam
+def _core_law(h, chi, n_demag, ms):  # pragma: no cover - compiled
+    """:func:`ufsmm_sim.magnetics.core.core_magnetisation` for one core: ``(M, dM/dH)`` at
+    the applied field ``h``, A/m (the physical root in its cancellation-free form)."""
+    x = abs(h)
+    y = chi * x / ms
+    b = 1.0 + chi * n_demag + y
+    t = 1.0 + chi * n_demag - y
+    m_abs = 2.0 * chi * x / (b + math.sqrt(t * t + 4.0 * y))
+    dm = chi * (1.0 - m_abs / ms) / (b - 2.0 * chi * n_demag * m_abs / ms)
+    return math.copysign(m_abs, h), dm
 
 
 @njit(**_JIT)
@@ -97,16 +76,9 @@ def evaluate(x, g, h_a, chi, n_core, ms_core, wbg, cbg, R, n_eff, Ms, volume):  
     ac = np.empty(n)
     dac = np.empty(n)
     for k in range(n):
-        hk = h_a[k] * x[k]
-        ax_ = abs(hk)
-        c = chi[k]
-        y = c * ax_ / ms_core[k]
-        b = 1.0 + c * n_core[k] + y
-        t = 1.0 + c * n_core[k] - y
-        m_abs = 2.0 * c * ax_ / (b + math.sqrt(t * t + 4.0 * y))
-        dm = c * (1.0 - m_abs / ms_core[k]) / (b - 2.0 * c * n_core[k] * m_abs / ms_core[k])
+        m_k, dm = _core_law(h_a[k] * x[k], chi[k], n_core[k], ms_core[k])
         aw[k] = g[k] * x[k]
-        ac[k] = g[k] * math.copysign(m_abs, hk)
+        ac[k] = g[k] * m_k
         dac[k] = g[k] * dm * h_a[k]
     bg = np.zeros(12)
     for k in range(n):
@@ -335,15 +307,8 @@ def single_coil_fields(g, h_a, chi, n_core, ms_core, wbg, cbg, cap):  # pragma: 
     n = cap.shape[0]
     out = np.empty((n, 12))
     for k in range(n):
-        hk = h_a[k] * cap[k]
-        ax_ = abs(hk)
-        c = chi[k]
-        y = c * ax_ / ms_core[k]
-        b = 1.0 + c * n_core[k] + y
-        t = 1.0 + c * n_core[k] - y
-        m_abs = 2.0 * c * ax_ / (b + math.sqrt(t * t + 4.0 * y))
         aw = g[k] * cap[k]
-        ac = g[k] * math.copysign(m_abs, hk)
+        ac = g[k] * _core_law(h_a[k] * cap[k], chi[k], n_core[k], ms_core[k])[0]
         for j in range(12):
             out[k, j] = aw * wbg[k, j] + ac * cbg[k, j]
     return out

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from ufsmm_sim.magnetics.loops import MU0
 
@@ -92,13 +93,16 @@ def demag_factors_box(a: float, b: float, c: float) -> tuple[float, float, float
     return _aharoni_nz(b, c, a), _aharoni_nz(c, a, b), _aharoni_nz(a, b, c)
 
 
+@njit(cache=True, nogil=True)
 def saturated_lambda(
     hx: float, hy: float, hz: float, nx: float, ny: float, nz: float, ms: float
 ) -> float:
     """The multiplier ``lambda >= 0`` of the energy-minimising magnetisation (plain floats).
 
     Returns 0 below saturation (``|N^-1 H| <= Ms``), else the root of
-    ``|(N + lambda)^-1 H| = Ms`` to ~1e-14 relative in ``|M|`` (3-6 Newton steps).
+    ``|(N + lambda)^-1 H| = Ms`` to ~1e-14 relative in ``|M|`` (3-6 Newton steps). Compiled
+    (Numba): the physics calls it per hold and the allocation's compiled solver
+    (:mod:`~ufsmm_sim.magnetics.allocation_kernel`) from inside its loop.
     """
     h2 = hx * hx + hy * hy + hz * hz
     mx, my, mz = hx / nx, hy / ny, hz / nz
