@@ -526,6 +526,76 @@ def _scan(
     return x + direction * s_best, info
 
 
+def _profile_scan(
+    prob,
+    x,
+    direction: np.ndarray,
+    J: np.ndarray,
+    k: int,
+    bounds,
+    span=(0.5, 1.5),
+    n_coarse: int = 11,
+) -> tuple[np.ndarray, dict]:
+    """Grid along parameter ``k``'s profile: at each point ``x + s direction`` every other
+    parameter is re-fitted by one Gauss-Newton step on the residuals there (Jacobian ``J``'s
+    other columns), and the profile cost is the cost at the re-fitted point. ``n_coarse``
+    points over ``span`` (factors of parameter ``k``), then 4 around the best, then the
+    parabola through the best points, whose re-fitted point is kept if it is no worse than
+    the best grid point's. Every pass is two parallel batches (the grid, its re-fits).
+
+    Why the re-fit: the linearised direction alone (:func:`profile_direction`) is only as
+    good as the Jacobian it comes from, and friction's column is at the objective's
+    roughness; on issue 15's fresh draws (seeds 700-704) the valley towards the truth moved
+    the Ni moment and the drag by ~+0.08 and ~+0.07 per unit of log friction, the
+    linearised direction by +0.01-0.05 and -0.08-+0.02, so the grid along it stopped
+    short (seed 702: cost 2.45 on the line, 2.35 at the truth, friction +50 %); with the
+    re-fits the grid's best point was within 0.3-4.6 % of the truth's friction in 3 of 4."""
+    n = len(x)
+    o = [j for j in range(n) if j != k]
+    P = np.linalg.pinv(J[:, o], rcond=1e-10) if o else np.zeros((0, J.shape[0]))
+    lo_b, hi_b = math.log(bounds[0]), math.log(bounds[1])
+    x = np.asarray(x, float)
+
+    def refit(ss):
+        pts = [np.clip(x + direction * s, lo_b, hi_b) for s in ss]
+        res = prob.residuals(pts)
+        out = []
+        for pt, r in zip(pts, res, strict=True):
+            y = pt.copy()
+            if o and len(r):
+                y[o] = np.clip(y[o] - P @ r, lo_b, hi_b)
+            out.append(y)
+        res2 = prob.residuals(out)
+        return out, np.array([0.5 * float(r @ r) for r in res2])
+
+    coarse = np.linspace(math.log(span[0]), math.log(span[1]), n_coarse)
+    pts_c, c_coarse = refit(coarse)
+    j = int(np.argmin(c_coarse))
+    step = coarse[1] - coarse[0]
+    fine = coarse[j] + np.linspace(-step, step, 7)[[1, 2, 4, 5]]
+    pts_f, c_fine = refit(fine)
+    grid = np.concatenate([coarse, fine])
+    cost = np.concatenate([c_coarse, c_fine])
+    pts = pts_c + pts_f
+    order = np.argsort(grid)
+    grid, cost, pts = grid[order], cost[order], [pts[i] for i in order]
+    ib = int(np.argmin(cost))
+    best, best_cost = pts[ib], float(cost[ib])
+    s_par = _parabola_min(grid, cost)
+    if s_par != grid[ib]:
+        (y,), (c,) = refit([s_par])
+        if c <= best_cost:
+            best, best_cost = y, float(c)
+    info = {
+        "grid_log_scale": grid.tolist(),
+        "cost": cost.tolist(),
+        "best_scale": math.exp(float(best[k] - x[k])),
+        "best_cost": best_cost,
+        "at_edge": bool(j in (0, len(coarse) - 1)),
+    }
+    return best, info
+
+
 def profile_direction(J: np.ndarray, k: int) -> np.ndarray:
     """Direction of the linearised profile of parameter ``k``: a unit change of log scale
     ``k`` with every other parameter re-fitted to first order,
@@ -715,6 +785,13 @@ def systematic_shifts(
             out[name] = -Ainv @ g.sum(axis=0)
     return out
 
+
+PROFILE_FRICTION_STEP = 0.1
+"""Log step of the central difference for friction's Jacobian column in stage D."""
+
+PROFILE_SPAN = (0.5, 1.5)
+"""Stage D's friction grid, factors of stage C's friction. Stage C left friction up to +75 %
+above the truth on issue 15's fresh draws (seed 702), outside the former x0.67-1.5."""
 
 ROUGHNESS_PROBE = 0.003
 """Log-scale size of the perturbations that measure the objective's roughness (0.3 %: well
@@ -1185,16 +1262,22 @@ def fit(
         if friction_profile and "friction" in names and len(names) > 1 and sol.jac is not None:
             t0 = time.perf_counter()
             kf = names.index("friction")
-            d_prof = profile_direction(np.asarray(sol.jac, float), kf)
-            x, info_d = _scan(prob, x, d_prof, None, bounds, span=(1 / 1.5, 1.5), n_coarse=9)
-            info_d.pop("per_segment_cost")
+            # friction's column by central differences of +-10 %: at stage C's 3 % forward
+            # step it is at the objective's roughness, and the direction with it
+            J_d = np.array(sol.jac, float)
+            e_f = np.eye(len(names))[kf] * PROFILE_FRICTION_STEP
+            r_pm = prob.residuals([x + e_f, x - e_f])
+            J_d[:, kf] = (r_pm[0] - r_pm[1]) / (2 * PROFILE_FRICTION_STEP)
+            d_prof = profile_direction(J_d, kf)
+            x, info_d = _profile_scan(prob, x, d_prof, J_d, kf, bounds, span=PROFILE_SPAN)
             info_d["direction"] = dict(zip(names, d_prof.tolist(), strict=True))
             if info_d["at_edge"]:
                 notes.append(
-                    "stage D: the friction profile's best grid point is at the edge of x0.67-1.5 "
-                    "of stage C's friction; the result may lie outside the scanned range"
+                    f"stage D: the friction profile's best grid point is at the edge of "
+                    f"x{PROFILE_SPAN[0]:.2f}-{PROFILE_SPAN[1]:.2f} of stage C's friction; the "
+                    "result may lie outside the scanned range"
                 )
-            log_stage("D: friction profile", x, float(min(info_d["cost"])), t0, {"scan": info_d})
+            log_stage("D: friction profile", x, info_d["best_cost"], t0, {"scan": info_d})
         # --- polish and uncertainty from a Jacobian with a 5 % step (wider than the 3 % of the
         # least-squares stages: it averages over more of the stick-slip roughness)
         t0 = time.perf_counter()
