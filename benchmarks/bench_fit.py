@@ -149,7 +149,7 @@ def main() -> None:
         "An evaluation replays every segment it needs once; the rows differ in where the "
         "replays run, not in what is computed (the fits agree to the last digit)"
         + (
-            "; the row without stage D skips the friction profile (13 evaluations), the "
+            "; the row without stage D skips the friction profile (34 evaluations), the "
             "fit before issue 15's friction bias was traced."
             if args.without_profile
             else "."

@@ -50,10 +50,14 @@ friction +11 % at cost 95 against 5.2 at the truth in the issue's case). Hence:
   speed scale) at about ``F_mag / (mu W')`` to one: a 0.6 % error of that ratio holds friction
   20 % off (issue 15's draws, seed 1: cost 2.21 at stage C's point, 2.07 at the truth, and
   the cost along friction with the others at the truth is smallest at the truth). Stage C's
-  3 % differences do not follow that narrow valley. A grid along the linearised profile
-  (friction stepped over x0.67-1.5, every other parameter re-fitted to first order with
-  stage C's Jacobian: :func:`profile_direction`) does; then one Gauss-Newton step with a
-  forward-difference Jacobian (5 % step).
+  3 % differences do not follow that narrow valley. A grid along friction's profile does
+  (:func:`_profile_scan`): friction stepped over x0.5-1.5 of stage C's along the linearised
+  profile direction (:func:`profile_direction`, from C's Jacobian with friction's column by
+  +-10 % central differences), and at every grid point the other parameters re-fitted by one
+  Gauss-Newton step on the residuals there; then one Gauss-Newton step with a
+  forward-difference Jacobian (5 % step). The re-fit matters: the linearised direction alone
+  missed the valley's Ni / drag components on fresh draws (seeds 700-705: friction +28 to
+  +50 % in 3 of 6, intervals missed; with the re-fit -1 to +20 %, all covered).
 
 Sessions without both free and contact segments, or fits that do not include the Ni moment
 and the drag, go straight to stage C from the start; the identifiability report then says
@@ -87,8 +91,8 @@ Uncertainty and identifiability
 Cost
 ----
 One evaluation replays every segment once (the sessions' length of physics, ~0.07 s per
-simulated second per core on a quiet machine here); a fit takes ~95-150 evaluations
-(A ~45, B 15, C ~25, D 13, polish and uncertainty 14), those of one stage in one parallel batch
+simulated second per core on a quiet machine here); a fit takes ~115-170 evaluations
+(A ~45, B 15, C ~25, D 34, polish and uncertainty 14), those of one stage in one parallel batch
 (:mod:`ufsmm_sim.parallel`: all cores, or Ray). ``benchmarks/bench_fit.py`` times it.
 """
 
