@@ -8,6 +8,13 @@ frames and tracked by the colour tracker (the fit sees tracked pose and force on
 started from the default rig, and a held-out "check" session replayed free-running with the
 fitted rig.
 
+The draws are seeds 3000-3019 (:data:`SEEDS`), chosen after the code was frozen (commit
+e2748e4, stage D's re-fitted friction profile): they were never used while the fit was
+developed (seeds 0-19 and 700-719 were), and the test's first run on them is the acceptance
+batch reported in the CHANGELOG (issue 15). Before, the test ran seeds 0-19, on which the fit
+had been tuned, and six fresh draws (700-705) showed that its friction coverage did not hold
+beyond them.
+
 Oracles, all independent of the fit: the hidden truth, the objective's value at the truth
 (the fit must not be worse than it by more than the objective's own jitter there), and the
 robot's resolution (Table I: K x 6.17 um).
@@ -30,6 +37,7 @@ pytestmark = [
 ]
 
 N_DRAWS = 20
+SEEDS = range(3000, 3000 + N_DRAWS)  # chosen after the code was frozen: see the docstring
 ISSUE_HIDDEN = {  # issue 15's case: Ni x0.8, film gap x1.3, friction x1.25, one gain x0.93
     "ni_moment_scale": 0.8,
     "coil_gain": (1.0, 1.0, 0.93, 1.0),
@@ -54,7 +62,7 @@ def _table(recs) -> str:
 @pytest.fixture(scope="module")
 def draws():
     # draws in parallel on every core, each fit inline: no nested pools
-    return map_tasks(identification_draw, [DrawConfig(seed=s) for s in range(N_DRAWS)])
+    return map_tasks(identification_draw, [DrawConfig(seed=s) for s in SEEDS])
 
 
 def test_random_draws_are_identified_within_5_percent(draws):
@@ -103,8 +111,11 @@ def test_friction_interval_covers_the_truth(draws):
     """Friction on its own: the weakest parameter (free motion sees it only through the speed
     offset mu W' / c, so it trades against the Ni / drag ratio at ~F_mag / (mu W') to one).
     Before the fit's stage D (a grid along friction's linearised profile) it came out biased
-    upwards by 9.7-37.6 % in 9 draws and its interval covered the truth in 15 of 20; with it
-    (measured, 2026-12-16): 18 of 20, errors -1.0 to +30.3 % (above 9.7 % in 6)."""
+    upwards by 9.7-37.6 % in 9 draws and its interval covered the truth in 15 of 20; with a
+    grid along the linearised profile (seeds 0-19): 18 of 20, errors -1.0 to +30.3 %, but
+    on fresh draws (700-705) 3 of 6 missed (+28 to +50 %). With the others re-fitted at each
+    grid point (measured 2026-12-17 on seeds 3000-3019, the acceptance batch): 20 of 20,
+    errors +0.0 to +15.3 % (median +2.9 %), median interval half-width 15 %."""
     cov = _coverage(draws)
     assert cov["friction"] >= 17, (cov, _table(draws))
 
