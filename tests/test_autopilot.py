@@ -9,6 +9,7 @@ instead of being reported done.
 
 from __future__ import annotations
 
+import math
 import textwrap
 
 import numpy as np
@@ -164,3 +165,99 @@ def test_a_push_into_an_unknown_wall_stalls_backs_off_and_fails_with_the_reason(
     assert abs(s["placement_error_um"]["P"] - 300.0) < 40.0
     assert s["violations"] == 0 and s["max_true_force_uN"] < 3.0
     assert s["sim_time_s"] < sc.duration_s
+
+
+TWO = """\
+schema_version: 1
+name: recheck
+robot: 3
+seed: 0
+duration_s: 80
+threshold_uN: 3.0
+start_pose: {x_um: -600, y_um: -1300, theta_deg: 0}
+parts:
+  - {name: P, shape: square, size_um: [150], pose: {x_um: -600, y_um: 0, theta_deg: 0}}
+  - {name: Q, shape: square, size_um: [150], pose: {x_um: 700, y_um: 0, theta_deg: 0}}
+tasks:
+  - {push: P, to: {x_um: -600, y_um: 900}, tolerance_um: 50}
+  - {push: Q, to: {x_um: 700, y_um: 900}, tolerance_um: 50}
+outputs: {video: false, session: false}
+"""
+
+
+class DisturbingSim(SimBackend):
+    """The twin, plus a shove on the placed part P once Q (the next task's part) has been
+    pushed 0.3 mm: a force that would move P ``shove_m`` in 0.1 s along ``direction`` (its
+    film drag times the speed), then nothing. The autopilot is not told."""
+
+    def __init__(self, *a, shove_m: float, direction: np.ndarray, **kw) -> None:
+        import mujoco  # after ufsmm_sim (it selects the EGL backend)
+
+        super().__init__(*a, **kw)
+        self.shove_m = shove_m
+        self.direction = np.asarray(direction, dtype=float)
+        self.before: np.ndarray | None = None
+        self.after: np.ndarray | None = None
+        self._t: float | None = None
+        self._bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "part_P")
+
+    def step(self, dt_s: float) -> None:
+        t = float(self.data.time)
+        if self._t is None and self.part_pose("Q")[1] > 0.3e-3:
+            self._t = t
+            self.before = self.part_pose("P").copy()
+            f = self.info.part_drag_N_s_m["P"] * self.shove_m / 0.1
+            self.data.xfrc_applied[self._bid, :2] = f * self.direction * U.FORCE
+        elif self._t is not None and self.after is None and t - self._t >= 0.1:
+            self.data.xfrc_applied[self._bid, :] = 0.0
+            self.after = self.part_pose("P").copy()
+        super().step(dt_s)
+
+
+@pytest.mark.slow
+def test_a_placed_part_disturbed_later_is_found_at_the_re_check_and_pushed_again(
+    tmp_path, monkeypatch
+):
+    """P is pushed and verified, then shoved 100-220 um (a random draw, any direction away
+    from Q's lane; beyond its 50 um tolerance, within the part detector's 250 um gate
+    between full frames) while Q is pushed. Before the change the run reported both tasks done
+    with P off its goal; now the re-check after Q's task finds P more than its tolerance
+    off, pushes it again (a second attempt of task 1) and the run ends with both parts
+    within tolerance by the twin's truth, no frame above the threshold."""
+    rng = np.random.default_rng(13)
+    shove = float(rng.uniform(100e-6, 220e-6))
+    ang = float(rng.uniform(math.radians(100), math.radians(260)))  # towards -x: not Q's lane
+    d = np.array([math.cos(ang), math.sin(ang)])
+    (tmp_path / "s.yaml").write_text(TWO)
+    sc = load_scenario(tmp_path / "s.yaml")
+    made = {}
+
+    def backend(sc_, seed, *args, **kw):
+        sim = DisturbingSim(
+            robot=sc_.robot_config,
+            rig=sc_.rig_config,
+            seed=seed,
+            scene=sc_.scene,
+            shove_m=shove,
+            direction=d,
+        )
+        sim.reset(pose=sc_.start_pose)
+        made["sim"] = sim
+        return sim
+
+    monkeypatch.setattr(scenario_mod, "build_backend", backend)
+    res = run_scenario(sc, tmp_path / "out")
+    s = res.summary
+    sim = made["sim"]
+    log = (tmp_path / "out" / "autopilot.log").read_text()
+    # the shove happened after P was verified and moved it beyond its 50 um tolerance
+    assert sim.before is not None and sim.after is not None
+    assert log.index("verified: P") < log.index("task 2/2 Q: plan")
+    moved = float(np.hypot(*(sim.after[:2] - sim.before[:2])))
+    assert 80e-6 < moved < 250e-6, moved
+    assert "P was placed, then moved" in log, log
+    assert s["attempts"][0] >= 2, log
+    assert s["success"], (s, log)
+    assert s["failure_reasons"] == [] and s["tasks_done"] == 2
+    assert s["placement_error_um"]["P"] <= 50.0 and s["placement_error_um"]["Q"] <= 50.0
+    assert s["violations"] == 0

@@ -32,6 +32,14 @@ axis (either way round: a soft magnet has no polarity). Per call, with tracked h
    coil limits; with ``warm_start`` the solve starts from the previous answer
    (:class:`~ufsmm_sim.magnetics.allocation.WarmAllocator`: the same objective, accepted
    only when it meets the request to 1e-4, else the full solver), ~3x cheaper per call.
+6. **Alignment check.** The soft magnet turns to the field, so an answer whose field at the
+   Ni centre lies more than ``max_field_angle_rad`` off the commanded axis turns the robot
+   whatever heading was asked. The solver's cheapest start can end in such a local minimum
+   (measured, robot 5 pushing at 0.95 mm/s, row layout seed 403: a 7.8 uN request answered
+   with the field 64 degrees off the axis, 10 mT instead of 34 mT, 2.2 nN m of torque; the
+   robot turned 2 degrees per frame and the part slipped off the probe at the same spot on
+   four attempts). Such an answer is solved again from more starts (``retry_starts``) and
+   the better-aligned answer kept.
 """
 
 from __future__ import annotations
@@ -78,6 +86,11 @@ class ActuationConfig:
     warm_start : bool
         Start each solve from the previous answer (:class:`WarmAllocator`; the full solver
         with ``n_starts`` / ``max_iter`` answers when that does not meet the request).
+    max_field_angle_rad : float
+        An allocated field further than this off the commanded axis (the body turns to it)
+        is solved again from ``retry_starts`` starts (not with ``warm_start``).
+    retry_starts : int
+        Starts of that second solve (it keeps whichever answer is better aligned).
     """
 
     max_fraction: float = 0.9
@@ -91,6 +104,8 @@ class ActuationConfig:
     n_starts: int = 1
     max_iter: int = 40
     warm_start: bool = False
+    max_field_angle_rad: float = math.radians(10)
+    retry_starts: int = 4
 
     def __post_init__(self) -> None:
         if not 0 < self.max_fraction <= 1:
@@ -103,8 +118,12 @@ class ActuationConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
-        if self.n_starts < 1 or self.max_iter < 1:
-            raise ValueError("n_starts and max_iter must be >= 1")
+        if self.n_starts < 1 or self.max_iter < 1 or self.retry_starts < 1:
+            raise ValueError("n_starts, max_iter and retry_starts must be >= 1")
+        if not (math.isfinite(self.max_field_angle_rad) and 0 < self.max_field_angle_rad):
+            raise ValueError(
+                f"max_field_angle_rad must be finite and > 0, got {self.max_field_angle_rad!r}"
+            )
 
     @classmethod
     def autopilot(cls) -> ActuationConfig:
@@ -239,7 +258,7 @@ class Actuator:
             return self._turn_field(p, a)
         if self.allocator is not None:
             return self.allocator(p, h, along * a)
-        return allocate_currents(
+        currents = allocate_currents(
             self.coils,
             self.magnet,
             p,
@@ -249,6 +268,32 @@ class Actuator:
             n_starts=cfg.n_starts,
             max_iter=cfg.max_iter,
         )
+        off = self.field_angle(p, currents, a)
+        if off > cfg.max_field_angle_rad and cfg.retry_starts > cfg.n_starts:
+            again = allocate_currents(
+                self.coils,
+                self.magnet,
+                p,
+                h,
+                along * a,
+                max_fraction=cfg.max_fraction,
+                n_starts=cfg.retry_starts,
+                max_iter=cfg.max_iter,
+            )
+            if self.field_angle(p, again, a) < off:
+                currents = again
+        return currents
+
+    def field_angle(self, p: np.ndarray, currents: np.ndarray, axis: np.ndarray) -> float:
+        """Angle (rad, 0 to pi/2) between the in-plane field the ``currents`` (n_coils,) A
+        make at ``p`` (3,) m and the axis *line* ``axis`` (2,) (a soft magnet has no
+        polarity); pi/2 when there is no in-plane field."""
+        B, _ = self.coils.field_gradient(p, currents)
+        b = np.asarray(B[0][:2], dtype=float)
+        nb = float(np.hypot(*b))
+        if nb == 0.0:
+            return math.pi / 2
+        return math.acos(min(1.0, abs(float(b @ axis)) / nb))
 
     def _turn_field(self, p: np.ndarray, axis: np.ndarray) -> np.ndarray:
         """Currents for a field of ``turn_field_T`` along ``axis`` at ``p`` from the

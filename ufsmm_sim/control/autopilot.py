@@ -23,6 +23,13 @@ Per push task, one *attempt* is:
 4. **back off** straight and **verify**: the task is done only when the *detected* part stays
    within tolerance of its goal over the whole verification window with the robot clear.
 
+After every task (the last included) the robot, backed off, **re-checks** the parts already
+placed: a placed part whose detected centre is, at the end of a verification window (which
+holds a full-frame detection), off its goal by more than its tolerance (a later push disturbed it: a neighbour slipped off the probe
+into it, the robot's frame brushed it) has its task re-opened and pushed again within that
+task's attempt budget, then the run carries on with the next unprocessed task. A run is
+"done" only when every placed part passed the last re-check.
+
 A part that slips off the probe, a push or a leg that makes no progress for
 ``stall_time_s`` (pressed into something), or a failed verification ends the attempt: the
 robot backs off and re-plans from the new detections, up to ``max_attempts``; then the task
@@ -240,6 +247,11 @@ class Autopilot:
         self._plans_this_task = 0
         self._trace_t = 0.0
         self._hd_prev: float | None = None
+        self._finished: set[int] = set()  # tasks processed and not failed
+        self._next_new = 0  # the next task never started
+        self._reopened = False  # the current task is a re-opened placed one
+        self._check_t0: float | None = None  # re-check window start (None: not checking)
+        self._check_err: dict[int, list[float]] = {}
 
     @classmethod
     def for_scenario(cls, sc, settings: AutopilotSettings) -> Autopilot:
@@ -272,13 +284,15 @@ class Autopilot:
 
     @property
     def tasks_done(self) -> int:
-        """Tasks finished and verified (processed minus failed)."""
-        return self.task_i - len(self.failure_reasons)
+        """Tasks finished and verified (and, for placed parts, not disturbed since)."""
+        return len(self._finished)
 
     def describe(self) -> str:
         t = self.current_task
-        if t is None:
+        if t is None or self.done:
             return "done"
+        if self._check_t0 is not None:
+            return f"re-check of the placed parts after task {self.task_i + 1}/{len(self.tasks)}"
         name = t.part if t.kind == "push" else "press"
         return f"task {self.task_i + 1}/{len(self.tasks)} {name}: {self.phase}"
 
@@ -288,6 +302,9 @@ class Autopilot:
         if self.done or not obs.robot_ok:
             return ForceRequest.zero(th)
         parts = self.parts.update(obs.parts)
+        if self._check_t0 is not None:
+            self._recheck(obs.t_s, parts)
+            return ForceRequest.zero(th)
         task = self.current_task
         if task.kind == "push":
             f, hd = self._push_task(task, obs, parts)
@@ -305,8 +322,72 @@ class Autopilot:
     def _note(self, t: float, msg: str) -> None:
         self.log.append(f"{t:7.3f} s  {self.describe()}: {msg}")
 
-    def _next_task(self, t: float) -> None:
-        self.task_i += 1
+    def _next_task(self, t: float, ok: bool = False) -> None:
+        """The current task is over (``ok``: done and verified); re-check the placed parts
+        (:meth:`_recheck`), which then starts the next task or re-opens a disturbed one."""
+        if ok:
+            self._finished.add(self.task_i)
+        if not self._reopened:
+            self._next_new = self.task_i + 1
+        self._reopened = False
+        self._reset_task_state(t)
+        self._check_t0 = t
+        self._check_err = {}
+
+    def _placed(self) -> list[int]:
+        """Indices of the finished push tasks (their parts are placed)."""
+        return sorted(i for i in self._finished if self.tasks[i].kind == "push")
+
+    def _recheck(self, t: float, parts: dict) -> None:
+        """Re-check every placed part over one verification window (the robot stays still,
+        backed off after the last task): the earliest one whose detected centre is off its
+        goal by more than its tolerance at the window's end is re-opened (pushed again
+        if its task has attempts left, else failed with the reason); with none, the next
+        unprocessed task starts, or the run is done. Only the window's last detection counts:
+        the detector keeps a part's last pose between full frames."""
+        placed = self._placed()
+        for i in placed:
+            task = self.tasks[i]
+            if task.part in parts:
+                err = float(np.hypot(*(parts[task.part][:2] - np.asarray(task.goal_m))))
+                self._check_err.setdefault(i, []).append(err)
+        if placed and t - self._check_t0 < self.s.verify_s:
+            return
+        self._check_t0 = None
+        # the detector updates parts away from the robot on full frames only (one every 16
+        # frames, within the window) and keeps their last pose in between: the window's last
+        # value is the fresh one
+        for i in placed:
+            task = self.tasks[i]
+            errs = self._check_err.get(i, [])
+            if errs and errs[-1] > task.tolerance_m:
+                self._reopen(t, i, errs[-1])
+                return
+        self.task_i = self._next_new
+        if self.task_i >= len(self.tasks):
+            self.done = True
+            self.log.append(
+                f"{t:7.3f} s  all tasks processed ({self.tasks_done}/{len(self.tasks)} done)"
+            )
+
+    def _reopen(self, t: float, i: int, err: float) -> None:
+        """Placed part of task ``i`` found ``err`` (m) off its goal: push it again."""
+        task = self.tasks[i]
+        self._finished.discard(i)
+        if task.part in self.verified:
+            self.verified.remove(task.part)
+        self.task_i = i
+        self._reopened = True
+        why = (
+            f"{task.part} was placed, then moved: {err * 1e6:.0f} um from its goal at the "
+            f"re-check (tolerance {task.tolerance_m * 1e6:.0f} um)"
+        )
+        self._issue = self._attempt_issue = why
+        self._note(t, why + ": push it again")
+        if self.attempts[i] >= self.s.max_attempts:
+            self._fail(t, f"{why}; no attempts left")
+
+    def _reset_task_state(self, t: float) -> None:
         self._plans_this_task = 0
         self._continued = 0
         self._continuing = False
@@ -314,10 +395,6 @@ class Autopilot:
         self._issue = ""
         self.phase = "plan"
         self.phase_t0 = t
-        if self.task_i >= len(self.tasks):
-            self.done = True
-            ok = len(self.tasks) - len(self.failure_reasons)
-            self.log.append(f"{t:7.3f} s  all tasks processed ({ok}/{len(self.tasks)} done)")
 
     def _fail(self, t: float, why: str) -> None:
         task = self.current_task
@@ -397,8 +474,9 @@ class Autopilot:
             if t - self.phase_t0 >= s.verify_s:
                 if self._verify_ok:
                     self._note(t, f"verified: {task.part} within {err * 1e6:.0f} um of its goal")
-                    self.verified.append(task.part)
-                    self._next_task(t)
+                    if task.part not in self.verified:
+                        self.verified.append(task.part)
+                    self._next_task(t, ok=True)
                 else:
                     self._note(t, self._issue + ": re-plan")
                     self._set("plan", t)
@@ -781,7 +859,7 @@ class Autopilot:
                 self._press_count += 1
                 if self._press_count >= task.repeat:
                     self._press_count = 0
-                    self._next_task(t)
+                    self._next_task(t, ok=True)
                 else:
                     self._set("press", t)
                 return np.zeros(2), th
