@@ -90,7 +90,9 @@ class ActuationConfig:
         An allocated field further than this off the commanded axis (the body turns to it)
         is solved again from ``retry_starts`` starts (not with ``warm_start``).
     retry_starts : int
-        Starts of that second solve (it keeps whichever answer is better aligned).
+        Starts of that second solve (it keeps whichever answer is better aligned); 9 is
+        every candidate start with four coils (measured in the `l_shape` layout seed 404:
+        4 starts left 9-15 degrees where 9 found 0.3-0.7).
     """
 
     max_fraction: float = 0.9
@@ -105,7 +107,7 @@ class ActuationConfig:
     max_iter: int = 40
     warm_start: bool = False
     max_field_angle_rad: float = math.radians(10)
-    retry_starts: int = 4
+    retry_starts: int = 9
 
     def __post_init__(self) -> None:
         if not 0 < self.max_fraction <= 1:
