@@ -123,6 +123,32 @@ def test_roi_frame_same_as_full():
     assert _err_px(b, roi.truth, "sq", sim.rig.camera.pixel_size_m) < 0.3
 
 
+def test_part_cut_by_the_window_edge_keeps_its_last_pose():
+    """A window whose left edge cuts the 150 um square (24 px) anywhere from 8 px left to 8
+    px right of its centre (6 seeded draws): the cut blob (a third to two thirds of the
+    part, its centroid pulled inwards by 4-8 px) must not update the part; it keeps its
+    last pose (the scene's) and is not marked seen. The same window shifted 30 px left
+    (the part wholly inside) still finds it within 0.3 px of the truth."""
+    scene = SceneSpec(parts=PARTS)
+    sim = SimBackend(robot=2, scene=scene)
+    sim.camera.effects = CameraEffects.clean()
+    sim.reset(pose=(0.0, 0.0, 0.3))
+    pose = np.array(sim.state().robot_pose)
+    px = sim.rig.camera.pixel_size_m
+    c, r = (int(v) for v in sim.camera.grab().truth["parts_px"]["sq"])
+    rng = np.random.default_rng(600)
+    for dx in rng.integers(-8, 9, size=6):
+        roi = sim.camera.grab(roi=(c + int(dx), r - 120, 300, 240))
+        det = PartDetector(scene, sim.robot, sim.rig.camera)
+        out = det.update(roi, pose)
+        assert not det.seen["sq"], dx
+        assert np.array_equal(out["sq"], np.array(PARTS[0].pose)), dx
+    roi = sim.camera.grab(roi=(c - 30, r - 120, 300, 240))
+    det = PartDetector(scene, sim.robot, sim.rig.camera)
+    out = det.update(roi, pose)
+    assert det.seen["sq"] and _err_px(out, roi.truth, "sq", px) < 0.3
+
+
 def test_part_near_obstacle():
     """A fixed obstacle of the part's own size is masked: the part 60 um beside it is found
     (< 0.3 px) even when its last position is nearer the obstacle than the part."""

@@ -34,7 +34,8 @@ class PartDetector:
     footprint and the obstacles, and keeps the connected components whose area is within a
     factor of two of a part's, assigning parts to components within ``max_jump_m`` of their
     last position, nearest pair first (each component to one part). Parts not found keep
-    their last pose.
+    their last pose, and so do parts whose component touches the edge of the frame or of
+    its window (a cut blob's centroid is biased inwards).
 
     The robot mask is the rigid frame (rear plate to rails' end, full width, 20 um margin)
     plus the probe. Given the tracked ``deflection_m``, the probe mask is the probe's own
@@ -164,6 +165,11 @@ class PartDetector:
             if area < 20:
                 continue
             x0, y0 = stats[k, 0], stats[k, 1]
+            if x0 == 0 or y0 == 0 or x0 + stats[k, 2] == w or y0 + stats[k, 3] == h:
+                # cut by the window's (or the sensor's) edge: its centroid is pulled inwards
+                # (square layout seed 600: a part halved by the window's edge was detected
+                # 60 um from its goal, 15 um by the truth), so it does not update the part
+                continue
             blob = (labels[y0 : y0 + stats[k, 3], x0 : x0 + stats[k, 2]] == k).astype(np.uint8)
             # the part's footprint: the component with its holes filled (SU-8 parts have
             # through-holes, Fig. 6a; PartSpec.holes_m), so that area and centroid are the
