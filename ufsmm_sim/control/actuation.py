@@ -52,6 +52,7 @@ import numpy as np
 from ufsmm_sim.control.controller import ForceRequest, heading_of, push_axis, wrap
 from ufsmm_sim.magnetics import allocate_currents
 from ufsmm_sim.magnetics.allocation import WarmAllocator
+from ufsmm_sim.magnetics.fieldmap import shared_field_map
 
 __all__ = ["ActuationConfig", "Actuator", "heading_of", "push_axis", "wrap"]
 
@@ -289,9 +290,12 @@ class Actuator:
     def field_angle(self, p: np.ndarray, currents: np.ndarray, axis: np.ndarray) -> float:
         """Angle (rad, 0 to pi/2) between the in-plane field the ``currents`` (n_coils,) A
         make at ``p`` (3,) m and the axis *line* ``axis`` (2,) (a soft magnet has no
-        polarity); pi/2 when there is no in-plane field."""
-        B, _ = self.coils.field_gradient(p, currents)
-        b = np.asarray(B[0][:2], dtype=float)
+        polarity); pi/2 when there is no in-plane field. The field comes from the physics'
+        shared field map (< 1e-5 of each sheet's field; exact where the map does not reach),
+        not the exact loop sums (~0.3-0.6 ms a point), since this runs on every request."""
+        x, y, z = (float(v) for v in p)
+        bs, _ = shared_field_map(self.coils, z).sheet_fields(x, y, z)
+        b = (self.coils.amplitudes(currents)[0] @ bs)[:2]
         nb = float(np.hypot(*b))
         if nb == 0.0:
             return math.pi / 2
