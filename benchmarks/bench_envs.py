@@ -30,35 +30,32 @@ OUT = Path(__file__).resolve().parent / "results" / "envs.md"
 NOTES = """
 ## What limits it
 
-- Targets (issue 18): >= 1000 steps/s per core with state observations. **Missed.** One
-  40 Hz step is 50 MuJoCo steps of 0.5 ms with the magnetics update; the bare physics row is
-  the ceiling for any env on this backend, and it is above the target: the env's own work
-  (coils-off row) and above all the allocation (force-action rows) are what keep it below.
-- The force action's current allocation dominates. Since the iron cores' saturation law,
-  one `allocate_currents` call costs several ms (two starts, 10 iterations: ~30 forward
-  evaluations to choose the starts, then the refinements, which reach the iteration cap).
-  The env preset now warm-starts it (`WarmAllocator`, `ActuationConfig.warm_start`): the
-  same refinement from the last answer, accepted only when force and alignment meet the
-  request to 1e-4, else the full solver (tests/test_allocation_fast.py). The "before" rows
-  run the same env with the full solver every step; the ratios above are from interleaved
-  repeats in one run.
-- The scripted policy gains less: its approach requests 20 uN, beyond the 8 A supply's
-  reach at many poses (11-19 uN along the heading within 2.5 mm), and such requests take the
-  full solver (the refinement cannot meet them); reversals and each episode's first
-  request do too.
-- Ways further (not done): the per-sheet basis from the physics' field map instead of the
-  exact loop sums, a cheaper saturated answer (warm start accepted when it is no worse than
-  the full solver's last saturated answer).
+- Targets (issue 18): >= 1000 steps/s per core with state observations. One 40 Hz step is
+  50 MuJoCo steps of 0.5 ms with the held magnetics; every env row steps episodes (a reset
+  on termination or truncation), as a user would.
+- The force action's current allocation is compiled (`magnetics/allocation_kernel.py`,
+  Numba) and warm-started (`WarmAllocator`, `ActuationConfig.warm_start`): the same
+  refinement from the last answer at the same end of the body, accepted only when force and
+  alignment meet the request to 1e-4, else the full solver (tests/test_allocation_fast.py).
+  The "full solver each step" rows run the same env with `allocate_currents` every step
+  (also compiled); the ratios above are from interleaved repeats in one run.
+- A constant force action is answered warm on every step: the allocation then costs less
+  than the physics. Random force actions flip between the body's two ends and ask for up to
+  20 uN, beyond the coils' reach at many poses: ~40 % of their requests take the full
+  solver, and the robot turns up to 0.5 rad a step, so the held magnetics need ~37 holds per
+  step (the heading bound, 2 mrad) against ~4 for a steady pull: their rate is set by the
+  physics' hold count more than by the allocation.
+- The scripted policy requests 20 uN on its approach, beyond the 8 A supply's reach at many
+  poses (11-19 uN along the heading within 2.5 mm): those requests take the full solver.
 - Batched: `gymnasium.make_vec(id, num_envs=N)` steps N twins in worker threads
   (`ufsmm_sim.envs.vector`, bit-identical to N single envs); its throughput against N is in
-  benchmarks/results/vector_env.md (benchmarks/bench_vector_env.py). A control step is
-  mostly Python (allocation, hold bookkeeping); only its `mj_step` share runs beside other
-  threads, which bounds what threads gain on 2 cores.
+  benchmarks/results/vector_env.md (benchmarks/bench_vector_env.py).
 - Vision (512 px ROI render + `ColorTracker` per step): the render and the tracker each cost
   a few ms. Tracked vs true force on a 16 uN wall push (robot 2): -3.3 %
   (tests/test_envs.py::test_vision_force_source).
-- The machine was shared with other jobs (load average in the machine line; 2 cores):
-  absolute rates are low and noisy, the ratios are the comparison to quote.
+- The machine is shared (load average in the machine line; 2 cores): on a loaded machine
+  the wall rates drop, the CPU-time rates much less; ratios within one run are the
+  comparison to quote.
 """
 
 

@@ -241,15 +241,15 @@ single-env rate measured beside each N.
 
 - The batch is bit-identical to N single envs (tests/test_vector_env.py), so every row does
   the same physics and allocation work; only the scheduling differs.
-- A control step is mostly Python (breakdown above): the current allocation
-  (`WarmAllocator`, a few hundred numpy calls on 4-vectors), the hold bookkeeping of the held
-  magnetics (many short holds while the robot turns: the 2 mrad heading bound) and the
-  observation. MuJoCo's `mj_step`, which releases the GIL, is the native share. Threads
+- A control step is mostly Python (breakdown above): the hold bookkeeping of the held
+  magnetics (many short holds while the robot turns: the 2 mrad heading bound), the
+  allocation's glue around its compiled, GIL-free solve (`magnetics/allocation_kernel.py`)
+  and the observation. MuJoCo's `mj_step`, which releases the GIL, is the native share. Threads
   overlap only that share with another env's Python, so two threads cannot come near 2x
   (bound above), and the GIL hand-over between threads costs some of it; on a machine as
   loaded as this one (load averages in the machine line, 2 cores) no configuration gets a
-  second core's worth anyway. The threads add no CPU per step (steps per CPU-second equal
-  within noise).
+  second core's worth anyway. With 2 threads the steps per CPU-second drop: the GIL
+  hand-over costs more than the overlap gains.
 - Processes (`async`, Gymnasium's AsyncVectorEnv: `gymnasium.make_vec(id, N,
   vectorization_mode="async")`) do not share a GIL and use both cores; they pay pickling
   and pipes per step and one process (and MuJoCo model) per env.
