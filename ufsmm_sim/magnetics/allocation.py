@@ -70,9 +70,9 @@ class _Model:
 
     Each coil's sheets are summed once per pose into two rows of field and gradient per unit
     amplitude, its windings' (amplitude ``g I``) and its core's (amplitude ``g M(I)``), so an
-    evaluation is a handful of products of (C, 12) arrays rather than per-sheet sums. Written
-    with plain matrix products on small arrays (``np.tensordot`` costs ~10x more per call at
-    these sizes)."""
+    evaluation works on (C, 12) arrays rather than per-sheet sums; the evaluations, the
+    refinement and the start selection run in the compiled kernel
+    (:mod:`~ufsmm_sim.magnetics.allocation_kernel`), this class holds its arguments."""
 
     def __init__(
         self, system: CoilSystem, magnet: SoftMagnet, basis: CoilBasis, R: np.ndarray

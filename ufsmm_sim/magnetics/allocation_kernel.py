@@ -5,7 +5,9 @@ squares problem every control step. In numpy each forward evaluation is ~30 oper
 arrays of 3-12 numbers, so a call cost ~0.4 ms warm-started and ~2-4 ms from scratch,
 almost all of it interpreter and array overhead. These functions are the same model and the
 same Levenberg-Marquardt iteration written as loops over plain floats and compiled with
-Numba (``nogil``, cached on disk after the first compile), a few microseconds per call.
+Numba (``nogil``, cached on disk after the first compile): the kernel's share of a call is
+a few microseconds, and a whole call (basis, model arrays, glue) ~0.1 ms warm-started and
+~0.2-0.5 ms from scratch (benchmarks/results/envs.md for what that buys an env step).
 
 Conventions of every function here: SI units; ``C`` coils; per-coil rows ``wbg`` / ``cbg``
 (C, 12) hold the field (3) and the row-major gradient ``dB_i/dx_j`` (9) per unit amplitude of
