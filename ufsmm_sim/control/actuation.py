@@ -261,28 +261,23 @@ class Actuator:
             return self._turn_field(p, a)
         if self.allocator is not None:
             return self.allocator(p, h, along * a)
-        currents = allocate_currents(
-            self.coils,
-            self.magnet,
-            p,
-            h,
-            along * a,
-            max_fraction=cfg.max_fraction,
-            n_starts=cfg.n_starts,
-            max_iter=cfg.max_iter,
-        )
-        off = self.field_angle(p, currents, a)
-        if off > cfg.max_field_angle_rad and cfg.retry_starts > cfg.n_starts:
-            again = allocate_currents(
+
+        def solve(n_starts: int) -> np.ndarray:
+            return allocate_currents(
                 self.coils,
                 self.magnet,
                 p,
                 h,
                 along * a,
                 max_fraction=cfg.max_fraction,
-                n_starts=cfg.retry_starts,
+                n_starts=n_starts,
                 max_iter=cfg.max_iter,
             )
+
+        currents = solve(cfg.n_starts)
+        off = self.field_angle(p, currents, a)
+        if off > cfg.max_field_angle_rad and cfg.retry_starts > cfg.n_starts:
+            again = solve(cfg.retry_starts)
             if self.field_angle(p, again, a) < off:
                 currents = again
         return currents
