@@ -189,14 +189,14 @@ def test_recorded_session_replays_with_identical_pixels(tmp_path):
 def _spring_pieces(robot, deflection):
     """The drawn spring at ``deflection`` (robot frame, m) as shapely polygons by role:
     ``fixed`` (bonded to the frame), ``probe`` (carried by the probe) and ``driven`` (the
-    bent connectors), from :mod:`ufsmm_sim.spring_drawing`'s description."""
+    bent U-turns), from :mod:`ufsmm_sim.spring_drawing`'s description."""
     from shapely.affinity import rotate, translate
     from shapely.geometry import Polygon, box
 
     from ufsmm_sim.geometry import robot_shape
     from ufsmm_sim.spring_drawing import spring_drawing
 
-    dr = spring_drawing(robot_shape(robot).spring)
+    dr = spring_drawing(robot_shape(robot).spring_meander)
     dx, dy = deflection
     fixed = [Polygon(b.corners_xy()) for b in dr.fixed]
     probe = [translate(Polygon(b.corners_xy()), dx, dy) for b in dr.probe]
@@ -290,11 +290,15 @@ def test_spring_bends_with_the_deflection():
 
 
 @pytest.mark.parametrize("robot_id", range(1, 8))
-def test_drawn_spring_at_rest_is_the_geometry_spring(robot_id):
-    """At zero deflection the drawn pieces (bonded, probe-borne and the connector pieces)
-    cover exactly the meander of ufsmm_sim.geometry (its boxes, shapely union: symmetric
-    difference < 1e-6 of the area), and every driven piece is what the model was built with."""
-    from shapely.geometry import Polygon
+def test_drawn_spring_at_rest_is_the_geometry_meander(robot_id):
+    """At zero deflection the drawn pieces (bonded, probe-borne and the U-turn pieces) are
+    the rounded meander of ufsmm_sim.geometry: their union's outline lies within 0.5 um
+    (a twelfth of a pixel) of the centreline buffered by d1 / 2 (shapely, flat ends), and it
+    is that meander: three legs per side at the pitch (x3 - d1) / 2 = 90 um, the outer one
+    flush with the rail, the turns' apexes on the band's front and rear edges
+    (y_c +- l2 / 2), all in the spring window and >= 5 um (the layout's clearance) from
+    the probe disc; every driven piece is what the model was built with."""
+    from shapely.geometry import LineString, Point
     from shapely.ops import unary_union
 
     from ufsmm_sim.catalog import load_robot
@@ -302,14 +306,33 @@ def test_drawn_spring_at_rest_is_the_geometry_spring(robot_id):
     from ufsmm_sim.spring_drawing import spring_drawing
 
     robot = load_robot(robot_id)
-    spring = robot_shape(robot).spring
-    geo = unary_union([Polygon(b.corners_xy()) for b in spring])
+    g = robot.geometry
+    meander = robot_shape(robot).spring_meander
+    hw = g.spring_beam_width / 2
     drawn = unary_union([p for group in _spring_pieces(robot, (0.0, 0.0)) for p in group])
-    assert geo.symmetric_difference(drawn).area < 1e-6 * geo.area
-    dr = spring_drawing(spring)
-    cen, ang, half = dr.driven((0.0, 0.0))
+    for side, sx in ((0, -1), (1, 1)):
+        line = meander.centreline(side)
+        ideal = LineString(line).buffer(hw, cap_style="flat", join_style="round")
+        half = [p for p in getattr(drawn, "geoms", [drawn]) if p.centroid.x * sx > 0]
+        assert len(half) == 1, (robot_id, side, len(half))
+        assert half[0].hausdorff_distance(ideal) <= 0.5e-6, (robot_id, side)
+        # the rule, from the layout's numbers: legs (vertical tangents at mid-depth)
+        pitch = (g.spring_meander_width - g.spring_beam_width) / 2
+        assert math.isclose(pitch, 90e-6, rel_tol=1e-9)
+        legs_x = np.array([g.window_half_width - hw - k * pitch for k in range(3)])
+        mid = np.isclose(line[:, 1], g.spring_y_centre, atol=1e-12)
+        np.testing.assert_allclose(np.sort(np.abs(line[mid, 0]))[::-1][:3], legs_x, atol=1e-12)
+        bounds = ideal.bounds  # x0, y0, x1, y1 (the drawing: within 0.5 um of it)
+        assert bounds[1] >= g.spring_y_centre - g.spring_beam_length / 2 - 1e-12
+        assert bounds[3] <= g.spring_y_centre + g.spring_beam_length / 2 + 1e-12
+        assert max(abs(bounds[0]), abs(bounds[2])) <= g.window_half_width + 1e-12
+        disc = Point(*g.probe_fiducial).buffer(g.probe_disc_diameter / 2, 256)
+        assert half[0].distance(disc) >= 5e-6 - 1e-9, (robot_id, half[0].distance(disc))
+    dr = spring_drawing(meander)
+    cen, ang, half_sizes = dr.driven((0.0, 0.0))
     rest = np.array([[b.centre[0], b.centre[1], b.half[0], b.half[1]] for b in dr.driven_rest])
-    np.testing.assert_allclose(np.c_[cen, half], rest, atol=1e-12)
+    np.testing.assert_allclose(np.c_[cen, half_sizes], rest, atol=1e-12)
+    np.testing.assert_allclose(ang, dr.driven_rest_angles, atol=1e-12)
 
 
 def _direct(cam):

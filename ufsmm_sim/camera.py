@@ -324,7 +324,7 @@ class CameraTwin:
     def _init_spring(self) -> None:
         """Look up the drawn spring's driven geoms (:mod:`ufsmm_sim.spring_drawing`)."""
         mj, m = self._mj, self.sim.model
-        self._spring = spring_drawing(robot_shape(self.sim.robot).spring)
+        self._spring = spring_drawing(robot_shape(self.sim.robot).spring_meander)
         ids = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, n) for n in self._spring.driven_names]
         if any(i < 0 for i in ids):
             raise RuntimeError("the model lacks the drawn spring's geoms (spring_drawing)")

@@ -242,7 +242,13 @@ class RobotShape:
     probe_disc : (x, y, r)
         The probe's disc under the probe fiducial.
     spring : tuple of Box
-        The PDMS meanders as drawn (visual geometry; they carry film drag).
+        The PDMS meanders' footprint in the physics: the two-beam outline of Fig. 2's labels
+        (per side an inner and an outer beam, a connector and the arm) whose area and mass
+        the model's film drag and inertia carry (calibrated with it; kept when the drawing
+        became the many-loop meander, see ``spring_meander``).
+    spring_meander : SpringMeander
+        The meander as drawn (visual only): :func:`spring_meander`, bent by
+        :mod:`ufsmm_sim.spring_drawing`.
     spring_region : Box
         The spring's collision envelope for parts: the window in front of the probe base up
         to the spring region's front, between the rails (a part cannot enter the 50 um gaps
@@ -289,6 +295,7 @@ class RobotShape:
     probe_front_m: float
     travel_m: tuple[float, float]
     rigid_region_m: np.ndarray
+    spring_meander: SpringMeander
 
     @property
     def drag_centre_m(self) -> tuple[float, float]:
@@ -437,6 +444,150 @@ def _spring_boxes(g: RobotGeometry) -> list[Box]:
     return boxes
 
 
+# ---------------------------------------------------------------------------------------------
+# The drawn meander (visual; ufsmm_sim.spring_drawing bends it)
+# ---------------------------------------------------------------------------------------------
+
+MEANDER_LEGS_PER_SIDE = 3
+"""Legs (runs along y) of the drawn meander on each side of the stem. The rig's Fig. 6 frames
+show four per side at ~87 um pitch on a meander 1.13 x W1 wide that reaches past its frame
+(:mod:`ufsmm_sim.spring_drawing` documents the measurement); inside the twin's window (the
+meander width x3 = 225 um from the rail, the inner leg 15 um clear of the probe disc) three
+fit, at a 90 um pitch (45 um legs, 45 um gaps)."""
+
+MEANDER_TURN_PIECES = 16
+"""Straight pieces per drawn U-turn (half-ellipse): the chord error on the turn's outer edge
+is under 0.3 um (a twentieth of a pixel)."""
+
+MEANDER_CORNER_PIECES = 8
+"""Straight pieces of the rounded corner (quarter circle) between the inner leg and the arm."""
+
+
+@dataclass(frozen=True)
+class MeanderStroke:
+    """One run of the drawn meander's centreline (robot frame, m).
+
+    Attributes
+    ----------
+    name : str
+    role : str
+        ``"fixed"`` (bonded to the frame: never moves), ``"probe"`` (carried rigidly by the
+        probe) or ``"turn"`` (bends between its two ends).
+    nodes : ndarray, shape (k, 2)
+        Centreline points from the end nearer the frame towards the probe, m.
+    weights : (float, float)
+        Fraction of the probe's deflection its first and last node move by (0 at the frame,
+        1 at the probe); ``fixed`` is (0, 0), ``probe`` (1, 1).
+    """
+
+    name: str
+    role: str
+    nodes: np.ndarray
+    weights: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class SpringMeander:
+    """The drawn meander: per side one continuous centreline of constant width.
+
+    Attributes
+    ----------
+    sides : tuple of tuple of MeanderStroke
+        Left (-x) then right (+x) side, each its strokes in order from the frame to the stem.
+    half_width : float
+        Half the stroke width (d1 / 2), m.
+    thickness : float
+        PDMS thickness, m.
+    """
+
+    sides: tuple[tuple[MeanderStroke, ...], ...]
+    half_width: float
+    thickness: float
+
+    def centreline(self, side: int) -> np.ndarray:
+        """The whole centreline of side ``side`` (0 left, 1 right), (k, 2) m, the strokes'
+        shared end points once."""
+        strokes = self.sides[side]
+        pts = [strokes[0].nodes] + [s.nodes[1:] for s in strokes[1:]]
+        return np.concatenate(pts)
+
+
+def spring_meander(g: RobotGeometry) -> SpringMeander:
+    """The drawn meander of one robot (see :mod:`ufsmm_sim.spring_drawing` for the reading of
+    the rig's frames behind it).
+
+    Per side, in the meander band ``[y_c - l2 / 2, y_c + l2 / 2]`` (the layout's spring
+    centre, Fig. 2's beam length l2 = 122 um as the band's depth) and the meander width x3
+    from the rail inwards: :data:`MEANDER_LEGS_PER_SIDE` legs at ``x_k = x_out - d1 / 2 - k p``
+    (``p = (x3 - d1) / (n - 1)``), joined by U-turns that are half-ellipses of semi-axes
+    ``(p / 2, b)``, ``b = (l2 - d1) / 2`` (the turn fills the band's depth; its legs are the
+    ellipse's flanks), the first turn's apex at the front, the next at the rear. The outer
+    leg runs from the band's rear edge up to mid-depth, flush against the rail (bonded to the
+    frame); from the inner leg a quarter circle of radius ``b`` turns into the arm that runs
+    along the front of the band to the probe stem. Turn ``k`` moves by ``k / (n - 1)`` of the
+    deflection at its outer end and ``(k + 1) / (n - 1)`` at its inner end.
+
+    Raises
+    ------
+    ConfigError
+        A layout where the turns cannot be drawn at this width (an even leg count, or a turn
+        so flat that its inner edge would fold: ``b^2 / (p / 2) <= d1 / 2``).
+    """
+    n = MEANDER_LEGS_PER_SIDE
+    hw = g.spring_beam_width / 2
+    depth = g.spring_beam_length
+    if n < 3 or n % 2 == 0:
+        raise ConfigError(f"the drawn meander needs an odd number >= 3 of legs per side, got {n}")
+    x_out = g.window_half_width
+    pitch = (g.spring_meander_width - 2 * hw) / (n - 1)
+    a, b = pitch / 2, depth / 2 - hw
+    if b <= 0 or b * b / a <= hw:
+        raise ConfigError(
+            f"a meander band {depth * 1e6:.0f} um deep and {pitch * 1e6:.0f} um leg pitch "
+            f"folds the inner edge of {g.spring_beam_width * 1e6:.0f} um wide turns"
+        )
+    yc = g.spring_y_centre
+    y_rear, y_front_c = yc - depth / 2, yc + b
+    xs = [x_out - hw - k * pitch for k in range(n)]
+    x_stem = g.probe_stem_width / 2
+    if xs[-1] - b <= x_stem:
+        raise ConfigError("the drawn meander's inner corner reaches the probe stem")
+    phi = np.linspace(0.0, math.pi, MEANDER_TURN_PIECES + 1)
+    corner = np.linspace(0.0, math.pi / 2, MEANDER_CORNER_PIECES + 1)
+    sides = []
+    for side, sx in (("l", -1.0), ("r", 1.0)):
+        strokes = [
+            MeanderStroke(
+                f"spring_{side}leg", "fixed", np.array([[xs[0], y_rear], [xs[0], yc]]), (0, 0)
+            )
+        ]
+        for k in range(n - 1):
+            xc = (xs[k] + xs[k + 1]) / 2
+            up = 1.0 if k % 2 == 0 else -1.0  # apex at the front, then at the rear
+            nodes = np.c_[xc + a * np.cos(phi), yc + up * b * np.sin(phi)]
+            strokes.append(
+                MeanderStroke(f"spring_{side}t{k}", "turn", nodes, (k / (n - 1), (k + 1) / (n - 1)))
+            )
+        xr = xs[-1] - b
+        nodes = np.c_[xr + b * np.cos(corner), yc + b * np.sin(corner)]
+        strokes.append(MeanderStroke(f"spring_{side}corner", "turn", nodes, (1.0, 1.0)))
+        strokes.append(
+            MeanderStroke(
+                f"spring_{side}arm",
+                "probe",
+                np.array([[xr, y_front_c], [x_stem, y_front_c]]),
+                (1, 1),
+            )
+        )
+        sides.append(
+            tuple(
+                MeanderStroke(s.name, s.role, s.nodes * np.array([sx, 1.0]), s.weights)
+                for s in strokes
+            )
+        )
+    return SpringMeander(sides=tuple(sides), half_width=hw, thickness=g.thickness)
+
+
 def _rigid_region(g: RobotGeometry) -> np.ndarray:
     m = RIGID_MARGIN_M
     xo = g.width / 2 + m
@@ -544,6 +695,7 @@ def robot_shape(robot: Robot) -> RobotShape:
         probe_front_m=g.probe_front_y,
         travel_m=tuple(g.travel),
         rigid_region_m=_rigid_region(g),
+        spring_meander=spring_meander(g),
     )
 
 

@@ -498,12 +498,15 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
     for b in frame:
         _geom_box(rb, b, material="silicon", **visual)
     _geom_box(rb, shape.ni, material="nickel", **visual)
-    # the drawn spring (ufsmm_sim.spring_drawing): the outer beams bonded to the frame and
-    # the connector pieces that the camera twin bends with the deflection on the body, the
-    # inner beams and arms on the probe (below)
-    drawing = spring_drawing(shape.spring)
-    for b in (*drawing.fixed, *drawing.driven_rest):
+    # the drawn spring (ufsmm_sim.spring_drawing): the outer legs bonded to the frame and
+    # the U-turn pieces that the camera twin bends with the deflection on the body, the arms
+    # on the probe (below)
+    drawing = spring_drawing(shape.spring_meander)
+    for b in drawing.fixed:
         _geom_box(rb, b, material="spring", **visual)
+    for b, ang in zip(drawing.driven_rest, drawing.driven_rest_angles, strict=True):
+        quat = _fmt([math.cos(ang / 2), 0.0, 0.0, math.sin(ang / 2)])
+        _geom_box(rb, b, material="spring", quat=quat, **visual)
     _fiducial(rb, "fiducial_body", g.body_fiducial, fr, "fid_body", t)
     # -- collision: the frame and the spring's envelope meet parts and obstacles
     for b in (*frame, shape.spring_region):

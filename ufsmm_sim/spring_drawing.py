@@ -37,31 +37,39 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ufsmm_sim.geometry import Box
+from ufsmm_sim.geometry import Box, SpringMeander
 
 __all__ = [
-    "CONNECTOR_SEGMENTS",
+    "JOINT_OVERLAP_M",
+    "MAX_MITRE_TURN_RAD",
     "SPRING_LIFT_M",
     "SpringDrawing",
     "spring_drawing",
 ]
 
-CONNECTOR_SEGMENTS = 8
-"""Straight pieces per drawn connector (the bent curve's chord error at the full y range of
-Table I, 225 um over a 180 um connector, is ~1.5 um, a quarter pixel)."""
-
 SPRING_LIFT_M = 0.5e-6
 """Height of the drawn spring above the silicon's top: over the probe base, under the
 fiducials (2 um thick). The depth buffer resolves ~10 nm at the model's depth range."""
 
+JOINT_OVERLAP_M = 0.1e-6
+"""Extra length each piece reaches past a joint beyond the mitre (no hairline gap)."""
+
+MAX_MITRE_TURN_RAD = math.pi / 2
+"""Largest joint turn whose wedge a mitre closes fully. At rest the pieces turn by at most
+~12 degrees; only a turn crushed at the full x travel of the softest robots folds sharper,
+where a longer mitre would reach past the folded strip (a half-width at most)."""
+
 
 @dataclass(frozen=True)
-class _Connector:
-    outer: tuple[float, float]  # rest centreline end at the beam nearer the frame, m
-    inner: tuple[float, float]  # rest centreline end at the beam nearer the probe, m
-    w_outer: float  # deflection weights of those two ends
-    w_inner: float
-    half_width: float
+class _Chain:
+    """One side's bending strokes as one polyline between its two rigid pieces."""
+
+    nodes: np.ndarray  # (m, 2) rest centreline, m
+    weights: np.ndarray  # (m,) fraction of the deflection each node moves by
+    dir_in: np.ndarray  # (2,) direction of the bonded leg where the chain leaves it
+    dir_out: np.ndarray  # (2,) direction of the arm where the chain enters it
+    x_max: float  # |x| of the bonded leg's centreline: no turn node goes past it
+    x_max_signed: float  # the same with the side's sign
 
 
 @dataclass(frozen=True)
@@ -71,27 +79,32 @@ class SpringDrawing:
     Attributes
     ----------
     fixed : tuple of Box
-        Pieces bonded to the frame (the outer beams): drawn on the robot body.
+        Pieces bonded to the frame (the outer legs): drawn on the robot body.
     probe : tuple of Box
-        Pieces that move rigidly with the probe (inner beams and arms): drawn on the probe
-        body, so MuJoCo carries them.
+        Pieces that move rigidly with the probe (the arms): drawn on the probe body, so
+        MuJoCo carries them.
     driven_names : tuple of str
-        Names of the visual geoms :meth:`driven` places each frame, in its order: the
-        connector pieces (:data:`CONNECTOR_SEGMENTS` per connector), then the beams between
-        the inner and the outer beam.
+        Names of the visual geoms :meth:`driven` places each frame, in its order: per side
+        the U-turns' pieces and the inner corner's.
     driven_rest : tuple of Box
-        Those geoms at zero deflection (what the model is built with).
+        Those geoms at zero deflection (what the model is built with), each turned about z
+        by the matching ``driven_rest_angles``.
+    driven_rest_angles : tuple of float
+        Rotation of each rest piece about z from the robot's x axis, rad.
     z : (float, float)
         Centre height and half-thickness of every drawn piece, m.
+    half_width : float
+        Half-width of every drawn piece (d1 / 2), m.
     """
 
     fixed: tuple[Box, ...]
     probe: tuple[Box, ...]
     driven_names: tuple[str, ...]
     driven_rest: tuple[Box, ...]
+    driven_rest_angles: tuple[float, ...]
     z: tuple[float, float]
-    _connectors: tuple[_Connector, ...]
-    _middle: tuple[tuple[Box, float], ...]  # (rest box, weight) of in-between beams
+    half_width: float
+    _chains: tuple[_Chain, ...]
 
     def driven(self, deflection_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The driven pieces at deflection ``(dx, dy)`` m, robot frame.
@@ -105,106 +118,126 @@ class SpringDrawing:
         half : ndarray, shape (n, 2)
             Half-length (along its rotated x) and half-width, m.
         """
-        dx, dy = (float(v) for v in deflection_m)
-        k = CONNECTOR_SEGMENTS
-        t = np.linspace(0.0, 1.0, k + 1)
-        bend = 3 * t**2 - 2 * t**3
+        d = np.asarray([float(v) for v in deflection_m], dtype=float)
+        hw = self.half_width
         cs, an, hs = [], [], []
-        for c in self._connectors:
-            a, b = np.asarray(c.outer), np.asarray(c.inner)
-            dw = c.w_inner - c.w_outer
-            nodes = a + t[:, None] * (b - a)
-            nodes[:, 0] += dx * (c.w_outer + dw * t)
-            nodes[:, 1] += dy * (c.w_outer + dw * bend)
+        for c in self._chains:
+            nodes = c.nodes + c.weights[:, None] * d
+            # a turn pressed against the bonded leg lies along it (never past the rail)
+            nodes[:, 0] = np.clip(nodes[:, 0], -c.x_max, c.x_max)
             seg = np.diff(nodes, axis=0)
             length = np.hypot(seg[:, 0], seg[:, 1])
-            ang = np.arctan2(seg[:, 1], seg[:, 0])
-            stretch = length / (np.hypot(*(b - a)) / k)
-            hw = c.half_width / np.sqrt(stretch)
-            # overlap at inner joints, to close the wedge between two pieces meeting at an
-            # angle (half-width x tan(half the turn)); the ends stop at the beams' centre lines
-            turn = np.abs(np.remainder(np.diff(ang) + math.pi, 2 * math.pi) - math.pi)
-            ext = np.zeros(k + 1)
-            ext[1:-1] = hw[:-1].clip(min=hw[1:]) * np.tan(turn / 2) + 0.1e-6
-            half_len = length / 2 + (ext[:-1] + ext[1:]) / 2
-            mid = (nodes[:-1] + nodes[1:]) / 2 + (ext[1:] - ext[:-1])[:, None] / 2 * (
-                seg / length[:, None]
-            )
+            u = seg / length[:, None]
+            # each piece reaches past its joints far enough to close the wedge on the outer
+            # side of the turn there: half-width x tan(half the turn) between two bending
+            # pieces (both reach), half-width x tan(turn) against a rigid leg or arm (only
+            # the bending piece reaches); the rigid pieces' ends lie at the joints
+            turn = np.arccos(np.clip(np.sum(u[:-1] * u[1:], axis=1), -1.0, 1.0))
+            ext0 = np.zeros(len(seg))
+            ext1 = np.zeros(len(seg))
+            inner = hw * np.tan(np.minimum(turn, MAX_MITRE_TURN_RAD) / 2) + JOINT_OVERLAP_M
+            ext1[:-1], ext0[1:] = inner, inner
+            ext0[0] = hw * _tan_turn(c.dir_in, u[0]) + JOINT_OVERLAP_M
+            ext1[-1] = hw * _tan_turn(u[-1], c.dir_out) + JOINT_OVERLAP_M
+            half_len = length / 2 + (ext0 + ext1) / 2
+            mid = (nodes[:-1] + nodes[1:]) / 2 + ((ext1 - ext0) / 2)[:, None] * u
+            # a piece pressed against the rail lies along its face: the corners' reach past
+            # the bonded leg's outer edge (mitres of a turn folded against it, corners of a
+            # chord) moves the piece back inside the window
+            reach = np.abs(mid[:, 0]) + np.abs(u[:, 0]) * half_len + np.abs(u[:, 1]) * hw
+            side = np.sign(c.x_max_signed)
+            mid[:, 0] -= side * np.maximum(reach - (c.x_max + hw), 0.0) * (side * mid[:, 0] > 0)
             cs.append(mid)
-            an.append(ang)
-            hs.append(np.c_[half_len, hw])
-        for box, w in self._middle:
-            cs.append(np.array([[box.centre[0] + w * dx, box.centre[1] + w * dy]]))
-            an.append(np.zeros(1))
-            hs.append(np.array([[box.half[0], box.half[1]]]))
-        if not cs:
-            return np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2))
+            an.append(np.arctan2(u[:, 1], u[:, 0]))
+            hs.append(np.c_[half_len, np.full(len(seg), hw)])
         return np.concatenate(cs), np.concatenate(an), np.concatenate(hs)
 
 
-def spring_drawing(spring: tuple[Box, ...]) -> SpringDrawing:
-    """Split :attr:`~ufsmm_sim.geometry.RobotShape.spring` (its boxes, named
-    ``spring_{side}{i}`` for beam ``i`` from the inside, ``spring_{side}c{i}`` for the
-    connector between beams ``i`` and ``i + 1``, ``spring_{side}arm``) into a
-    :class:`SpringDrawing`."""
-    by_name = {b.name: b for b in spring}
-    t = max(b.half[2] for b in spring) * 2
+def _tan_turn(u: np.ndarray, v: np.ndarray) -> float:
+    """tan of the angle between unit vectors ``u`` and ``v``, the angle capped at
+    :data:`MAX_MITRE_TURN_RAD` / 2."""
+    ang = math.acos(max(-1.0, min(1.0, float(u @ v))))
+    return math.tan(min(ang, MAX_MITRE_TURN_RAD / 2))
+
+
+def spring_drawing(meander: SpringMeander) -> SpringDrawing:
+    """Split a :class:`~ufsmm_sim.geometry.SpringMeander`
+    (:attr:`~ufsmm_sim.geometry.RobotShape.spring_meander`) into a :class:`SpringDrawing`."""
+    hw = meander.half_width
+    t = meander.thickness
     z = (t / 2 + SPRING_LIFT_M, t / 2)
     fixed: list[Box] = []
     probe: list[Box] = []
-    conns: list[_Connector] = []
-    middle: list[tuple[Box, float]] = []
+    chains: list[_Chain] = []
     names: list[str] = []
-    rest: list[Box] = []
-    for side in ("l", "r"):
-        beams = []
-        while f"spring_{side}{len(beams)}" in by_name:
-            beams.append(by_name[f"spring_{side}{len(beams)}"])
-        if not beams or f"spring_{side}arm" not in by_name:
-            raise ValueError(f"spring boxes lack the {side!r} side's beams or arm")
-        cons = [by_name[f"spring_{side}c{i}"] for i in range(len(beams) - 1)]
-        # weight of beam i: fraction of the connector length between it and the outer beam
-        lengths = np.array([2 * c.half[0] for c in cons])
-        total = lengths.sum()
-        w = [float(lengths[i:].sum() / total) if total > 0 else 1.0 for i in range(len(beams))]
-        w[0], w[-1] = 1.0, 0.0
-        probe.append(by_name[f"spring_{side}arm"])
-        probe.append(beams[0])
-        if len(beams) > 1:
-            fixed.append(beams[-1])
-        for i, c in enumerate(cons):
-            xa, xb = beams[i + 1].centre[0], beams[i].centre[0]
-            yy = c.centre[1]
-            conns.append(_Connector((xa, yy), (xb, yy), w[i + 1], w[i], c.half[1]))
-            for k in range(CONNECTOR_SEGMENTS):
-                names.append(f"{c.name}_{k}")
-        for i in range(1, len(beams) - 1):
-            middle.append((beams[i], w[i]))
+    for strokes in meander.sides:
+        roles = [s.role for s in strokes]
+        if roles[0] != "fixed" or roles[-1] != "probe" or set(roles[1:-1]) != {"turn"}:
+            raise ValueError(
+                f"a drawn meander side runs fixed, turns..., probe; got {roles} (ufsmm_sim.geometry)"
+            )
+        fixed.append(_straight_box(strokes[0], hw, z))
+        probe.append(_straight_box(strokes[-1], hw, z))
+        nodes, weights = [], []
+        for s in strokes[1:-1]:
+            p = np.asarray(s.nodes, dtype=float)
+            arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(p, axis=0).T))]
+            tt = arc / arc[-1]
+            w0, w1 = s.weights
+            # clamped-guided: the weight changes as 3 t^2 - 2 t^3 along the turn's arc, so the
+            # turn meets the leg and the arm with their tangents (no kink at either end)
+            w = w0 + (w1 - w0) * (3 * tt**2 - 2 * tt**3)
+            start = 0 if not nodes else 1
+            nodes.append(p[start:])
+            weights.append(w[start:])
+            names += [f"{s.name}_{k}" for k in range(len(p) - 1)]
+        leg, arm = strokes[0].nodes, strokes[-1].nodes
+        chains.append(
+            _Chain(
+                nodes=np.concatenate(nodes),
+                weights=np.concatenate(weights),
+                dir_in=_unit(leg[-1] - leg[0]),
+                dir_out=_unit(arm[-1] - arm[0]),
+                x_max=float(abs(leg[0][0])),
+                x_max_signed=float(leg[0][0]),
+            )
+        )
     drawing = SpringDrawing(
-        fixed=tuple(_lift(b, z) for b in fixed),
-        probe=tuple(_lift(b, z) for b in probe),
-        driven_names=(),
+        fixed=tuple(fixed),
+        probe=tuple(probe),
+        driven_names=tuple(names),
         driven_rest=(),
+        driven_rest_angles=(),
         z=z,
-        _connectors=tuple(conns),
-        _middle=tuple(middle),
+        half_width=hw,
+        _chains=tuple(chains),
     )
-    names += [b.name for b, _ in middle]
     cen, ang, half = drawing.driven((0.0, 0.0))
-    for n, c, h in zip(names, cen, half, strict=True):
-        rest.append(Box(n, (float(c[0]), float(c[1]), z[0]), (float(h[0]), float(h[1]), z[1])))
-    # rest pieces lie along x (angle 0 or pi: the same box)
-    assert np.allclose(np.sin(ang), 0.0)
+    rest = tuple(
+        Box(n, (float(c[0]), float(c[1]), z[0]), (float(h[0]), float(h[1]), z[1]))
+        for n, c, h in zip(names, cen, half, strict=True)
+    )
     return SpringDrawing(
         fixed=drawing.fixed,
         probe=drawing.probe,
         driven_names=tuple(names),
-        driven_rest=tuple(rest),
+        driven_rest=rest,
+        driven_rest_angles=tuple(float(a) for a in ang),
         z=z,
-        _connectors=drawing._connectors,
-        _middle=drawing._middle,
+        half_width=hw,
+        _chains=drawing._chains,
     )
 
 
-def _lift(b: Box, z: tuple[float, float]) -> Box:
-    return Box(b.name, (b.centre[0], b.centre[1], z[0]), (b.half[0], b.half[1], z[1]))
+def _unit(v: np.ndarray) -> np.ndarray:
+    return np.asarray(v, dtype=float) / float(np.hypot(*v))
+
+
+def _straight_box(stroke, hw: float, z: tuple[float, float]) -> Box:
+    """The axis-aligned box of a straight two-node stroke (a leg along y or an arm along x)."""
+    (x0, y0), (x1, y1) = stroke.nodes
+    if not (math.isclose(x0, x1, abs_tol=1e-12) or math.isclose(y0, y1, abs_tol=1e-12)):
+        raise ValueError(f"{stroke.name}: a rigid stroke must run along x or y")
+    hx = abs(x1 - x0) / 2 if math.isclose(y0, y1, abs_tol=1e-12) else hw
+    hy = abs(y1 - y0) / 2 if math.isclose(x0, x1, abs_tol=1e-12) else hw
+    return Box(stroke.name, ((x0 + x1) / 2, (y0 + y1) / 2, z[0]), (hx, hy, z[1]))
