@@ -419,3 +419,42 @@ def test_sensor_noise_follows_the_shot_and_read_noise_model(full_well_e, read_no
         expected = level * 255.0 / full_well_e + read_noise_dn**2 + 1.0 / 12.0
         assert resid.var() == pytest.approx(expected, rel=0.03), (level, resid.var(), expected)
         assert abs(resid.mean()) < 0.05, (level, resid.mean())
+
+
+def test_drawn_meander_at_full_travel_stays_in_its_window():
+    """Every Table I robot at every corner and axis end of its hard stops (no render: the
+    drawn pieces of ufsmm_sim.spring_drawing as shapely boxes): the meander stays one
+    continuous piece per side, inside the rails' inner faces (|x| <= W1 / 2 - x2), ahead of
+    the rear plate's ledge, at least the layout's 5 um clearance from the moved probe disc,
+    and clear of the body fiducial; only the bonded pieces enter the 25 um strip along the
+    rails that the trackers take as rigid (geometry.RIGID_INSET_FROM_RAILS_M)."""
+    import itertools
+
+    from shapely.geometry import Point
+    from shapely.ops import unary_union
+
+    from ufsmm_sim.catalog import load_robot
+    from ufsmm_sim.geometry import RIGID_INSET_FROM_RAILS_M
+
+    for rid in range(1, 8):
+        robot = load_robot(rid)
+        g = robot.geometry
+        lim = np.asarray(robot.deflection_limit_m)
+        for sx, sy in itertools.product((-1, 0, 1), repeat=2):
+            d = lim * (sx, sy)
+            fixed, probe, driven = _spring_pieces(robot, d)
+            u = unary_union([*fixed, *probe, *driven])
+            assert len(getattr(u, "geoms", [u])) == 2, (rid, d)
+            x0, y0, x1, y1 = u.bounds
+            assert max(-x0, x1) <= g.window_half_width + 1e-9, (rid, d, x0, x1)
+            assert y0 >= g.rear_plate_y[1], (rid, d)
+            disc = Point(g.probe_fiducial[0] + d[0], g.probe_fiducial[1] + d[1])
+            assert u.distance(disc.buffer(g.probe_disc_diameter / 2, 256)) >= 5e-6 - 1e-9
+            assert u.distance(Point(*g.body_fiducial).buffer(g.fiducial_diameter / 2)) > 0
+            # the pieces that moved (the bonded flank of the outer turns stays at rest)
+            rest = _spring_pieces(robot, (0.0, 0.0))[2]
+            moved = [p for p, q in zip(driven, rest, strict=True) if not p.equals_exact(q, 1e-12)]
+            inner = g.window_half_width - RIGID_INSET_FROM_RAILS_M
+            for p in moved:
+                bx0, _, bx1, _ = p.bounds
+                assert max(-bx0, bx1) <= inner + 1e-9, (rid, d, p.bounds)

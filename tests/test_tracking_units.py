@@ -195,15 +195,13 @@ def test_coarse_pairs_find_the_fiducials():
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 14 item 4: with the spring that bends, nothing covers the spring any more "
-    "(tests/test_camera.py::test_spring_bends_with_the_deflection), but the paper's PCA "
-    "heading now follows the spring's own deformation: the probe-borne arm and inner beams "
-    "sit ~20 um ahead of the two-loop meander's centroid, so an x deflection tilts its major "
-    "axis to first order (robot 2: 12.5 mrad at dx = 44 um, 23 mrad at (44, 38) um); on this "
-    "test's draws the heading is off by up to 22 mrad and the deflection by up to 2.6 px. "
-    "The paper's many-loop spring spreads the deflection over its loops (tilt of second "
-    "order); this needs the twin's meander geometry (models/robot_geometry.yaml) or a "
-    "heading that does not come from the spring",
+    reason="issue 14 item 5: the paper's PCA heading follows the drawn spring's own "
+    "deformation. With the rounded three-legs-per-side meander (ufsmm_sim.spring_drawing) a "
+    "pure x or pure y deflection no longer tilts the mask's major axis (0.0 and 0.6 mrad at "
+    "half range, robot 2), but a combined one does, through the dx * dy cross moment of the "
+    "moving loops (25 mrad at (0.5, 0.5) of robot 2's range, shapely moments): on this test's "
+    "draws the heading is off by 10-25 mrad and the deflection by 1.0-2.8 px (seeds 2-4). On "
+    "the paper's own accuracy case (y pushes, |dx| <= 5 % of range) it holds: max 0.47-0.64 px",
 )
 def test_paper_pipeline_within_one_pixel():
     """The paper's pipeline (full-frame dilate/erode, HSV, thresholds, PCA on the spring)

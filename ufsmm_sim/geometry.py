@@ -498,11 +498,15 @@ class SpringMeander:
         Half the stroke width (d1 / 2), m.
     thickness : float
         PDMS thickness, m.
+    rail_margin : float
+        Width of the strip along each rail's inner face that only bonded strokes enter
+        (:data:`RIGID_INSET_FROM_RAILS_M`: the trackers take it as rigid), m.
     """
 
     sides: tuple[tuple[MeanderStroke, ...], ...]
     half_width: float
     thickness: float
+    rail_margin: float
 
     def centreline(self, side: int) -> np.ndarray:
         """The whole centreline of side ``side`` (0 left, 1 right), (k, 2) m, the strokes'
@@ -525,7 +529,12 @@ def spring_meander(g: RobotGeometry) -> SpringMeander:
     leg runs from the band's rear edge up to mid-depth, flush against the rail (bonded to the
     frame); from the inner leg a quarter circle of radius ``b`` turns into the arm that runs
     along the front of the band to the probe stem. Turn ``k`` moves by ``k / (n - 1)`` of the
-    deflection at its outer end and ``(k + 1) / (n - 1)`` at its inner end.
+    deflection at its outer end and ``(k + 1) / (n - 1)`` at its inner end, except that the
+    first turn's flank stays bonded to the rail as long as its strip lies within
+    :data:`RIGID_INSET_FROM_RAILS_M` of the rail's face (its centreline at least
+    ``d1 / 2 + inset`` from the face): :attr:`RobotShape.rigid_region_m` declares that margin
+    unchanged by any deflection, and the feature tracker's keypoints and ECC alignment rely
+    on it (a flank bending there moved the feature tracker's readings by ~0.3 px).
 
     Raises
     ------
@@ -564,10 +573,23 @@ def spring_meander(g: RobotGeometry) -> SpringMeander:
         for k in range(n - 1):
             xc = (xs[k] + xs[k + 1]) / 2
             up = 1.0 if k % 2 == 0 else -1.0  # apex at the front, then at the rear
-            nodes = np.c_[xc + a * np.cos(phi), yc + up * b * np.sin(phi)]
-            strokes.append(
-                MeanderStroke(f"spring_{side}t{k}", "turn", nodes, (k / (n - 1), (k + 1) / (n - 1)))
-            )
+            w = (k / (n - 1), (k + 1) / (n - 1))
+            ph = phi
+            if k == 0:  # bonded to the rail where it lies in the rigid margin (see above)
+                ph0 = math.acos((x_out - hw - RIGID_INSET_FROM_RAILS_M - xc) / a)
+                kb = max(2, round(MEANDER_TURN_PIECES * ph0 / math.pi))
+                bonded = np.linspace(0.0, ph0, kb + 1)
+                strokes.append(
+                    MeanderStroke(
+                        f"spring_{side}t0b",
+                        "turn",
+                        np.c_[xc + a * np.cos(bonded), yc + up * b * np.sin(bonded)],
+                        (0.0, 0.0),
+                    )
+                )
+                ph = np.linspace(ph0, math.pi, MEANDER_TURN_PIECES - kb + 1)
+            nodes = np.c_[xc + a * np.cos(ph), yc + up * b * np.sin(ph)]
+            strokes.append(MeanderStroke(f"spring_{side}t{k}", "turn", nodes, w))
         xr = xs[-1] - b
         nodes = np.c_[xr + b * np.cos(corner), yc + b * np.sin(corner)]
         strokes.append(MeanderStroke(f"spring_{side}corner", "turn", nodes, (1.0, 1.0)))
@@ -585,7 +607,12 @@ def spring_meander(g: RobotGeometry) -> SpringMeander:
                 for s in strokes
             )
         )
-    return SpringMeander(sides=tuple(sides), half_width=hw, thickness=g.thickness)
+    return SpringMeander(
+        sides=tuple(sides),
+        half_width=hw,
+        thickness=g.thickness,
+        rail_margin=RIGID_INSET_FROM_RAILS_M,
+    )
 
 
 def _rigid_region(g: RobotGeometry) -> np.ndarray:

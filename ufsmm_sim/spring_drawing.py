@@ -70,6 +70,8 @@ class _Chain:
     dir_out: np.ndarray  # (2,) direction of the arm where the chain enters it
     x_max: float  # |x| of the bonded leg's centreline: no turn node goes past it
     x_max_signed: float  # the same with the side's sign
+    moving: np.ndarray  # (m - 1,) bool: the piece moves with the deflection (not bonded)
+    rail_margin: float  # only bonded pieces enter this strip along the rail, m
 
 
 @dataclass(frozen=True)
@@ -146,7 +148,8 @@ class SpringDrawing:
             # chord) moves the piece back inside the window
             reach = np.abs(mid[:, 0]) + np.abs(u[:, 0]) * half_len + np.abs(u[:, 1]) * hw
             side = np.sign(c.x_max_signed)
-            mid[:, 0] -= side * np.maximum(reach - (c.x_max + hw), 0.0) * (side * mid[:, 0] > 0)
+            limit = np.where(c.moving, c.x_max + hw - c.rail_margin, c.x_max + hw)
+            mid[:, 0] -= side * np.maximum(reach - limit, 0.0) * (side * mid[:, 0] > 0)
             cs.append(mid)
             an.append(np.arctan2(u[:, 1], u[:, 0]))
             hs.append(np.c_[half_len, np.full(len(seg), hw)])
@@ -192,14 +195,18 @@ def spring_drawing(meander: SpringMeander) -> SpringDrawing:
             weights.append(w[start:])
             names += [f"{s.name}_{k}" for k in range(len(p) - 1)]
         leg, arm = strokes[0].nodes, strokes[-1].nodes
+        ws = np.concatenate(weights)
+        moving = (ws[:-1] > 0) | (ws[1:] > 0)
         chains.append(
             _Chain(
                 nodes=np.concatenate(nodes),
-                weights=np.concatenate(weights),
+                weights=ws,
                 dir_in=_unit(leg[-1] - leg[0]),
                 dir_out=_unit(arm[-1] - arm[0]),
                 x_max=float(abs(leg[0][0])),
                 x_max_signed=float(leg[0][0]),
+                moving=moving,
+                rail_margin=meander.rail_margin,
             )
         )
     drawing = SpringDrawing(
