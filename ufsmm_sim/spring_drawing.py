@@ -1,33 +1,59 @@
-"""The drawn spring that bends with the probe's deflection (visual only; issue 14, item 4).
+"""The drawn spring: a rounded meander that bends with the probe's deflection (visual only;
+issue 14, items 4-5).
 
-The spring's physics is the probe's two calibrated slide joints (:mod:`ufsmm_sim.model`);
-this module only says where the meander's pixels are for a deflection ``d = (dx, dy)``
-(robot frame, m). Topology (:func:`ufsmm_sim.geometry._spring_boxes`): on each side the
-outermost beam lies flush against the rail (its whole length bonded to the frame: it never
-moves), the innermost beam is joined at its front end by the arm to the probe stem, and
-connectors alternately at the rear and the front join neighbouring beams.
+The spring's physics is the probe's two calibrated slide joints (:mod:`ufsmm_sim.model`), and
+its footprint in the film drag and the mass stays the calibrated two-beam outline
+(:attr:`ufsmm_sim.geometry.RobotShape.spring`, 39 300 um^2; the drawn meander covers
+38 300 um^2, 0.18 % of the robot's footprint less). This module says where the drawn
+meander's pixels are for a deflection ``d = (dx, dy)`` (robot frame, m).
+
+The rig's meander, measured
+---------------------------
+On the paper's Fig. 6c rig frame (``shared/reference/fig6-trackers-on-rig-frames.png``,
+columns 2-129, rows 250-426; the robot's silhouette 78 px wide = W1 = 730 um, so
+9.36 um per px) through the rig's pink class (:data:`ufsmm_sim.tracking.colours.RIG_FIG6_HSV`)
+and on the paper's own spring mask (panel 1 of Fig. 6c) the meander is, per side of the stem,
+**four legs** (runs along the robot's y) joined by **three rounded U-turns** (tops, bottom,
+top, semicircular, outer radius ~6 px = 55 um), strokes 4-5 px (37-47 um, Fig. 2's
+d1 = 45 um) wide, the legs at a **pitch of 8.8-9.3 px = 83-87 um = 0.115-0.12 W1**, the
+meander 19-22 px = 180-205 um (0.25-0.28 W1) deep and 88 px = 824 um = 1.13 W1 across: it
+reaches past the frame's sides (Fig. 6b shows the outer legs standing beside the frame).
+
+The twin's meander (:func:`ufsmm_sim.geometry.spring_meander`)
+-------------------------------------------------------------
+The twin must keep its meander inside its spring window (the rails are its x hard stops)
+and its layout (Table I's travel sets H1; the band in front of the probe base is l2 = 122 um
+deep), with the inner leg 15 um clear of the probe disc. That leaves x3 = 225 um per side:
+**three legs per side at a 90 um pitch** (0.123 W1; 45 um strokes, 45 um gaps; four legs
+would leave 15 um gaps, which the x travel of every robot would close), joined by two
+**half-elliptic U-turns** (semi-axes 45 x 38.5 um, apex at the front, then at the rear: the
+band is shallower than the rig's, 122 against ~190 um), then a quarter-circle corner into
+the arm along the band's front to the stem. Five U's across the robot against the rig's
+seven, at the rig's pitch.
 
 Deformation
 -----------
-* The inner beam and the arm move rigidly with the probe. In this layout the probe disc
-  sits 15 um from the inner beam and the base's front 13 um behind its rear end, so any
-  lag of the inner beam behind the probe would put the disc or the base over the spring
-  (the rigid drawing's fault: a deflected base covered up to a fifth of its pixels).
-* Beam ``i`` between them translates by ``w_i d``, ``w_i`` the fraction of the connectors'
-  length between it and the outer beam (1 for the inner beam, 0 for the outer one).
-* A connector (a beam along x from ``w_a`` to ``w_b``) carries the difference: along x it
-  stretches uniformly (axial strain, ``u_x = dx (w_a + (w_b - w_a) t)``), along y it bends as
-  a beam clamped at both ends with parallel end tangents (clamped-guided,
-  ``u_y = dy (w_a + (w_b - w_a) (3 t^2 - 2 t^3))``), so it meets both beams square and the
-  meander stays continuous. It is drawn as :data:`CONNECTOR_SEGMENTS` straight pieces along
-  that curve; a piece stretched by ``lambda`` narrows by ``lambda^-1/2`` (PDMS is
-  incompressible: uniaxial stretch thins width and thickness alike), so the top-view area of
-  a connector grows as ``lambda^1/2`` and is kept under x deflection to second order (one
-  side stretches as much as the other shortens).
+* The outer leg (its flank up to where the strip leaves the 25 um margin along the rail that
+  the trackers take as rigid) is bonded to the frame and never moves; the arm and its
+  corner move rigidly with the probe (the disc lies 9 um behind the arm: a lag would cover
+  it).
+* U-turn ``k`` of ``n - 1`` carries the deflection from ``k / (n - 1)`` to
+  ``(k + 1) / (n - 1)`` of ``d``: each point moves by ``w d`` with
+  ``w = w_a + (w_b - w_a) (3 t^2 - 2 t^3)``, ``t`` its arc-length fraction along the turn
+  (clamped-guided: the weight's slope vanishes at both ends, so the turns meet the bonded
+  leg, each other and the corner with continuous tangents and the meander stays one
+  continuous strip). Equal turns share the deflection equally.
+* The strip keeps its width (a meander deforms by bending; its material hardly strains).
+* Where the robots with an x travel of more than half the meander's width (4, 5, 7) crush
+  the turns against the rail at full travel, the moving pieces lie along the rigid margin
+  (pushed back inside it): the spring touching the frame is what Table I's range means.
+* Each turn is drawn as straight pieces (:data:`ufsmm_sim.geometry.MEANDER_TURN_PIECES`)
+  that reach past their joints by the mitre of the joint's turn, so the outline has no
+  gaps; at rest it lies within 0.2 um of the ideal rounded outline.
 
 The spring is drawn :data:`SPRING_LIFT_M` above the silicon (and below the fiducials' top),
-so where the probe base passes under the stretched connectors at +y it never covers them;
-nothing of the meander reaches the probe disc or its fiducial (they move together).
+so where the probe base passes under the turns at +y it never covers them; nothing of the
+meander reaches the probe disc or its fiducial.
 """
 
 from __future__ import annotations
