@@ -229,6 +229,36 @@ def test_paper_pipeline_within_one_pixel():
     assert np.max(errs) <= 1.0
 
 
+def test_paper_pipeline_within_one_pixel_on_y_pushes():
+    """The paper's accuracy case (FACTS: y-force pushes, x forces negligible): its pipeline
+    (full-frame dilate/erode, HSV, PCA heading of the spring mask) within 1 px on random
+    poses, the y deflection anywhere in +-range / K and |dx| <= 5 % of the x range, default
+    effects. The combined deflections of the xfail above tilt the mask's axis through the
+    dx * dy cross moment; with dx this small the tilt stays under the 10 mrad gate
+    (measured: mean 0.23 px, max 0.42 px; 0.47-0.64 px max on other draws)."""
+    rng = np.random.default_rng(2)
+    errs = []
+    for rid in (2, 6):
+        sim = SimBackend(robot=rid)
+        sim.camera.effects = CameraEffects()
+        lim = np.asarray(sim.robot.deflection_limit_m)
+        for _ in range(2):
+            pose = (rng.uniform(-1e-3, 1e-3), rng.uniform(-1e-3, 1e-3), rng.uniform(-3, 3))
+            sim.reset(pose=pose)
+            tr = PaperColorTracker(rid, CAM)
+            for _ in range(5):
+                assert not tr.update(sim.camera.grab()).ok
+            for _ in range(4):
+                sim.set_deflection(rng.uniform(-1, 1, 2) * np.array([0.05, 1.0]) * lim)
+                f = sim.camera.grab()
+                r = tr.update(f)
+                t = np.array(f.truth["deflection_px"])
+                errs.append(math.hypot(r.dx_um * 1e-6 / PX - t[0], r.dy_um * 1e-6 / PX - t[1]))
+                assert abs(math.remainder(r.theta_rad - pose[2], 2 * math.pi)) < 0.01
+    print(f"paper pipeline, y pushes: mean {np.mean(errs):.3f} px, max {np.max(errs):.3f} px")
+    assert np.max(errs) <= 1.0
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="morph"):
         segment(np.zeros((4, 4, 3), np.uint8), [((0, 0, 0), (1, 1, 1))], "dilate")
