@@ -198,8 +198,15 @@ def _spring_pieces(robot, deflection):
 
     dr = spring_drawing(robot_shape(robot).spring_meander)
     dx, dy = deflection
-    fixed = [Polygon(b.corners_xy()) for b in dr.fixed]
-    probe = [translate(Polygon(b.corners_xy()), dx, dy) for b in dr.probe]
+
+    def turned(b, a):
+        c = b.centre[:2]
+        return rotate(Polygon(b.corners_xy()), a, origin=c, use_radians=True)
+
+    fixed = [turned(b, a) for b, a in zip(dr.fixed, dr.fixed_angles, strict=True)]
+    probe = [
+        translate(turned(b, a), dx, dy) for b, a in zip(dr.probe, dr.probe_angles, strict=True)
+    ]
     cen, ang, half = dr.driven(deflection)
     driven = [
         translate(rotate(box(-h[0], -h[1], h[0], h[1]), a, origin=(0, 0), use_radians=True), *c)
@@ -241,11 +248,12 @@ def test_spring_bends_with_the_deflection():
     class) is two continuous pieces (one meander per side), and it is, to 0.5 % of its
     pixels, the set of pixel centres inside the exact outline of the drawn meander at that
     deflection (shapely union of the moved and bent pieces of ufsmm_sim.spring_drawing), so
-    nothing covers it; the beams bonded to the frame fill their rest outline and the beams
+    nothing covers it; the pieces bonded to the frame fill their rest outline and the corners
     and arms at the probe end fill their outline moved by the deflection (>= 97 %); no
     spring pixel lies on the probe's disc (which carries the fiducial); back at rest the
     spring's pixels are those of the first rest frame."""
     from shapely.geometry import Point
+    from shapely.ops import unary_union
 
     rng = np.random.default_rng(14)
     cam = load_rig().camera
@@ -278,7 +286,7 @@ def test_spring_bends_with_the_deflection():
             # the exact outline of its moved and bent pieces (so nothing covers it either)
             drawn = _raster([*fixed, *probe, *driven], pose, cam, shape)
             assert (m ^ drawn).sum() <= 0.005 * drawn.sum(), (rid, d, (m ^ drawn).sum())
-            for region in (*fixed, *probe):
+            for region in (unary_union(fixed), unary_union(probe)):
                 inner = _raster([region.buffer(-px)], pose, cam, shape)
                 assert m[inner].mean() >= 0.97, (rid, d, m[inner].mean())
             disc = Point(g.probe_fiducial[0] + d[0], g.probe_fiducial[1] + d[1]).buffer(

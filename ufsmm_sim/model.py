@@ -169,6 +169,11 @@ def _geom_box(parent: ET.Element, b: Box, name: str | None = None, **attrs) -> E
     )
 
 
+def _quat_z(angle_rad: float) -> str:
+    """MJCF quaternion of a rotation by ``angle_rad`` about z."""
+    return _fmt([math.cos(angle_rad / 2), 0.0, 0.0, math.sin(angle_rad / 2)])
+
+
 def _rgba(rgb, a=1.0) -> str:
     return _fmt([*rgb, a])
 
@@ -502,11 +507,13 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
     # the U-turn pieces that the camera twin bends with the deflection on the body, the arms
     # on the probe (below)
     drawing = spring_drawing(shape.spring_meander)
-    for b in drawing.fixed:
-        _geom_box(rb, b, material="spring", **visual)
-    for b, ang in zip(drawing.driven_rest, drawing.driven_rest_angles, strict=True):
-        quat = _fmt([math.cos(ang / 2), 0.0, 0.0, math.sin(ang / 2)])
-        _geom_box(rb, b, material="spring", quat=quat, **visual)
+    rest = zip(
+        (*drawing.fixed, *drawing.driven_rest),
+        (*drawing.fixed_angles, *drawing.driven_rest_angles),
+        strict=True,
+    )
+    for b, ang in rest:
+        _geom_box(rb, b, material="spring", quat=_quat_z(ang), **visual)
     _fiducial(rb, "fiducial_body", g.body_fiducial, fr, "fid_body", t)
     # -- collision: the frame and the spring's envelope meet parts and obstacles
     for b in (*frame, shape.spring_region):
@@ -553,8 +560,8 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
         )
     for b in probe:
         _geom_box(pb, b, material="silicon", **visual)
-    for b in drawing.probe:
-        _geom_box(pb, b, material="spring", **visual)
+    for b, ang in zip(drawing.probe, drawing.probe_angles, strict=True):
+        _geom_box(pb, b, material="spring", quat=_quat_z(ang), **visual)
     ET.SubElement(
         pb,
         "geom",

@@ -58,6 +58,7 @@ meander reaches the probe disc or its fiducial.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -96,7 +97,9 @@ class _Chain:
     dir_out: np.ndarray  # (2,) direction of the arm where the chain enters it
     x_max: float  # |x| of the bonded leg's centreline: no turn node goes past it
     x_max_signed: float  # the same with the side's sign
-    moving: np.ndarray  # (m - 1,) bool: the piece moves with the deflection (not bonded)
+    bends: np.ndarray  # (m - 1,) bool: the piece moves with the deflection (not bonded)
+    moving: np.ndarray  # (m - 1,) bool: the piece bends (neither bonded nor probe-borne)
+    rigid: np.ndarray  # (m - 1,) bool: the piece moves rigidly with the probe
     rail_margin: float  # only bonded pieces enter this strip along the rail, m
 
 
@@ -107,13 +110,17 @@ class SpringDrawing:
     Attributes
     ----------
     fixed : tuple of Box
-        Pieces bonded to the frame (the outer legs): drawn on the robot body.
+        Pieces bonded to the frame (the outer legs and the outer turns' bonded flanks), at
+        rest: drawn on the robot body, each turned about z by ``fixed_angles``.
+    fixed_angles : tuple of float
+        Rotation of each fixed piece about z from the robot's x axis, rad.
     probe : tuple of Box
-        Pieces that move rigidly with the probe (the arms): drawn on the probe body, so
-        MuJoCo carries them.
+        Pieces that move rigidly with the probe (the inner corners and the arms), at rest:
+        drawn on the probe body, so MuJoCo carries them; turned by ``probe_angles``.
+    probe_angles : tuple of float
     driven_names : tuple of str
         Names of the visual geoms :meth:`driven` places each frame, in its order: per side
-        the U-turns' pieces and the inner corner's.
+        the bending U-turns' pieces.
     driven_rest : tuple of Box
         Those geoms at zero deflection (what the model is built with), each turned about z
         by the matching ``driven_rest_angles``.
@@ -126,7 +133,9 @@ class SpringDrawing:
     """
 
     fixed: tuple[Box, ...]
+    fixed_angles: tuple[float, ...]
     probe: tuple[Box, ...]
+    probe_angles: tuple[float, ...]
     driven_names: tuple[str, ...]
     driven_rest: tuple[Box, ...]
     driven_rest_angles: tuple[float, ...]
@@ -147,39 +156,45 @@ class SpringDrawing:
             Half-length (along its rotated x) and half-width, m.
         """
         d = np.asarray([float(v) for v in deflection_m], dtype=float)
-        hw = self.half_width
         cs, an, hs = [], [], []
         for c in self._chains:
-            nodes = c.nodes + c.weights[:, None] * d
-            # a turn pressed against the bonded leg lies along it (never past the rail)
-            nodes[:, 0] = np.clip(nodes[:, 0], -c.x_max, c.x_max)
-            seg = np.diff(nodes, axis=0)
-            length = np.hypot(seg[:, 0], seg[:, 1])
-            u = seg / length[:, None]
-            # each piece reaches past its joints far enough to close the wedge on the outer
-            # side of the turn there: half-width x tan(half the turn) between two bending
-            # pieces (both reach), half-width x tan(turn) against a rigid leg or arm (only
-            # the bending piece reaches); the rigid pieces' ends lie at the joints
-            turn = np.arccos(np.clip(np.sum(u[:-1] * u[1:], axis=1), -1.0, 1.0))
-            ext0 = np.zeros(len(seg))
-            ext1 = np.zeros(len(seg))
-            inner = hw * np.tan(np.minimum(turn, MAX_MITRE_TURN_RAD) / 2) + JOINT_OVERLAP_M
-            ext1[:-1], ext0[1:] = inner, inner
-            ext0[0] = hw * _tan_turn(c.dir_in, u[0]) + JOINT_OVERLAP_M
-            ext1[-1] = hw * _tan_turn(u[-1], c.dir_out) + JOINT_OVERLAP_M
-            half_len = length / 2 + (ext0 + ext1) / 2
-            mid = (nodes[:-1] + nodes[1:]) / 2 + ((ext1 - ext0) / 2)[:, None] * u
-            # a piece pressed against the rail lies along its face: the corners' reach past
-            # the bonded leg's outer edge (mitres of a turn folded against it, corners of a
-            # chord) moves the piece back inside the window
-            reach = np.abs(mid[:, 0]) + np.abs(u[:, 0]) * half_len + np.abs(u[:, 1]) * hw
-            side = np.sign(c.x_max_signed)
-            limit = np.where(c.moving, c.x_max + hw - c.rail_margin, c.x_max + hw)
-            mid[:, 0] -= side * np.maximum(reach - limit, 0.0) * (side * mid[:, 0] > 0)
-            cs.append(mid)
-            an.append(np.arctan2(u[:, 1], u[:, 0]))
-            hs.append(np.c_[half_len, np.full(len(seg), hw)])
+            mid, ang, half = _chain_pieces(c, d, self.half_width)
+            cs.append(mid[c.moving])
+            an.append(ang[c.moving])
+            hs.append(half[c.moving])
         return np.concatenate(cs), np.concatenate(an), np.concatenate(hs)
+
+
+def _chain_pieces(c: _Chain, d: np.ndarray, hw: float):
+    """Every piece of one side's chain (bonded, bending and probe-borne) at deflection ``d``:
+    centres (m, 2), angles (m,), half sizes (m, 2)."""
+    nodes = c.nodes + c.weights[:, None] * d
+    # a turn pressed against the bonded leg lies along it (never past the rail)
+    nodes[:, 0] = np.clip(nodes[:, 0], -c.x_max, c.x_max)
+    seg = np.diff(nodes, axis=0)
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    u = seg / length[:, None]
+    # each piece reaches past its joints far enough to close the wedge on the outer side of
+    # the turn there: half-width x tan(half the turn) between two pieces of the chain (both
+    # reach), half-width x tan(turn) against the straight leg or arm (only the chain's piece
+    # reaches); the leg's and the arm's ends lie at the joints
+    turn = np.arccos(np.clip(np.sum(u[:-1] * u[1:], axis=1), -1.0, 1.0))
+    ext0 = np.zeros(len(seg))
+    ext1 = np.zeros(len(seg))
+    inner = hw * np.tan(np.minimum(turn, MAX_MITRE_TURN_RAD) / 2) + JOINT_OVERLAP_M
+    ext1[:-1], ext0[1:] = inner, inner
+    ext0[0] = hw * _tan_turn(c.dir_in, u[0]) + JOINT_OVERLAP_M
+    ext1[-1] = hw * _tan_turn(u[-1], c.dir_out) + JOINT_OVERLAP_M
+    half_len = length / 2 + (ext0 + ext1) / 2
+    mid = (nodes[:-1] + nodes[1:]) / 2 + ((ext1 - ext0) / 2)[:, None] * u
+    # a piece pressed against the rail lies along its face: the corners' reach past the
+    # bonded leg's outer edge (mitres of a turn folded against it, corners of a chord) moves
+    # the piece back inside the window, a moving piece outside the rail's rigid margin
+    reach = np.abs(mid[:, 0]) + np.abs(u[:, 0]) * half_len + np.abs(u[:, 1]) * hw
+    side = np.sign(c.x_max_signed)
+    limit = np.where(c.bends, c.x_max + hw - c.rail_margin, c.x_max + hw)
+    mid[:, 0] -= side * np.maximum(reach - limit, 0.0) * (side * mid[:, 0] > 0)
+    return mid, np.arctan2(u[:, 1], u[:, 0]), np.c_[half_len, np.full(len(seg), hw)]
 
 
 def _tan_turn(u: np.ndarray, v: np.ndarray) -> float:
@@ -195,8 +210,8 @@ def spring_drawing(meander: SpringMeander) -> SpringDrawing:
     hw = meander.half_width
     t = meander.thickness
     z = (t / 2 + SPRING_LIFT_M, t / 2)
-    fixed: list[Box] = []
-    probe: list[Box] = []
+    fixed: list[tuple[Box, float]] = []
+    probe: list[tuple[Box, float]] = []
     chains: list[_Chain] = []
     names: list[str] = []
     for strokes in meander.sides:
@@ -205,9 +220,7 @@ def spring_drawing(meander: SpringMeander) -> SpringDrawing:
             raise ValueError(
                 f"a drawn meander side runs fixed, turns..., probe; got {roles} (ufsmm_sim.geometry)"
             )
-        fixed.append(_straight_box(strokes[0], hw, z))
-        probe.append(_straight_box(strokes[-1], hw, z))
-        nodes, weights = [], []
+        nodes, weights, piece_names = [], [], []
         for s in strokes[1:-1]:
             p = np.asarray(s.nodes, dtype=float)
             arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(p, axis=0).T))]
@@ -219,25 +232,43 @@ def spring_drawing(meander: SpringMeander) -> SpringDrawing:
             start = 0 if not nodes else 1
             nodes.append(p[start:])
             weights.append(w[start:])
-            names += [f"{s.name}_{k}" for k in range(len(p) - 1)]
+            piece_names += [f"{s.name}_{k}" for k in range(len(p) - 1)]
         leg, arm = strokes[0].nodes, strokes[-1].nodes
         ws = np.concatenate(weights)
-        moving = (ws[:-1] > 0) | (ws[1:] > 0)
-        chains.append(
-            _Chain(
-                nodes=np.concatenate(nodes),
-                weights=ws,
-                dir_in=_unit(leg[-1] - leg[0]),
-                dir_out=_unit(arm[-1] - arm[0]),
-                x_max=float(abs(leg[0][0])),
-                x_max_signed=float(leg[0][0]),
-                moving=moving,
-                rail_margin=meander.rail_margin,
-            )
+        bends = (ws[:-1] > 0) | (ws[1:] > 0)
+        rigid = (ws[:-1] == 1) & (ws[1:] == 1)
+        chain = _Chain(
+            nodes=np.concatenate(nodes),
+            weights=ws,
+            dir_in=_unit(leg[-1] - leg[0]),
+            dir_out=_unit(arm[-1] - arm[0]),
+            x_max=float(abs(leg[0][0])),
+            x_max_signed=float(leg[0][0]),
+            bends=bends,
+            moving=bends & ~rigid,
+            rigid=rigid,
+            rail_margin=meander.rail_margin,
         )
+        chains.append(chain)
+        # the chain's bonded and probe-borne pieces are drawn once, where they lie at rest
+        mid, ang, half = _chain_pieces(chain, np.zeros(2), hw)
+        for k in range(len(ang)):
+            if chain.moving[k]:
+                continue
+            box = Box(
+                piece_names[k],
+                (float(mid[k, 0]), float(mid[k, 1]), z[0]),
+                (float(half[k, 0]), float(half[k, 1]), z[1]),
+            )
+            (probe if chain.rigid[k] else fixed).append((box, float(ang[k])))
+        names += [n for n, mv in zip(piece_names, chain.moving, strict=True) if mv]
+        fixed.append((_straight_box(strokes[0], hw, z), 0.0))
+        probe.append((_straight_box(strokes[-1], hw, z), 0.0))
     drawing = SpringDrawing(
-        fixed=tuple(fixed),
-        probe=tuple(probe),
+        fixed=tuple(b for b, _ in fixed),
+        fixed_angles=tuple(a for _, a in fixed),
+        probe=tuple(b for b, _ in probe),
+        probe_angles=tuple(a for _, a in probe),
         driven_names=tuple(names),
         driven_rest=(),
         driven_rest_angles=(),
@@ -250,15 +281,8 @@ def spring_drawing(meander: SpringMeander) -> SpringDrawing:
         Box(n, (float(c[0]), float(c[1]), z[0]), (float(h[0]), float(h[1]), z[1]))
         for n, c, h in zip(names, cen, half, strict=True)
     )
-    return SpringDrawing(
-        fixed=drawing.fixed,
-        probe=drawing.probe,
-        driven_names=tuple(names),
-        driven_rest=rest,
-        driven_rest_angles=tuple(float(a) for a in ang),
-        z=z,
-        half_width=hw,
-        _chains=drawing._chains,
+    return dataclasses.replace(
+        drawing, driven_rest=rest, driven_rest_angles=tuple(float(a) for a in ang)
     )
 
 
