@@ -14,7 +14,11 @@ the robot's sideways shift from the part's centre). A segment is feasible when
 * the push is *stable*: the sideways offset is at most ``stable_fraction`` of the smaller
   half-width of the part and the probe face (in theory a flat push stays flush while the
   part's centre projects onto the face; measured in the twin, a 300 um rectangle pushed
-  50 um off-centre turned 25 degrees within 0.3 mm, so offsets are kept small);
+  50 um off-centre turned 25 degrees within 0.3 mm, so offsets are kept small), and the
+  face the probe meets (an edge of the part's convex hull: across an L-part's notch the
+  probe rests on the corners either side) holds the centre's projection by that margin too
+  (:func:`face_blocker`; the end of an L-part's shorter-reaching leg does not: pushed
+  there, the part turns 36-90 degrees within 1 mm, tests/test_push_faces.py);
 * the steering has room: ``max_steer_rad`` is the largest of :data:`STEER_LIMITS_RAD` at
   which the robot's sweep, turned that much either way, is still clear (the push's heading
   trim is clipped to it, so steering never leaves the checked corridor).
@@ -32,12 +36,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ufsmm_sim import convex as cv
-from ufsmm_sim.control.controller import heading_of
+from ufsmm_sim.control.controller import heading_of, wrap
 from ufsmm_sim.control.planner import Planner
 
 PART_TOUCH_M = 3e-6
 """A part swept along its push may overlap an obstacle or another part by this much (a goal
 that touches an obstacle is a valid goal; contact geometry holds it there)."""
+FACE_TOL_M = 0.5e-6
+"""Points of a part's outline this close to its rearmost extent along a push make up the face
+the probe meets (the part is flush with the probe: the face's ends lie at the same depth to
+rounding)."""
 OFFSETS_M = (0.0, 15e-6, -15e-6, 30e-6, -30e-6, 50e-6, -50e-6, 75e-6, -75e-6)
 """Sideways offsets of the robot from the part's centre line tried, in order."""
 STEER_LIMITS_RAD = (0.35, 0.2, 0.1, 0.05, 0.025, 0.0125)
@@ -90,8 +98,26 @@ class PartShape:
         return float(np.max(v @ np.asarray(direction, dtype=float)))
 
     @property
+    def normal_angles(self) -> np.ndarray:
+        """Angles of the outline's outward edge normals in the part frame, rad (k,)."""
+        nrm = cv.normals(self.outline)
+        return np.arctan2(nrm[:, 1], nrm[:, 0])
+
+    @property
     def radius_m(self) -> float:
         return float(np.max(np.hypot(*self.outline.T)))
+
+    def rear_face(self, theta: float, direction) -> tuple[float, float]:
+        """The face a flat probe pushing along ``direction`` (unit, dish frame) meets, the
+        part at ``theta`` flush with the probe: its extent ``(a, b)`` along the push's right
+        normal, relative to the centre, m (the outline's points within :data:`FACE_TOL_M`
+        of its rearmost extent). The outline is the hull: across an L-part's notch the probe
+        rests on the two corners either side, a contact as wide as the hull's edge."""
+        v = cv.transform(self.outline, (0, 0, theta))
+        u = np.asarray(direction, dtype=float)
+        s = v @ u
+        t = v[s <= s.min() + FACE_TOL_M] @ np.array([u[1], -u[0]])
+        return float(t.min()), float(t.max())
 
 
 def _is_rectangle(h: np.ndarray) -> bool:
@@ -195,6 +221,43 @@ def max_offset(
     return max(0.0, fraction * min(half, probe_half_width))
 
 
+def face_blocker(
+    shape: PartShape,
+    theta: float,
+    direction,
+    offset_m: float,
+    probe_half_width: float,
+    fraction: float,
+) -> str | None:
+    """Why a flat push along ``direction`` with the probe ``offset_m`` right of the part's
+    centre line is not stable on the face it meets (None if it is).
+
+    The face the probe meets (the part at its flush heading ``theta``,
+    :meth:`PartShape.rear_face`) and the probe's own face overlap in a contact segment; a
+    quasi-static push stays flush only while the centre's projection lies inside it (else
+    the part turns about the contact's end until another face lies flush), here by
+    ``fraction`` of the smaller half-width of the two faces (the margin :func:`max_offset`
+    keeps). A rectangle's faces are whole sides, so only the offset rule can fail it; an
+    L-part's hull has a face that does not hold its centre (the end of its short leg).
+    Found on the generated layouts that failed (issue 13): each of the parts that ended
+    48-118 um off its planned line had been pushed on such a face (contact segments from 18
+    to 100 um, 7 to 111 um and -88 to -12 um of the centre line, none holding it): it turned
+    and slid along the probe. Before, the planner turned every non-convex part flush at a
+    multiple of 90 degrees, as a rectangle.
+    """
+    if not shape.turns_with_part:
+        return None
+    a, b = shape.rear_face(theta, direction)
+    lo, hi = max(a, offset_m - probe_half_width), min(b, offset_m + probe_half_width)
+    m = fraction * min(0.5 * (b - a), probe_half_width)
+    if lo > -m or hi < m:
+        return (
+            f"the probe would meet a face of the part at {a * 1e6:.0f} to {b * 1e6:.0f} um of "
+            f"its centre line (it must hold the centre by {m * 1e6:.0f} um)"
+        )
+    return None
+
+
 def steer_room(planner: Planner, seg: PushSegment, margin: float) -> float:
     """The largest of :data:`STEER_LIMITS_RAD` for which the push sweep turned that much
     either way keeps ``margin`` (0 if none does)."""
@@ -271,13 +334,17 @@ def _robot_blocker(planner: Planner, seg: PushSegment, settings: PushSettings) -
 
 
 def aligned_heading(shape: PartShape, theta: float, push_heading: float) -> float:
-    """The part's heading once a flat probe face has pushed it flush: the push heading plus
-    the multiple of 90 degrees nearest its present heading (a pushed face turns until it
-    lies flat on the probe; a rotation-invariant outline keeps ``theta``)."""
+    """The part's heading once a flat probe face has pushed it flush: the outline's edge whose
+    outward normal lies nearest the push's backward direction turns until it lies flat on
+    the probe (the turn is within half the angle between neighbouring edges: +-45 degrees
+    for a rectangle, the push heading plus the multiple of 90 degrees nearest ``theta``);
+    a rotation-invariant outline keeps ``theta``. Whether that face holds the part is
+    :func:`face_blocker`'s question."""
     if not shape.turns_with_part:
         return theta
-    q = math.pi / 2
-    return push_heading + q * round((theta - push_heading) / q)
+    back = push_heading - math.pi / 2  # angle of -u, u = (-sin h, cos h)
+    turns = [wrap(back - a - theta) for a in shape.normal_angles]
+    return theta + min(turns, key=abs)
 
 
 def straight_candidates(
@@ -318,15 +385,26 @@ def straight_candidates(
     if why is not None:
         return [], why  # no offset or lead-in changes where the part goes
     first_reason = ""
+    theta_end = aligned_heading(shape, float(pose[2]), th)
+    probe_half = planner.footprint.probe_half_width_m
+    offsets = []
+    for off in OFFSETS_M:
+        if abs(off) > lim + 1e-12:
+            continue
+        why = face_blocker(shape, theta_end, u, off, probe_half, settings.stable_fraction)
+        if why is None:
+            offsets.append(off)
+        first_reason = first_reason or why
+    if not offsets:
+        return [], first_reason
+    first_reason = ""
     found: list[PushSegment] = []
     seen = set()
     # prefer twice the push margin (a corner placement then takes the offset that leaves
     # room), then accept the margin itself
     for margin in (2 * settings.push_margin_m, settings.push_margin_m):
         s = replace(settings, push_margin_m=margin)
-        for off in OFFSETS_M:
-            if abs(off) > lim + 1e-12:
-                continue
+        for off in offsets:
             for lead in settings.lead_in_m:
                 if (off, lead) in seen:
                     continue
@@ -543,9 +621,18 @@ def continuation_segment(
             f"the probe would push the part {abs(rel) * 1e6:.0f} um off-centre (stable up "
             f"to {lim * 1e6:.0f} um)"
         )
-    end_outline = shape.at(
-        (planned.end[0], planned.end[1], aligned_heading(shape, theta, planned.heading))
+    theta_end = aligned_heading(shape, theta, planned.heading)
+    why = face_blocker(
+        shape,
+        theta_end,
+        u,
+        rel,
+        planner.footprint.probe_half_width_m,
+        settings.stable_fraction,
     )
+    if why is not None:
+        return None, why
+    end_outline = shape.at((planned.end[0], planned.end[1], theta_end))
     swept = cv.hull(np.concatenate([shape.at((p[0], p[1], theta)), end_outline]))
     for name, poly in others.items():
         if cv.overlap(swept, poly, -(PART_TOUCH_M + abs(miss))):
