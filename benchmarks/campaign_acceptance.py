@@ -4,6 +4,12 @@ autopilot) with 0 frames above the threshold in true force, and every failure ha
 
     env PYTHONPATH=. python benchmarks/campaign_acceptance.py [--seeds 0:34] [--out DIR]
         [--workers N | --ray auto] [--result FILE.md]
+    env PYTHONPATH=. python benchmarks/campaign_acceptance.py --merge DIR [DIR ...]
+        [--result FILE.md]
+
+``--merge`` judges slices of one campaign run one after another on the same code (each DIR
+holds a ``campaign.json``) as one campaign: a machine that cannot give one run of 204 layouts
+its hours at a stretch runs it in slices.
 
 Default: all six kinds x seeds 0-33 = 204 runs on every local core. Writes the campaign's
 outputs to --out (failing runs' folders kept for replay) and the verdict with the per-kind
@@ -13,9 +19,10 @@ table to benchmarks/results/campaign_acceptance.md (or --result: a slice gets it
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
-from ufsmm_sim.campaign import markdown, parse_kinds, parse_seeds, run_campaign
+from ufsmm_sim.campaign import markdown, merge_campaigns, parse_kinds, parse_seeds, run_campaign
 
 OUT = Path(__file__).resolve().parent / "results" / "campaign_acceptance.md"
 
@@ -28,16 +35,24 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--ray", default=None)
     ap.add_argument("--result", default=str(OUT), help="the markdown record to write")
+    ap.add_argument("--merge", nargs="+", metavar="DIR", help="judge these slices as one")
     args = ap.parse_args()
-    kinds, seeds = parse_kinds(args.kinds), parse_seeds(args.seeds)
+    if args.merge:
+        c = merge_campaigns(
+            [json.loads((Path(d) / "campaign.json").read_text()) for d in args.merge]
+        )
+        command = "--merge " + " ".join(args.merge)
+    else:
+        kinds, seeds = parse_kinds(args.kinds), parse_seeds(args.seeds)
 
-    def progress(done, total):
-        print(f"\r{done}/{total} runs", end="", flush=True)
+        def progress(done, total):
+            print(f"\r{done}/{total} runs", end="", flush=True)
 
-    c = run_campaign(
-        kinds, seeds, args.out, workers=args.workers, ray_address=args.ray, progress=progress
-    )
-    print()
+        c = run_campaign(
+            kinds, seeds, args.out, workers=args.workers, ray_address=args.ray, progress=progress
+        )
+        print()
+        command = f"--kinds {args.kinds} --seeds {args.seeds}"
     o = c["aggregate"]["overall"]
     runs = c["runs"]
     with_violations = sum(1 for r in runs if (r["violations"] or 0) > 0)
@@ -53,8 +68,8 @@ def main() -> None:
     extra = "" if Path(args.result).resolve() == OUT else f" --result {args.result}"
     text = (
         "# Issue 13 acceptance: generated layouts\n\n"
-        f"`env PYTHONPATH=. python benchmarks/campaign_acceptance.py --kinds {args.kinds} "
-        f"--seeds {args.seeds}{extra}`\n\n{verdict}\n\n" + markdown(c).split("\n", 1)[1]
+        f"`env PYTHONPATH=. python benchmarks/campaign_acceptance.py {command}{extra}`\n\n"
+        f"{verdict}\n\n" + markdown(c).split("\n", 1)[1]
     )
     print(text)
     Path(args.result).write_text(text)

@@ -18,7 +18,14 @@ import sys
 import pytest
 
 from tests.conftest import REPO
-from ufsmm_sim.campaign import RECORD_KEYS, parse_kinds, parse_seeds, run_campaign, wilson
+from ufsmm_sim.campaign import (
+    RECORD_KEYS,
+    merge_campaigns,
+    parse_kinds,
+    parse_seeds,
+    run_campaign,
+    wilson,
+)
 from ufsmm_sim.errors import ConfigError
 from ufsmm_sim.layouts import KINDS
 
@@ -111,3 +118,20 @@ def test_ray_gives_the_same_records_as_the_pool(pool_campaign, tmp_path):
         b = {k: v for k, v in p.items() if k != "wall_time_s"}
         assert a == b, (r["kind"], r["seed"])
         assert math.isfinite(r["wall_time_s"])
+
+
+@pytest.mark.slow
+def test_slices_merged_are_judged_as_one_campaign(pool_campaign):
+    """The pool campaign cut into two slices and merged back: the same runs and the same
+    aggregate as the campaign run whole; a pair in two slices, or slices of two versions,
+    are refused."""
+    _, c = pool_campaign
+    half = len(c["runs"]) // 2
+    slices = [{**c, "runs": c["runs"][:half]}, {**c, "runs": c["runs"][half:]}]
+    m = merge_campaigns(slices)
+    assert m["runs"] == c["runs"] and m["aggregate"] == c["aggregate"]
+    assert m["wall_time_s"] == pytest.approx(2 * c["wall_time_s"], abs=0.02)
+    with pytest.raises(ValueError, match="occurs in two slices"):
+        merge_campaigns([c, slices[0]])
+    with pytest.raises(ValueError, match="different versions"):
+        merge_campaigns([slices[0], {**slices[1], "version": "0.0.9"}])

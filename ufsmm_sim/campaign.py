@@ -343,6 +343,45 @@ def run_campaign(
     return campaign
 
 
+def merge_campaigns(campaigns: list[dict]) -> dict:
+    """One campaign from slices of it run separately (``campaign.json`` contents): their runs
+    together, aggregated afresh; wall times and runs per hour summed over the slices'
+    engines (slices run one after another on one machine).
+
+    Raises
+    ------
+    ValueError
+        If a (kind, seed) occurs in two slices, or the slices' package versions differ.
+    """
+    if not campaigns:
+        raise ValueError("merge_campaigns needs at least one campaign")
+    versions = {c["version"] for c in campaigns}
+    if len(versions) > 1:
+        raise ValueError(f"the slices come from different versions: {sorted(versions)}")
+    runs, seen = [], set()
+    for c in campaigns:
+        for r in c["runs"]:
+            key = (r["kind"], int(r["seed"]))
+            if key in seen:
+                raise ValueError(f"{key[0]} seed {key[1]} occurs in two slices")
+            seen.add(key)
+            runs.append(r)
+    wall = sum(float(c["wall_time_s"]) for c in campaigns)
+    return {
+        "version": campaigns[0]["version"],
+        "kinds": list(dict.fromkeys(k for c in campaigns for k in c["kinds"])),
+        "seeds": sorted({int(r["seed"]) for r in runs}),
+        "engine": "+".join(dict.fromkeys(c["engine"] for c in campaigns)),
+        "parallelism": max(int(c["parallelism"]) for c in campaigns),
+        "wall_time_s": round(wall, 2),
+        "runs_per_hour": round(len(runs) / wall * 3600, 1) if wall > 0 else None,
+        "machine": " / ".join(dict.fromkeys(c["machine"] for c in campaigns)),
+        "slices": len(campaigns),
+        "aggregate": aggregate(runs),
+        "runs": runs,
+    }
+
+
 def machine_line() -> str:
     """CPU, cores and the load average when called."""
     import os
