@@ -179,8 +179,9 @@ def breakdown(sim: SimBackend, scene: str, seconds: float) -> dict:
     """The loop of SimBackend.step with each call timed: per-step microseconds in the
     magnetics and in mj_step, solver iterations and ncon, and the deepest penetration between
     movable bodies and the wall (floor contacts excluded). ``per_step`` mode: the old loop
-    (``_apply_magnetics`` then ``mj_step`` every step); ``hold``: ``_hold_begin``,
-    ``mj_step(m, d, k)``, ``_hold_end`` per hold (SimBackend._advance)."""
+    (``_apply_magnetics`` then ``mj_step`` every step); ``hold``: the compiled hold loop
+    (``SimBackend._run_held``) per 25 ms, its mj_step share from a copy of the same state
+    stepped natively over the same chunk."""
     start(sim, scene)
     m, d = sim.model, sim.data
     n = round(seconds / sim.timestep_s)
@@ -209,21 +210,24 @@ def breakdown(sim: SimBackend, scene: str, seconds: float) -> dict:
                         deepest = min(deepest, c.dist)
         evaluations = n
     else:
+        # the compiled hold loop fuses the magnetics and mj_step: time it per 25 ms chunk, and
+        # mj_step alone by stepping a copy of the same state natively over the same chunk
+        # (the held wrench of the chunk's start applied throughout)
+        d2 = mujoco.MjData(m)
+        h0 = sim.hold_stats
+        chunk = max(1, round(0.025 / sim.timestep_s))
+        t_loop = 0.0
         left = n
         while left > 0:
-            while True:
-                t0 = pc()
-                k, pred = sim._hold_begin(left)
-                t1 = pc()
-                mujoco.mj_step(m, d, k)
-                t2 = pc()
-                ok = sim._hold_end(k, pred)
-                t3 = pc()
-                t_mag += (t1 - t0) + (t3 - t2)
-                t_step += t2 - t1
-                evaluations += 1
-                if ok:
-                    break
+            k = min(chunk, left)
+            mujoco.mj_copyData(d2, m, d)
+            t0 = pc()
+            mujoco.mj_step(m, d2, k)
+            t1 = pc()
+            sim._run_held(k)
+            t2 = pc()
+            t_step += t1 - t0
+            t_loop += t2 - t1
             left -= k
             ncon.append(d.ncon)
             niter.append(d.solver_niter[0])
@@ -231,7 +235,11 @@ def breakdown(sim: SimBackend, scene: str, seconds: float) -> dict:
                 c = d.contact[i]
                 if floor not in (c.geom1, c.geom2):
                     deepest = min(deepest, c.dist)
-    t_all = pc() - t_all
+        t_mag = max(0.0, t_loop - t_step)
+        h1 = sim.hold_stats
+        evaluations = h1["holds"] + h1["rejected"] - h0["holds"] - h0["rejected"]
+    # held: the loop's own time (the copies' native steps are the reference, not the loop)
+    t_all = t_loop if sim.magnetics_mode != "per_step" else pc() - t_all
     rest = min(
         (
             d.contact[i].dist

@@ -338,49 +338,28 @@ def test_end_effector_variants_build_and_push(effector):
 
 
 class _StepRecorder:
-    """Stands in for the ``mujoco`` module inside one SimBackend: runs ``mj_step(m, d, k)``
-    one step at a time and records, before each step, the body's pose, the currents, the
-    wrench MuJoCo applies in the step (xfrc_applied, and the yaw spring at the true heading)
-    and the pose the hold evaluated it at. Holds the backend undoes (``mj_setState``) are
-    dropped."""
+    """Records every physics step the held magnetics take (the compiled loop's ``rec`` rows,
+    :func:`ufsmm_sim.hold_loop.run_holds`; steps of holds it undid are dropped): before each
+    step the Ni centre's pose, the currents, the wrench MuJoCo applies in the step
+    (xfrc_applied, and the yaw spring at the true heading) and the pose the hold evaluated
+    it at."""
 
-    def __init__(self, sim: SimBackend) -> None:
-        self._mj = sim._mj
+    def __init__(self, sim: SimBackend, n: int) -> None:
         self._sim = sim
+        sim._hold_rec = np.zeros((n, 16))
         self.rows: list[tuple] = []
-        self._mark = 0
-        self._pred = None
-        orig = sim._hold_begin
 
-        def begin(max_steps):
-            k, pred = orig(max_steps)
-            self._pred = pred
-            self._mark = len(self.rows)
-            return k, pred
-
-        sim._hold_begin = begin
-        sim._mj = self
-
-    def __getattr__(self, name):
-        return getattr(self._mj, name)
-
-    def mj_setState(self, m, d, state, sig):  # noqa: N802 (MuJoCo's name)
-        del self.rows[self._mark :]
-        self._mj.mj_setState(m, d, state, sig)
-
-    def mj_step(self, m, d, nstep=1):
+    def step(self, dt: float) -> None:
         sim = self._sim
-        xf = d.xfrc_applied[sim._body_robot]
-        for _ in range(nstep):
-            px, py, pz, _, _, th, _ = sim._pose_now()
-            k_yaw = m.jnt_stiffness[sim._j_yaw] / 1e12  # sim torque units per N m
-            ref = m.qpos_spring[sim._qs_yaw]
-            force = np.array(xf[:3]) / 1e9
-            tz = xf[5] / 1e12 - k_yaw * (th - ref)  # total z moment about the centre of mass
-            pose = (px, py, pz, th)
-            row = (pose, sim._currents.copy(), force, tz, self._pred[3:], nstep)
-            self.rows.append(row)
-            self._mj.mj_step(m, d)
+        i0 = int(sim._hold_i[10])
+        sim.step(dt)
+        for r in sim._hold_rec[i0 : int(sim._hold_i[10])]:
+            px, py, pz, th = r[:4]
+            k_yaw = r[10] / 1e12  # sim torque units per N m
+            force = r[4:7] / 1e9
+            tz = r[9] / 1e12 - k_yaw * (th - r[11])  # total z moment about the centre of mass
+            pred = tuple(r[12:15])
+            self.rows.append(((px, py, pz, th), sim._currents.copy(), force, tz, pred, int(r[15])))
 
 
 def _exact_wrench(sim, currents, px, py, pz, th):
@@ -423,11 +402,11 @@ def test_held_magnetics_stay_within_their_error_bound():
     )
     sim = SimBackend(robot=2, scene=SceneSpec(parts=parts))
     sim.reset(pose=(0.0, -0.6e-3, 0.0))
-    rec = _StepRecorder(sim)
+    rec = _StepRecorder(sim, 1200)
     for _ in range(6):  # 0.6 s: turns, free runs, pushes; commands held for 4 frames
         sim.set_currents(rng.uniform(-1.8, 1.8, 4))
         for _ in range(4):
-            sim.step(0.025)
+            rec.step(0.025)
     rows = rec.rows
     assert len(rows) == 1200
 
@@ -456,6 +435,37 @@ def test_held_magnetics_stay_within_their_error_bound():
         grad_t = math.hypot(txp - txm, typ - tym) / (2 * h)
         bound_t = grad_t * dp + abs(ttp - ttm) / (2 * ht) * dth
         assert abs(tz_app - tz_ex) <= bound_t + 1e-5 * abs(tz_ex) + 1e-19
+
+
+def test_held_magnetics_outside_the_field_map_use_the_exact_coil_model():
+    """Where the field map does not reach, the compiled hold loop stops, the backend
+    evaluates the exact coil model at the hold's mid-point and the loop goes on with it
+    (ufsmm_sim.hold_loop.NEED_EXACT). With the map's reach cut to nothing every hold takes
+    that path: the robot's path over 0.3 s of a pull and turn matches the map-served run
+    within what the map's interpolation error (< 1e-5 of |B| and |G|) allows over ~0.1 mm
+    of travel (a few nm), and every hold counted one exact evaluation."""
+    paths = []
+    for exact in (False, True):
+        sim = SimBackend(robot=2)
+        sim.reset(pose=(0.3e-3, -0.2e-3, 0.4))
+        fm = sim._fieldmap
+        if exact:
+            sim._k_map[2] = 1.0  # the map's last usable cell index: no cell qualifies
+        n0 = fm.exact_evaluations
+        sim.set_currents([0.0, 0.9, 1.4, 0.0])
+        for _ in range(12):
+            sim.step(0.025)
+        st = sim.hold_stats
+        evaluations = fm.exact_evaluations - n0
+        if exact:
+            assert evaluations == st["holds"] + st["rejected"], (evaluations, st)
+        else:
+            assert evaluations == 0
+        paths.append(sim.state().robot_pose)
+    travel = np.hypot(*(paths[0][:2] - np.array([0.3e-3, -0.2e-3])))
+    assert travel > 50e-6, travel  # the pull moved it
+    assert np.hypot(*(paths[1][:2] - paths[0][:2])) < 1e-5 * travel + 1e-9
+    assert abs(paths[1][2] - paths[0][2]) < 1e-6
 
 
 def test_held_magnetics_save_work_when_settled():

@@ -10,8 +10,9 @@ aligning torque as a yaw-joint stiffness and spring reference linearised there, 
 ``discrete`` integrator treats it implicitly. ``k`` keeps the evaluation pose within
 :data:`HOLD_POSITION_M` and :data:`HOLD_HEADING_RAD` of the true pose at every step of the hold
 (from the velocity at its start; checked at its end, and a hold that broke the bound is undone
-and redone shorter). The error bound and the measured cost are in
-:mod:`ufsmm_sim.magnetics` ("Speed") and benchmarks/results/physics.md.
+and redone shorter). The loop over holds runs compiled (:mod:`ufsmm_sim.hold_loop`); the
+error bound and the measured cost are in :mod:`ufsmm_sim.magnetics` ("Speed") and
+benchmarks/results/physics.md.
 ``magnetics_mode = "per_step"`` restores the previous scheme (the wrench recomputed in Python
 every step from per-coil unit fields cached every :data:`FIELD_CACHE_RADIUS_M` and extrapolated
 linearly; the torque explicit), kept as the benchmark's reference.
@@ -31,42 +32,23 @@ from ufsmm_sim import units as U
 from ufsmm_sim.backend import N_COILS, PartState, State, validate_currents
 from ufsmm_sim.catalog import Rig, Robot, load_rig, load_robot
 from ufsmm_sim.geometry import check_deflection, ni_magnet
-from ufsmm_sim.magnetics import magnetic_wrench_planar, planar_wrench
-from ufsmm_sim.magnetics.fieldmap import shared_field_map
+from ufsmm_sim.hold_loop import DONE, NEED_BLOCKS, run_holds
+
+# the held magnetics' bounds, re-exported (their definitions live with the loop)
+from ufsmm_sim.hold_loop import HOLD_HEADING_RAD as HOLD_HEADING_RAD
+from ufsmm_sim.hold_loop import HOLD_MAX_STEPS as HOLD_MAX_STEPS
+from ufsmm_sim.hold_loop import HOLD_POSITION_M as HOLD_POSITION_M
+from ufsmm_sim.hold_loop import steps_within as _steps_within  # noqa: F401 (tests)
+from ufsmm_sim.magnetics import magnetic_wrench_planar
+from ufsmm_sim.magnetics.fieldmap import BLOCK, shared_field_map
 from ufsmm_sim.model import ModelInfo, build_model, compile_model
 from ufsmm_sim.scene import SceneSpec
 
 FIELD_CACHE_RADIUS_M = 50e-6
 """``per_step`` mode: refresh radius of the per-coil unit-field cache, m."""
 
-HOLD_POSITION_M = 5e-6
-"""Largest distance between the pose the held wrench was evaluated at and the Ni centre's
-true position at any step of the hold, m."""
-
-HOLD_HEADING_RAD = 2e-3
-"""Largest difference between the heading the held force was evaluated at and the true
-heading at any step of the hold, rad."""
-
-HOLD_MAX_STEPS = 32
-"""Longest hold, physics steps (16 ms at 0.5 ms): bounds how long an unforeseen change of
-velocity (a contact that starts or ends) can go unnoticed before the end-of-hold check."""
-
-_HOLD_IDLE_STEPS = 1000  # no current: nothing magnetic to hold, only the loop's granularity
-_HOLD_PLAN = 0.75  # plan holds for 75 % of the bounds: velocity drifts and chatters within one
-
 HOLD_DAMPING_FACTOR = 1e6
 """How much a held robot's in-plane film damping is raised (``apply_probe_force``)."""
-
-
-def _steps_within(bound: float, rate: float, dt: float) -> int:
-    """Whole steps of ``dt`` over which something changing at ``rate`` moves at most
-    ``bound`` (same units), capped at 10**9. A denormal rate makes ``rate * dt`` zero or
-    the quotient inf (the console's twin hit both: ZeroDivisionError, OverflowError), so the
-    per-step change is compared with the bound before dividing."""
-    per_step = rate * dt
-    if per_step <= bound * 1e-9:
-        return 10**9
-    return int(bound / per_step)
 
 
 def _locked(method):
@@ -141,7 +123,6 @@ class SimBackend:
         self._currents = np.zeros(N_COILS)
         self._cache_p = None
         self._camera = None
-        self._last_wrench = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         # external test forces (apply_probe_force / apply_robot_force), sim units; reset() clears
         self._extra_force = np.zeros(3)
         self._extra_torque = np.zeros(3)
@@ -268,9 +249,7 @@ class SimBackend:
                 self._apply_magnetics()
                 mj.mj_step(m, d)
         else:
-            left = n
-            while left > 0:
-                left -= self._advance(left)
+            self._run_held(n)
         self._check_finite()
 
     @_locked
@@ -501,149 +480,88 @@ class SimBackend:
         self._qs_yaw = int(m.jnt_qposadr[j])
         self._k0_yaw = float(m.jnt_stiffness[j])  # the model's own (0 for the default build)
         self._r0_yaw = float(m.qpos_spring[self._qs_yaw])
-        self._hold_state = np.empty(mj.mj_stateSize(m, mj.mjtState.mjSTATE_INTEGRATION))
-        self._hold_grow = 1
+        sig = mj.mjtState.mjSTATE_INTEGRATION
+        self._state_sig = int(sig)
+        self._hold_state = np.empty(mj.mj_stateSize(m, sig))
         self._hold_keep = False  # set_currents: keep part of the hold length (small change)
         self._hold_extra = None
-        self._hold_last = None  # (x, y, heading, time) at the start of the previous hold
-        self.hold_stats = {"holds": 0, "steps": 0, "rejected": 0}
-        """Counters of the held magnetics: holds run, steps covered, holds undone."""
-        # plain floats and persistent array views: numpy attribute access and scalar
-        # indexing cost ~1 us each, which would dominate a hold's ~20 us
+        # the compiled loop's state (ufsmm_sim.hold_loop: layout in its docstring)
+        self._hold_i = np.zeros(11, dtype=np.int64)
+        self._hold_i[0] = 1
+        self._hold_i[5] = self._hold_i[6] = -1
+        self._hold_f = np.zeros(16)
+        self._hold_rec = np.zeros((0, 16))  # tests: rows to record (hold_loop.run_holds)
+        self._k_ext = np.zeros(12)
+        self._k_tile = np.zeros((16, 16))
+        self._k_scratch = np.zeros(32)
+        # addresses and views the loop works on (the model and data live as long as self)
+        self._m_addr, self._d_addr = int(m._address), int(self.data._address)
+        self._hold_state_addr = int(self._hold_state.ctypes.data)
+        self._opt_dt = float(m.opt.timestep)
         self._qpos_v, self._qvel_v = self.data.qpos, self.data.qvel
         self._xfrc_v = self.data.xfrc_applied[self._body_robot]
-        self._stiff_v, self._spring_v = m.jnt_stiffness, m.qpos_spring
-        self._hinge_f = tuple(float(v) for v in self._hinge)
-        self._ni_f = tuple(float(v) for v in self._ni)
-        self._com_f = tuple(float(v) for v in self._com)
+        self._k_qi = np.array([*self._q_robot, *self._v_robot], dtype=np.int64)
+        self._k_hinge = np.array(self._hinge, dtype=float)[:2]
+        self._k_ni = np.array(self._ni, dtype=float)[:3]
+        self._k_com = np.array(self._com, dtype=float)[:2]
+        mg = self.magnet
+        self._k_magnet = np.array([*mg.n_eff, mg.Ms, mg.volume_m3], dtype=float)
+        fm = self._fieldmap
+        self._k_map = np.array([fm.x0, fm._inv_h, fm._lim, fm.z_m, fm.max_dz_m])
 
-    def _pose_now(self) -> tuple[float, ...]:
-        """Ni centre position and velocity (world, m and m/s), heading and yaw rate."""
-        q, v = self._qpos_v, self._qvel_v
-        a0, a1, a2, a3 = self._q_robot
-        b0, b1, _, b3 = self._v_robot
-        inv_l = 1.0 / U.LENGTH
-        th = q.item(a3)
-        w = v.item(b3)
-        c, s = math.cos(th), math.sin(th)
-        hx, hy = self._hinge_f
-        nx, ny, nz = self._ni_f
-        # hinge (the footprint centroid, where the yaw joint sits) in the world, then the Ni
-        rx, ry = c * (nx - hx) - s * (ny - hy), s * (nx - hx) + c * (ny - hy)
-        px = q.item(a0) * inv_l + hx + rx
-        py = q.item(a1) * inv_l + hy + ry
-        pz = q.item(a2) * inv_l + nz
-        vx = v.item(b0) * inv_l - w * ry
-        vy = v.item(b1) * inv_l + w * rx
-        return px, py, pz, vx, vy, th, w
-
-    def _hold_begin(self, max_steps: int) -> tuple[int, tuple[float, ...]]:
-        """Choose the hold length ``k``, evaluate the wrench at the hold's predicted mid-point
-        and write it into MuJoCo (force and lever torque into ``xfrc_applied``, aligning torque
-        as yaw stiffness). Returns ``k`` and the prediction for :meth:`_hold_end`."""
-        m, d = self.model, self.data
+    def _run_held(self, n: int) -> None:
+        """``n`` physics steps with the held magnetics (:func:`ufsmm_sim.hold_loop.run_holds`;
+        this builds the field map's blocks and supplies exact fields where it asks)."""
+        ist = self._hold_i
         if self._cache_p is None or self._hold_extra is not self._extra_force:
             # new currents, reset or new external force: amplitudes, and restart small
-            self._amps = self.rig.coils.amplitudes(self._currents)[0]
+            self._amps = np.ascontiguousarray(self.rig.coils.amplitudes(self._currents)[0])
             self._cache_p = ()
             self._hold_extra = self._extra_force
-            self._hold_grow = max(1, self._hold_grow // 4) if self._hold_keep else 1
+            ist[0] = max(1, int(ist[0]) // 4) if self._hold_keep else 1
             self._hold_keep = False
-            self._hold_last = None
-        px, py, pz, vx, vy, th, w = self._pose_now()
-        dt = self.rig.timestep_s
-        t_now = float(d.time)
-        # Soft contacts chatter: the velocity of a body pressed on parts jumps by tens of % from
-        # step to step. Predict with the mean velocity over the previous hold (same wrench
-        # regime), size the hold with the larger of mean and instantaneous rates.
-        speed, rate = math.hypot(vx, vy), abs(w)
-        last = self._hold_last
-        if last is not None and t_now > last[3]:
-            span = t_now - last[3]
-            vx, vy, w = (px - last[0]) / span, (py - last[1]) / span, (th - last[2]) / span
-            speed, rate = max(speed, math.hypot(vx, vy)), max(rate, abs(w))
-        self._hold_last = (px, py, th, t_now)
+            ist[1] = 0  # no previous hold to estimate the velocity from
+            ist[5] = ist[6] = -1  # the cached cell's tile holds other amplitudes
+            ist[7] = 0
+        fm, d, m = self._fieldmap, self.data, self.model
         idle = not self._currents.any()
-        k = min(max_steps, _HOLD_IDLE_STEPS if idle else HOLD_MAX_STEPS, self._hold_grow)
-        # evaluate at the mid-point of the predicted path from the hold's start to its end:
-        # both ends then lie v k dt / 2 from it, within the bounds if k <= 2 bound / (v dt)
-        # (planned with margin, _HOLD_PLAN)
-        if k > 1:
-            k = max(1, min(k, _steps_within(2.0 * _HOLD_PLAN * HOLD_POSITION_M, speed, dt)))
-        if k > 1:
-            k = max(1, min(k, _steps_within(2.0 * _HOLD_PLAN * HOLD_HEADING_RAD, rate, dt)))
-        half = 0.5 * k * dt
-        pmx, pmy, thm = px + vx * half, py + vy * half, th + w * half
-        fs, ts, e, et = U.FORCE, U.TORQUE, self._extra_force, self._extra_torque
-        xf = self._xfrc_v
-        if idle:
-            F, tau, B, k_s, tz = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0
-        else:
-            B, G = self._field.field_gradient(pmx, pmy, pz, self._amps)
-            F, tau, dtau = planar_wrench(self.magnet, thm, B, G, stiffness=True)
-            # xfrc_applied acts at the centre of mass: add the lever arm of the Ni centre
-            c, s = math.cos(thm), math.sin(thm)
-            nx, ny, _ = self._ni_f
-            cx, cy = self._com_f
-            rx, ry = c * (nx - cx) - s * (ny - cy), s * (nx - cx) + c * (ny - cy)
-            tz = rx * F[1] - ry * F[0]
-            k_s = -dtau
-            if k_s > 0.0:
-                # tau_z(theta) ~ tau_z(thm) - k_s (theta - thm) = -k_s (theta - ref)
-                ref = thm + tau[2] / k_s
-            else:
-                # near the unstable (across-field) heading the torque curve falls: no implicit
-                # spring; apply it explicitly (its rate |k_s| / c_rot is slow there)
-                k_s, tz = 0.0, tz + tau[2]
-        self._last_wrench = (F, tau, B)
-        xf[0], xf[1], xf[2] = F[0] * fs + e[0], F[1] * fs + e[1], F[2] * fs + e[2]
-        xf[3], xf[4], xf[5] = tau[0] * ts + et[0], tau[1] * ts + et[1], tz * ts + et[2]
-        k0 = self._k0_yaw
-        if k_s > 0.0:
-            kt = k0 + k_s * ts
-            self._stiff_v[self._j_yaw] = kt
-            self._spring_v[self._qs_yaw] = (k0 * self._r0_yaw + k_s * ts * ref) / kt
-        else:
-            self._stiff_v[self._j_yaw] = k0
-            self._spring_v[self._qs_yaw] = self._r0_yaw
-        if k > 1:
-            self._mj.mj_getState(m, d, self._hold_state, self._mj.mjtState.mjSTATE_INTEGRATION)
-        return k, (px, py, th, pmx, pmy, thm)
+        left = n
+        while left > 0:
+            code, left = run_holds(
+                left, self._m_addr, self._d_addr, self._hold_state_addr, self._state_sig,
+                float(d.time), self._opt_dt, self.rig.timestep_s,
+                self._qpos_v, self._qvel_v, self._xfrc_v, m.jnt_stiffness, m.qpos_spring,
+                self._k_qi, self._j_yaw, self._qs_yaw, self._k0_yaw, self._r0_yaw,
+                self._k_hinge, self._k_ni, self._k_com, self._k_magnet,
+                self._extra_force, self._extra_torque, idle, self._amps,
+                fm._data, fm._done, self._k_map, BLOCK,
+                self._k_tile, self._k_scratch, ist, self._hold_f, self._k_ext, self._hold_rec,
+            )  # fmt: skip
+            if code == NEED_BLOCKS:
+                fm._ensure(int(ist[8]), int(ist[9]))
+            elif code != DONE:  # outside the map: the exact coil model at the point
+                fm.exact_evaluations += 1
+                bs, gs = fm.system.sheet_fields_and_gradients(self._hold_f[13:16].tolist())
+                self._k_ext[:3] = self._amps @ bs[0]
+                self._k_ext[3:] = self._amps @ gs[0].reshape(-1, 9)
+                ist[7] = 1
 
-    def _hold_end(self, k: int, pred: tuple[float, ...]) -> bool:
-        """Check a finished hold: its end pose must lie within the bounds of the evaluation
-        pose (its start does by construction; on the near-straight path of an overdamped body
-        the steps in between then do too). On failure restore the state from before the hold
-        and return False. A single step is accepted as it is (a per-step evaluation, at the
-        step's predicted mid-point)."""
-        ok = True
-        if k > 1:
-            _, _, _, pmx, pmy, thm = pred
-            px, py, _, _, _, th, _ = self._pose_now()
-            ok = (px - pmx) ** 2 + (py - pmy) ** 2 <= HOLD_POSITION_M**2 and abs(
-                th - thm
-            ) <= HOLD_HEADING_RAD
-        st = self.hold_stats
-        if ok:
-            st["holds"] += 1
-            st["steps"] += k
-            self._hold_grow = min(2 * self._hold_grow, HOLD_MAX_STEPS)
-            return True
-        st["rejected"] += 1
-        mj = self._mj
-        mj.mj_setState(self.model, self.data, self._hold_state, mj.mjtState.mjSTATE_INTEGRATION)
-        self._hold_grow = max(1, k // 4)
-        return False
+    @property
+    def hold_stats(self) -> dict[str, int]:
+        """Counters of the held magnetics: holds run, steps covered, holds undone."""
+        ist = self._hold_i
+        return {"holds": int(ist[2]), "steps": int(ist[3]), "rejected": int(ist[4])}
 
-    def _advance(self, max_steps: int) -> int:
-        """One hold of the magnetics: evaluate, step ``k <= max_steps`` times natively, check
-        (redoing shorter if the bound was broken). Returns the number of steps taken."""
-        mj, m, d = self._mj, self.model, self.data
-        while True:
-            k, pred = self._hold_begin(max_steps)
-            mj.mj_step(m, d, k)
-            if self._hold_end(k, pred):
-                return k
+    @property
+    def _last_wrench(self) -> tuple[tuple[float, ...], ...]:
+        """The last magnetic force (N), torque (N m) and field (T) applied, world frame."""
+        f = self._hold_f[4:13].tolist()
+        return tuple(f[:3]), tuple(f[3:6]), tuple(f[6:9])
+
+    @_last_wrench.setter
+    def _last_wrench(self, value) -> None:
+        F, tau, B = value
+        self._hold_f[4:13] = [*F, *tau, *B]
 
     def _apply_magnetics(self) -> None:
         """``per_step`` mode: the wrench for the next step (explicit torque), from per-coil

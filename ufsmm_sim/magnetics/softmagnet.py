@@ -136,6 +136,68 @@ def saturated_lambda(
     return lam
 
 
+@njit(cache=True, nogil=True)
+def planar_wrench_core(
+    c: float,
+    s: float,
+    bx: float,
+    by: float,
+    bz: float,
+    g00: float,
+    g01: float,
+    g02: float,
+    g10: float,
+    g11: float,
+    g12: float,
+    g20: float,
+    g21: float,
+    g22: float,
+    nx: float,
+    ny: float,
+    nz: float,
+    ms: float,
+    v: float,
+    stiffness: bool,
+) -> tuple[float, float, float, float, float, float, float]:
+    """:func:`planar_wrench` on plain floats, compiled (the one implementation: the Python
+    function and the physics' compiled hold loop, :mod:`ufsmm_sim.hold_loop`, call it).
+
+    ``c, s`` are the heading's cosine and sine, ``b*`` the field (T), ``gij`` its gradient
+    ``dB_i/dx_j`` (T/m), ``n*`` the effective demagnetising factors, ``ms`` the saturation
+    magnetisation (A/m), ``v`` the volume (m^3). Returns force (N, 3), torque (N m, 3) and
+    ``d tau_z / d theta`` (N m/rad; 0.0 unless ``stiffness``).
+    """
+    # body-frame field b = R^T B with body x = (c, s), body y = (-s, c); H = b / mu0
+    hx = (c * bx + s * by) / MU0
+    hy = (-s * bx + c * by) / MU0
+    hz = bz / MU0
+    lam = saturated_lambda(hx, hy, hz, nx, ny, nz, ms)
+    ax, ay, az = 1.0 / (nx + lam), 1.0 / (ny + lam), 1.0 / (nz + lam)
+    mxb, myb, mz = v * hx * ax, v * hy * ay, v * hz * az
+    mx = c * mxb - s * myb
+    my = s * mxb + c * myb
+    fx = g00 * mx + g01 * my + g02 * mz
+    fy = g10 * mx + g11 * my + g12 * mz
+    fz = g20 * mx + g21 * my + g22 * mz
+    tx, ty, tz = my * bz - mz * by, mz * bx - mx * bz, mx * by - my * bx
+    if not stiffness:
+        return fx, fy, fz, tx, ty, tz, 0.0
+    # q = J f(b) - Df(b) (J b), body frame; J (x, y, z) = (-y, x, 0); Df = (V/mu0) dM/dH
+    jbx, jby = -hy, hx  # J applied to H (Df acts on H = b / mu0, the V/mu0 folds in below)
+    dx, dy, dz = ax * jbx, ay * jby, 0.0  # A^-1 (J H)
+    if lam > 0.0:
+        ux, uy, uz = ax * (mxb / v), ay * (myb / v), az * (mz / v)  # A^-1 M
+        den = (mxb * ux + myb * uy + mz * uz) / v
+        proj = (ux * jbx + uy * jby) / den
+        dx, dy, dz = dx - ux * proj, dy - uy * proj, dz - uz * proj
+    qx = -myb - v * dx
+    qy = mxb - v * dy
+    # (dm/dtheta)_z = -v dz does not enter tau_z = m_x B_y - m_y B_x
+    dmx = c * qx - s * qy
+    dmy = s * qx + c * qy
+    return fx, fy, fz, tx, ty, tz, dmx * by - dmy * bx
+
+
 @dataclass(frozen=True, eq=False)
 class SoftMagnet:
     """Uniformly magnetised soft-magnetic prism (the robot's nickel body), point-moment model.
@@ -307,44 +369,23 @@ def planar_wrench(
     dtau_dtheta : float
         ``d tau_z / d theta`` (0.0 unless ``stiffness``).
     """
-    c = math.cos(heading_rad)
-    s = math.sin(heading_rad)
-    bx, by, bz = B
-    # body-frame field b = R^T B with body x = (c, s), body y = (-s, c); H = b / mu0
-    hx = (c * bx + s * by) / MU0
-    hy = (-s * bx + c * by) / MU0
-    hz = bz / MU0
-    nx, ny, nz = magnet.n_eff
-    lam = saturated_lambda(hx, hy, hz, nx, ny, nz, magnet.Ms)
-    ax, ay, az = 1.0 / (nx + lam), 1.0 / (ny + lam), 1.0 / (nz + lam)
-    v = magnet.volume_m3
-    mxb, myb, mz = v * hx * ax, v * hy * ay, v * hz * az
-    mx = c * mxb - s * myb
-    my = s * mxb + c * myb
     g0, g1, g2 = G
-    force = (
-        g0[0] * mx + g0[1] * my + g0[2] * mz,
-        g1[0] * mx + g1[1] * my + g1[2] * mz,
-        g2[0] * mx + g2[1] * my + g2[2] * mz,
+    nx, ny, nz = magnet.n_eff
+    fx, fy, fz, tx, ty, tz, dtau = planar_wrench_core(
+        math.cos(heading_rad),
+        math.sin(heading_rad),
+        *B,
+        *g0,
+        *g1,
+        *g2,
+        nx,
+        ny,
+        nz,
+        magnet.Ms,
+        magnet.volume_m3,
+        stiffness,
     )
-    tau = (my * bz - mz * by, mz * bx - mx * bz, mx * by - my * bx)
-    if not stiffness:
-        return force, tau, 0.0
-    # q = J f(b) - Df(b) (J b), body frame; J (x, y, z) = (-y, x, 0); Df = (V/mu0) dM/dH
-    jbx, jby = -hy, hx  # J applied to H (Df acts on H = b / mu0, the V/mu0 folds in below)
-    dx, dy, dz = ax * jbx, ay * jby, 0.0  # A^-1 (J H)
-    if lam > 0.0:
-        ux, uy, uz = ax * (mxb / v), ay * (myb / v), az * (mz / v)  # A^-1 M
-        den = (mxb * ux + myb * uy + mz * uz) / v
-        proj = (ux * jbx + uy * jby) / den
-        dx, dy, dz = dx - ux * proj, dy - uy * proj, dz - uz * proj
-    qx = -myb - v * dx
-    qy = mxb - v * dy
-    qz = -v * dz
-    dmx = c * qx - s * qy
-    dmy = s * qx + c * qy
-    del qz  # (dm/dtheta)_z does not enter tau_z = m_x B_y - m_y B_x
-    return force, tau, dmx * by - dmy * bx
+    return (fx, fy, fz), (tx, ty, tz), dtau
 
 
 def magnetic_wrench_planar(
