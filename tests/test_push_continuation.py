@@ -10,7 +10,7 @@ slack, and the fresh plan is refused. The planned line itself is still clear.
 
 Draws (seeded): the part's miss sideways of the planned line uniform in +-12 um (the largest
 measured on the failing layouts was 8.4 um; the continuation accepts up to
-``CONTINUE_MAX_MISS_M`` = 15 um), its stop along the line uniform in -25..-5 um (the first
+``CONTINUE_MAX_MISS_M`` = 30 um), its stop along the line uniform in -25..-5 um (the first
 push ends 15 um short of the intermediate point by design), its heading within +-1 degree of
 the aligned one.
 """
@@ -140,15 +140,50 @@ def test_a_few_um_miss_refuses_the_fresh_plan_but_continues_the_planned_line():
 
 
 def test_a_miss_beyond_the_limit_is_left_to_a_fresh_plan():
-    """A part 20-40 um off the planned line (above CONTINUE_MAX_MISS_M = 15 um) is not
+    """A part 5-25 um beyond CONTINUE_MAX_MISS_M (30 um) off the planned line is not
     continued: the reason names the miss."""
     fp, shape, block, u, h, th_q, goal, q, pl, planned = _scene()
     n = np.array([u[1], -u[0]])
     rng = np.random.default_rng(7)
     for _ in range(6):
-        miss = rng.choice([-1.0, 1.0]) * rng.uniform(CONTINUE_MAX_MISS_M + 5e-6, 40e-6)
+        miss = rng.choice([-1.0, 1.0]) * rng.uniform(5e-6, 25e-6) + 0.0
+        miss = math.copysign(CONTINUE_MAX_MISS_M + abs(miss), miss)
         p = q + n * miss - u * 15e-6
         pose = (p[0], p[1], th_q)
         pl.set_obstacles({"block": block, "P": shape.at(pose)})
         seg, why = continuation_segment(pl, planned, shape, pose, {"block": block}, PushSettings())
         assert seg is None and "off the planned line" in why
+
+
+def test_a_square_push_into_a_face_is_continued_after_a_larger_miss():
+    """The second push square to the block's face (generated against_obstacle 801: the first
+    push ended 24 um off the second line, all fresh plans were refused, and the task failed
+    107 um from its goal). Misses of 15-25 um either side, with the part 0-20 um along the
+    line, are continued on the planned line to the planned end: kept at its miss the part
+    would end beside the goal along the face, no deeper into it. (A neighbour near enough
+    to the goal for that sideways end to touch it lies inside the robot's own sweep, which
+    the robot's check refuses first: the frame is 730 um wide.)"""
+    fp = Footprint.of_robot(load_robot(3))
+    shape = PartShape.of_spec(PartSpec("P", "square", (SIDE_M,), (0.0, 0.0, 0.0)))
+    block = np.array([[-600e-6, 0.0], [600e-6, 0.0], [600e-6, 200e-6], [-600e-6, 200e-6]])
+    u = np.array([0.0, 1.0])  # square to the face y = 0
+    goal = np.array([0.0, -SIDE_M / 2])
+    q = goal - u * 200e-6
+    pl = Planner(fp, VIEW)
+    settings = PushSettings()
+    others = {"block": block}
+    pl.set_obstacles({**others, "P": shape.at((*q, 0.0))})
+    planned, why = straight_candidates(
+        pl, "P", shape, (q[0], q[1], 0.0), goal, True, others, settings, 1, 0.5 * TOL_M
+    )
+    assert planned, why
+    n = planned[0].normal
+    rng = np.random.default_rng(24)
+    for _ in range(12):
+        miss = rng.choice([-1.0, 1.0]) * rng.uniform(15e-6, 25e-6)
+        pose = (*(q + n * miss + u * rng.uniform(0.0, 20e-6)), 0.0)
+        pl.set_obstacles({**others, "P": shape.at(pose)})
+        seg, why = continuation_segment(pl, planned[0], shape, pose, others, settings)
+        assert seg is not None, (miss, why)
+        assert np.allclose(seg.end, planned[0].end, atol=1e-12)
+        assert heading_of(seg.direction) == pytest.approx(planned[0].heading, abs=1e-9)

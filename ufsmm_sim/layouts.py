@@ -44,7 +44,7 @@ Everything is placed inside ``|x| <= 2.9 mm``, ``|y| <= 2.2 mm`` (the camera see
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -61,6 +61,13 @@ MAX_PARTS = 6
 PLACEMENT_SLACK_M = 30e-6
 """The feasibility check grows every placed part's outline by this much (placement error
 ~20 um plus a few degrees of heading) before planning the later pushes."""
+
+DETECTION_SLACK_M = 20e-6
+"""The feasibility check's routes keep this much more clearance than the autopilot's
+(``PlannerSettings.margin_m``): the generator plans with the parts' true poses, the autopilot
+with detected ones (2-25 um off). A layout whose only route passed with a few um to spare on
+the truth had none on the detections (against_obstacle 802: no route to the first push's
+start, 4 attempts, failed at 2 s)."""
 
 
 class LayoutError(RuntimeError):
@@ -668,7 +675,12 @@ def plan_check(sc) -> str | None:
     from ufsmm_sim.control.planner import NoRoute
     from ufsmm_sim.control.pushing import NoPush, aligned_heading, push_candidates
 
-    ap = Autopilot.for_scenario(sc, AutopilotSettings(threshold_N=sc.threshold_N))
+    settings = AutopilotSettings(threshold_N=sc.threshold_N)
+    settings = replace(
+        settings,
+        planner=replace(settings.planner, margin_m=settings.planner.margin_m + DETECTION_SLACK_M),
+    )
+    ap = Autopilot.for_scenario(sc, settings)
     fp = ap.fp
     parts = {p.name: np.array(p.pose, dtype=float) for p in sc.scene.parts}
     placed: set[str] = set()

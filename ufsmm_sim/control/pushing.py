@@ -514,8 +514,8 @@ def push_candidates(
         return plans
     p = np.asarray(pose[:2], dtype=float)
     vias = []
-    for k in range(s.via_directions):
-        a = 2 * math.pi * k / s.via_directions
+    angles = [2 * math.pi * k / s.via_directions for k in range(s.via_directions)]
+    for a in (*angles, *_face_directions(shape, goal, others)):
         w = np.array([math.cos(a), math.sin(a)])
         for d in s.via_distances_m:
             q = goal - d * w
@@ -558,10 +558,48 @@ def push_candidates(
     return plans
 
 
-CONTINUE_MAX_MISS_M = 15e-6
+def _face_directions(shape: PartShape, goal, others: dict[str, np.ndarray]) -> list[float]:
+    """Directions (rad) of a final push square onto each face the part touches at its goal:
+    minus the outward normal of every edge of ``others`` that faces the goal within the
+    part's radius plus :data:`FACE_REACH_M`.
+
+    A goal against a face (a dock, an obstacle, a placed part) is reached flush only by a
+    push square to it: the pushed part lies flush on the probe, so its front side is then
+    parallel to the face. The 16 uniform rays of the intermediate points are up to 11 degrees
+    off any given face, which at a 290 um square's corner is ~14 um into it: refused, and
+    the part, 100 um from such a goal after a push that ended off its line, had no plan
+    (generated layout against_obstacle 801)."""
+    g = np.asarray(goal, dtype=float)
+    reach = shape.radius_m + FACE_REACH_M
+    out = []
+    for poly in others.values():
+        poly = cv.ccw(poly)
+        nrm = cv.normals(poly)
+        for a, n in zip(poly, nrm, strict=True):
+            gap = float((g - a) @ n)  # the goal's distance outside this edge's line
+            if 0.0 <= gap <= reach and cv.point_distance(poly, g) <= reach:
+                out.append(math.atan2(-n[1], -n[0]))
+    return out
+
+
+FACE_REACH_M = 20e-6
+"""A face within the part's radius plus this of its goal counts as one the goal lies against
+(:func:`_face_directions`)."""
+
+CONTINUE_ALLOWANCE_M = 15e-6
+"""Most the continued part's sweep may overlap others beyond :data:`PART_TOUCH_M` (its miss,
+up to this; :func:`continuation_segment`)."""
+
+CONTINUE_MAX_MISS_M = 30e-6
 """Largest sideways miss of the planned second line (the part's centre off it after the first
-push) that :func:`continuation_segment` accepts (the part's sweep allowance grows by the miss; the
-largest seen on the failing layouts was 8 um; a larger miss is left to a fresh plan)."""
+push) that :func:`continuation_segment` accepts (a larger miss is left to a fresh plan). The
+stable-offset check bounds it too (the probe's place beside the part moves by the miss): a
+quarter of the smaller half-width of part and probe, 19-28 um for the generator's parts. It
+was 15 um (the sweep's allowance grew with the miss; now it stops at 15 um and the end the
+part reaches if it keeps its miss is checked too): a square pushed to
+an intermediate point 0.1 mm off a block ended 24 um off the second line, the fresh plans
+(re-aimed at the goal, or away from the block with the robot between part and block) were
+all refused, and the task failed 107 um from its goal (generated against_obstacle 801)."""
 
 
 def continuation_segment(
@@ -585,10 +623,12 @@ def continuation_segment(
     robot's planned place on it: it starts at the part's projection on the line, the robot
     stands (and is checked) exactly where the plan put it, and the part sits ``d`` (its
     sideways miss) off the probe's planned place on its face (the push's steer brings it back
-    onto the line; ``d`` stays inside the push's slip dead band). Every point of the part's
-    sweep then lies within ``d`` of the planned sweep, so only the part's allowance changes,
-    by the measured miss: the sweep from its detected outline to the planned end may overlap
-    others by :data:`PART_TOUCH_M` + ``d``; the robot keeps the full ``push_margin_m`` along
+    onto the line; ``d`` stays inside the push's slip dead band). The part's sweep is checked
+    from its detected outline to both ends it may reach, the planned end and the end ``d``
+    beside it (the steer failing to bring it back), and everything between (their hull): it
+    may overlap others by :data:`PART_TOUCH_M` plus ``d`` (at most
+    :data:`CONTINUE_ALLOWANCE_M`: the detected start lies ``d`` off the planned sweep, and a
+    slanted planned end already touches); the robot keeps the full ``push_margin_m`` along
     the push and the run-in, the approach pose the planner's margin. A miss above
     :data:`CONTINUE_MAX_MISS_M`, a part already at the line's end, or a probe-to-part offset
     past the stable limit is refused.
@@ -632,10 +672,14 @@ def continuation_segment(
     )
     if why is not None:
         return None, why
+    # the part ends on the planned line if the steer brings it back, else up to its miss
+    # beside it: the sweep from where it is to either end (and between: the hull)
     end_outline = shape.at((planned.end[0], planned.end[1], theta_end))
-    swept = cv.hull(np.concatenate([shape.at((p[0], p[1], theta)), end_outline]))
+    shifted = shape.at((*(planned.end + n * miss), theta_end))
+    swept = cv.hull(np.concatenate([shape.at((p[0], p[1], theta)), end_outline, shifted]))
+    allow = PART_TOUCH_M + min(abs(miss), CONTINUE_ALLOWANCE_M)
     for name, poly in others.items():
-        if cv.overlap(swept, poly, -(PART_TOUCH_M + abs(miss))):
+        if cv.overlap(swept, poly, -allow):
             return None, f"the part would run into {name}"
     why = "no lead-in"
     for lead in dict.fromkeys((planned.lead_in_m, *settings.lead_in_m)):
