@@ -50,7 +50,7 @@ Options weighed:
      model at random points); ~5 us per evaluation on a quiet core.
   2. **The wrench held over sub-steps** (:class:`ufsmm_sim.sim.SimBackend`): evaluated once
      per hold of ``k <= 32`` steps at the predicted mid-point of the hold's path, while
-     MuJoCo advances ``k`` steps natively (``mj_step(m, d, nstep=k)``). The aligning torque
+     MuJoCo advances ``k`` steps natively. The aligning torque
      goes into MuJoCo as a yaw-joint stiffness and spring reference linearised at the
      mid-point heading, so the ``discrete`` integrator treats it implicitly and it follows
      the heading within the hold (the ~4 ms alignment needs no explicit resolution). ``k``
@@ -63,7 +63,10 @@ Options weighed:
      checks it against the exact model at the true pose, step by step). Where the robot
      spends its time (pushing, holding, slow travel) a hold covers 10-32 steps and the
      magnetics cost ~1-3 us per step; while it turns fast, holds shrink to single steps,
-     each evaluated at its mid-point.
+     each evaluated at its mid-point. The loop over holds is compiled
+     (:mod:`ufsmm_sim.hold_loop`, Numba, no GIL, MuJoCo's C ``mj_step`` called from it):
+     a hold then costs ~1-2 us besides ``mj_step`` instead of ~30 us of Python, which is
+     what a fast-turning robot pays ~37 times per 25 ms (random env actions).
 """
 
 from ufsmm_sim.magnetics.allocation import allocate_currents, force_at
