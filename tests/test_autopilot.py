@@ -37,53 +37,66 @@ outputs: {video: false, session: false}
 """
 
 
-class KnockingSim(SimBackend):
-    """The twin, plus a sideways shove on part P once it has been pushed 0.3 mm: a force that
-    moves it ~450 um in 0.1 s (its film drag times 4.5 mm/s), then nothing."""
+class ShovingSim(SimBackend):
+    """The twin, plus one shove on part ``part`` once part ``trigger`` has been pushed 0.3 mm
+    (along +y): a force that would move it ``shove_m`` in 0.1 s along ``direction`` (its film
+    drag times that speed), then nothing. The autopilot is not told. ``before`` / ``after``:
+    the shoved part's pose when the shove starts and ends."""
 
-    def __init__(self, *a, **kw) -> None:
+    def __init__(self, *a, part: str, trigger: str, shove_m: float, direction, **kw) -> None:
         import mujoco  # after ufsmm_sim (it selects the EGL backend)
 
         super().__init__(*a, **kw)
-        self.knock_from: np.ndarray | None = None
-        self.knock_to: np.ndarray | None = None
-        self._t_knock: float | None = None
-        self._bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "part_P")
+        self.part, self.trigger = part, trigger
+        self.shove_m = shove_m
+        self.direction = np.asarray(direction, dtype=float)
+        self.before: np.ndarray | None = None
+        self.after: np.ndarray | None = None
+        self._t: float | None = None
+        self._bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"part_{part}")
 
     def step(self, dt_s: float) -> None:
-        p = self.part_pose("P")
         t = float(self.data.time)
-        if self._t_knock is None and p[1] > 0.3e-3:
-            self._t_knock = t
-            self.knock_from = p.copy()
-            f = self.info.part_drag_N_s_m["P"] * 4.5e-3
-            self.data.xfrc_applied[self._bid, 0] = f * U.FORCE
-        elif self._t_knock is not None and self.knock_to is None and t - self._t_knock >= 0.1:
+        if self._t is None and self.part_pose(self.trigger)[1] > 0.3e-3:
+            self._t = t
+            self.before = self.part_pose(self.part).copy()
+            f = self.info.part_drag_N_s_m[self.part] * self.shove_m / 0.1
+            self.data.xfrc_applied[self._bid, :2] = f * self.direction * U.FORCE
+        elif self._t is not None and self.after is None and t - self._t >= 0.1:
             self.data.xfrc_applied[self._bid, :] = 0.0
-            self.knock_to = p.copy()
+            self.after = self.part_pose(self.part).copy()
         super().step(dt_s)
 
 
-@pytest.mark.slow
-def test_part_knocked_off_the_probe_is_pushed_again(tmp_path, monkeypatch):
-    (tmp_path / "s.yaml").write_text(PUSH)
+def run_shoved(tmp_path, monkeypatch, text: str, **shove):
+    """Run the scenario ``text`` on a :class:`ShovingSim` (``shove``: its keywords); returns
+    the summary, the sim and the autopilot's log."""
+    (tmp_path / "s.yaml").write_text(text)
     sc = load_scenario(tmp_path / "s.yaml")
     made = {}
 
     def backend(sc_, seed, *args, **kw):
-        sim = KnockingSim(robot=sc_.robot_config, rig=sc_.rig_config, seed=seed, scene=sc_.scene)
+        sim = ShovingSim(
+            robot=sc_.robot_config, rig=sc_.rig_config, seed=seed, scene=sc_.scene, **shove
+        )
         sim.reset(pose=sc_.start_pose)
         made["sim"] = sim
         return sim
 
     monkeypatch.setattr(scenario_mod, "build_backend", backend)
     res = run_scenario(sc, tmp_path / "out")
-    s = res.summary
-    sim = made["sim"]
+    return res.summary, made["sim"], (tmp_path / "out" / "autopilot.log").read_text()
+
+
+@pytest.mark.slow
+def test_part_knocked_off_the_probe_is_pushed_again(tmp_path, monkeypatch):
+    # a sideways shove of P itself once pushed 0.3 mm: ~450 um in 0.1 s (4.5 mm/s)
+    s, sim, log = run_shoved(
+        tmp_path, monkeypatch, PUSH, part="P", trigger="P", shove_m=450e-6, direction=(1, 0)
+    )
     # the knock happened mid-push and moved the part well off the 300 um probe face
-    assert sim.knock_from is not None and sim.knock_to is not None
-    assert sim.knock_to[0] - sim.knock_from[0] > 300e-6
-    log = (tmp_path / "out" / "autopilot.log").read_text()
+    assert sim.before is not None and sim.after is not None
+    assert sim.after[0] - sim.before[0] > 300e-6
     assert "slipped off the probe" in log or "behind the probe" in log, log
     assert s["attempts"][0] >= 2, log
     assert s["success"], (s, log)
@@ -185,35 +198,6 @@ outputs: {video: false, session: false}
 """
 
 
-class DisturbingSim(SimBackend):
-    """The twin, plus a shove on the placed part P once Q (the next task's part) has been
-    pushed 0.3 mm: a force that would move P ``shove_m`` in 0.1 s along ``direction`` (its
-    film drag times the speed), then nothing. The autopilot is not told."""
-
-    def __init__(self, *a, shove_m: float, direction: np.ndarray, **kw) -> None:
-        import mujoco  # after ufsmm_sim (it selects the EGL backend)
-
-        super().__init__(*a, **kw)
-        self.shove_m = shove_m
-        self.direction = np.asarray(direction, dtype=float)
-        self.before: np.ndarray | None = None
-        self.after: np.ndarray | None = None
-        self._t: float | None = None
-        self._bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "part_P")
-
-    def step(self, dt_s: float) -> None:
-        t = float(self.data.time)
-        if self._t is None and self.part_pose("Q")[1] > 0.3e-3:
-            self._t = t
-            self.before = self.part_pose("P").copy()
-            f = self.info.part_drag_N_s_m["P"] * self.shove_m / 0.1
-            self.data.xfrc_applied[self._bid, :2] = f * self.direction * U.FORCE
-        elif self._t is not None and self.after is None and t - self._t >= 0.1:
-            self.data.xfrc_applied[self._bid, :] = 0.0
-            self.after = self.part_pose("P").copy()
-        super().step(dt_s)
-
-
 @pytest.mark.slow
 def test_a_placed_part_disturbed_later_is_found_at_the_re_check_and_pushed_again(
     tmp_path, monkeypatch
@@ -228,28 +212,9 @@ def test_a_placed_part_disturbed_later_is_found_at_the_re_check_and_pushed_again
     shove = float(rng.uniform(100e-6, 220e-6))
     ang = float(rng.uniform(math.radians(100), math.radians(260)))  # towards -x: not Q's lane
     d = np.array([math.cos(ang), math.sin(ang)])
-    (tmp_path / "s.yaml").write_text(TWO)
-    sc = load_scenario(tmp_path / "s.yaml")
-    made = {}
-
-    def backend(sc_, seed, *args, **kw):
-        sim = DisturbingSim(
-            robot=sc_.robot_config,
-            rig=sc_.rig_config,
-            seed=seed,
-            scene=sc_.scene,
-            shove_m=shove,
-            direction=d,
-        )
-        sim.reset(pose=sc_.start_pose)
-        made["sim"] = sim
-        return sim
-
-    monkeypatch.setattr(scenario_mod, "build_backend", backend)
-    res = run_scenario(sc, tmp_path / "out")
-    s = res.summary
-    sim = made["sim"]
-    log = (tmp_path / "out" / "autopilot.log").read_text()
+    s, sim, log = run_shoved(
+        tmp_path, monkeypatch, TWO, part="P", trigger="Q", shove_m=shove, direction=d
+    )
     # the shove happened after P was verified and moved it beyond its 50 um tolerance
     assert sim.before is not None and sim.after is not None
     assert log.index("verified: P") < log.index("task 2/2 Q: plan")
