@@ -6,13 +6,22 @@ index at the front (``+faststart``, so a page can play it while loading).
 
 The encoder is the system ``ffmpeg`` when it has libx264 (Debian's has), else the one the
 ``imageio-ffmpeg`` dependency ships (a static build with libx264). Nothing is downloaded.
+
+Speed (issue 18): a frame is handed to a writer thread and the caller goes on; the thread
+feeds the pipe (the GIL is released while it blocks on ffmpeg). Written in the caller's
+thread, a 640 x 512 frame (983 kB through the 64 kB default pipe) blocked the scenario loop
+~1.5 ms a frame while ffmpeg read it in chunks; the pipe is also widened to one frame where
+the system allows it. Frames reach the file in the order written.
 """
 
 from __future__ import annotations
 
 import functools
+import queue
 import shutil
 import subprocess
+import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -70,8 +79,13 @@ class H264Writer:
     Raises
     ------
     OSError
-        The encoder could not be started or the file not written (on :meth:`close`).
+        The encoder could not be started or the file not written (on :meth:`close`); an
+        encoder that stopped while frames were queued is reported by the next
+        :meth:`write` or by :meth:`close`.
     """
+
+    QUEUE_FRAMES = 8
+    """Frames queued for the writer thread at most (then :meth:`write` waits for it)."""
 
     def __init__(self, path, fps: float, size: tuple[int, int], crf: int = 23) -> None:
         self.path = Path(path)
@@ -117,7 +131,29 @@ class H264Writer:
             )
         except OSError as exc:
             raise OSError(f"cannot start ffmpeg for {self.path}: {exc}") from exc
+        _widen_pipe(self._proc.stdin, 3 * w * h)
         self.frames = 0
+        self._error: BaseException | None = None
+        self._queue: queue.Queue[bytes | None] = queue.Queue(maxsize=self.QUEUE_FRAMES)
+        self._thread = threading.Thread(
+            target=self._feed, name=f"h264-writer {self.path.name}", daemon=True
+        )
+        self._thread.start()
+
+    def _feed(self) -> None:
+        """The writer thread: queued frames into ffmpeg's stdin until the ``None`` mark.
+        After a failure it keeps draining the queue (so :meth:`write` never blocks on a
+        dead encoder) and leaves the error for the caller's thread."""
+        while True:
+            data = self._queue.get()
+            if data is None:
+                return
+            if self._error is not None:
+                continue
+            try:
+                self._proc.stdin.write(data)
+            except (BrokenPipeError, OSError, ValueError) as exc:
+                self._error = exc
 
     def write(self, rgb: np.ndarray) -> None:
         """Append one frame, uint8 (height, width, 3) RGB of the writer's size."""
@@ -127,25 +163,36 @@ class H264Writer:
                 f"frame shape {a.shape} does not match the video's {self.size[1]} x "
                 f"{self.size[0]} x 3"
             )
-        try:
-            self._proc.stdin.write(a.tobytes())
-        except (BrokenPipeError, OSError) as exc:
-            raise OSError(f"ffmpeg stopped while writing {self.path}: {self._stderr()}") from exc
+        self._raise_if_failed()
+        if not self._thread.is_alive():
+            raise OSError(f"{self.path} is closed")
+        self._queue.put(a.tobytes())  # a copy: the caller may reuse its array
         self.frames += 1
+
+    def _raise_if_failed(self) -> None:
+        if self._error is not None:
+            raise OSError(
+                f"ffmpeg stopped while writing {self.path}: {self._stderr()}"
+            ) from self._error
 
     def close(self) -> None:
         """Finish the file. Safe to call twice."""
         if self._proc.stdin is None or self._proc.stdin.closed:
             return
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
         try:
             self._proc.stdin.close()
         except OSError:
             pass
         rc = self._proc.wait()
-        err = self._stderr() if rc != 0 else ""
+        err = self._stderr() if rc != 0 or self._error is not None else ""
         self._proc.stderr.close()
         if rc != 0:
             raise OSError(f"ffmpeg failed writing {self.path} (exit {rc}): {err}")
+        if self._error is not None:
+            raise OSError(f"ffmpeg stopped while writing {self.path}: {err}") from self._error
 
     def _stderr(self) -> str:
         try:
@@ -158,3 +205,22 @@ class H264Writer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _widen_pipe(pipe, nbytes: int) -> None:
+    """Grow ``pipe``'s kernel buffer towards ``nbytes`` (Linux ``F_SETPIPE_SZ``, capped at
+    ``/proc/sys/fs/pipe-max-size``); elsewhere, or where refused, the default stays (only
+    slower)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import fcntl
+
+    setsz = getattr(fcntl, "F_SETPIPE_SZ", 1031)
+    try:
+        cap = int(Path("/proc/sys/fs/pipe-max-size").read_text())
+    except (OSError, ValueError):
+        cap = 1 << 20
+    try:
+        fcntl.fcntl(pipe.fileno(), setsz, max(65536, min(int(nbytes), cap)))
+    except OSError:
+        pass
