@@ -207,9 +207,9 @@ class CameraTwin:
                 raise ValueError(
                     f"roi {roi} lies outside the {cam.width_px}x{cam.height_px} sensor"
                 )
-        img = self._render_exposure(c0, r0, w, h)
+        st = self.sim.state()  # the render leaves the state as it was (motion blur restores it)
+        img = self._render_exposure(c0, r0, w, h, st.robot_vel)
         img = self._effects(img, c0, r0)
-        st = self.sim.state()
         frame = Frame(
             rgb=img, t_s=st.t_s, index=self._index, origin_px=(c0, r0), truth=self.truth(st)
         )
@@ -267,8 +267,11 @@ class CameraTwin:
                 q.offsamples = saved
         return self._renderers[key]
 
-    def _render_exposure(self, c0: int, r0: int, w: int, h: int) -> np.ndarray:
-        """Render the window, averaging sub-exposure poses of the robot for motion blur."""
+    def _render_exposure(
+        self, c0: int, r0: int, w: int, h: int, robot_vel: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Render the window, averaging sub-exposure poses of the robot for motion blur
+        (``robot_vel``: the robot's ``State.robot_vel`` now, if the caller has it)."""
         import cv2
 
         sim, eff = self.sim, self.effects
@@ -283,7 +286,7 @@ class CameraTwin:
         rend = self._renderer(w, h)
         n = 1
         if eff.motion_blur and cam.exposure_s > 0:
-            v = sim.state().robot_vel
+            v = sim.state().robot_vel if robot_vel is None else robot_vel
             blur_px = math.hypot(v[0], v[1]) * cam.exposure_s / p
             blur_px += abs(v[2]) * cam.exposure_s * 0.6e-3 / p  # tip of the robot turning
             n = int(min(eff.max_blur_samples, max(1, math.ceil(blur_px))))

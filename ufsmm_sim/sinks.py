@@ -171,19 +171,33 @@ class VideoSink:
     """The live overlay as ``video.mp4`` (H.264, :mod:`ufsmm_sim.video`), ``scale`` x the
     sensor size.
 
+    The composing, the overlay and the encoding run on a worker thread (issue 18): the
+    loop hands over each record and goes on (OpenCV's resize and drawing and the pipe to
+    ffmpeg release the GIL, so they overlap the loop's next frame). Records are frozen and
+    frames are not written to after the grab, so the worker reads them safely; the video
+    is the same frame for frame. A failure in the worker is raised by the next
+    :meth:`write` or by :meth:`close`.
+
     Parameters
     ----------
     path : Path
     cam : CameraConfig
     overlay : callable
         ``overlay(image, reading, threshold_N, parts, scale=..., mode=...)`` (the
-        perception's :meth:`~ufsmm_sim.control.perception.Perception.overlay`).
+        perception's :meth:`~ufsmm_sim.control.perception.Perception.overlay`); called on
+        the worker thread.
     threshold_N : float
     axis : str
     scale : float
     """
 
+    QUEUE_RECORDS = 4
+    """Records waiting for the worker at most (then :meth:`write` waits)."""
+
     def __init__(self, path: Path, cam, overlay, threshold_N: float, axis: str, scale: float):
+        import queue
+        import threading
+
         from ufsmm_sim.video import H264Writer
 
         self.composer = VideoComposer(scale)
@@ -191,18 +205,53 @@ class VideoSink:
         self.threshold_N, self.axis, self.scale = threshold_N, axis, scale
         vw, vh = round(cam.width_px * scale), round(cam.height_px * scale)
         self._w = H264Writer(path, cam.fps, (vw, vh))
+        self._error: BaseException | None = None
+        self._reported = False
+        self._queue: queue.Queue = queue.Queue(maxsize=self.QUEUE_RECORDS)
+        self._thread = threading.Thread(target=self._work, name="video-sink", daemon=True)
+        self._thread.start()
 
     def write(self, rec) -> None:
         if rec.frame is None:
             return
-        view = self.composer.compose(rec.frame, rec.full_frame)
-        img = self.overlay(
-            view, rec.reading, self.threshold_N, rec.parts, scale=self.scale, mode=self.axis
-        )
-        self._w.write(img)
+        self._raise_if_failed()
+        if not self._thread.is_alive():
+            raise RuntimeError("VideoSink.write after close")
+        if self._error is None:
+            self._queue.put(rec)
+
+    def _work(self) -> None:
+        """The worker: compose, overlay and encode queued records until the ``None`` mark;
+        after a failure it only drains the queue."""
+        while True:
+            rec = self._queue.get()
+            if rec is None:
+                return
+            if self._error is not None:
+                continue
+            try:
+                view = self.composer.compose(rec.frame, rec.full_frame)
+                img = self.overlay(
+                    view, rec.reading, self.threshold_N, rec.parts, scale=self.scale, mode=self.axis
+                )
+                self._w.write(img)
+            except BaseException as exc:  # handed to the loop's thread
+                self._error = exc
+
+    def _raise_if_failed(self) -> None:
+        """Raise the worker's failure in this thread, once."""
+        if self._error is not None and not self._reported:
+            self._reported = True
+            raise self._error
 
     def close(self) -> None:
-        self._w.close()
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+        try:
+            self._w.close()
+        finally:
+            self._raise_if_failed()  # the worker's failure is the cause of any other
 
 
 class SessionSink:

@@ -148,41 +148,19 @@ class PartDetector:
         if not np.all(np.isfinite(robot_pose)):
             return dict(self.parts)
         grey = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
-        dark = (grey < DARK_LEVEL).astype(np.uint8) * 255
+        # 255 where grey < DARK_LEVEL (one pass; the level is an integer)
+        _, dark = cv2.threshold(grey, DARK_LEVEL - 1, 255, cv2.THRESH_BINARY_INV)
         c0, r0 = frame.origin_px
         h, w = grey.shape
-        mask = np.zeros_like(dark)
         for poly in self._robot_polys(robot_pose, deflection_m):
-            # sub-pixel vertices (shift=4): integer rounding moves an edge by up to 0.5 px
+            # sub-pixel vertices (shift=4): integer rounding moves an edge by up to 0.5 px;
+            # filled with 0 straight into the mask (the same pixels as a separate mask)
             pts = np.round((poly - [c0, r0]) * 16).astype(np.int32)
-            cv2.fillPoly(mask, [pts], 255, shift=4)
-        om = self._obstacle_mask((self.cam.height_px, self.cam.width_px))[r0 : r0 + h, c0 : c0 + w]
-        dark[(mask > 0) | (om > 0)] = 0
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(dark, connectivity=8)
-        blobs = []
-        for k in range(1, n):
-            area = stats[k, cv2.CC_STAT_AREA]
-            if area < 20:
-                continue
-            x0, y0 = stats[k, 0], stats[k, 1]
-            if x0 == 0 or y0 == 0 or x0 + stats[k, 2] == w or y0 + stats[k, 3] == h:
-                # cut by the window's (or the sensor's) edge: its centroid is pulled inwards
-                # (square layout seed 600: a part halved by the window's edge was detected
-                # 60 um from its goal, 15 um by the truth), so it does not update the part
-                continue
-            blob = (labels[y0 : y0 + stats[k, 3], x0 : x0 + stats[k, 2]] == k).astype(np.uint8)
-            # the part's footprint: the component with its holes filled (SU-8 parts have
-            # through-holes, Fig. 6a; PartSpec.holes_m), so that area and centroid are the
-            # outline's; a component without holes is unchanged
-            outer, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-            filled = cv2.drawContours(np.zeros_like(blob), outer, -1, 1, thickness=-1) | blob
-            ys, xs = np.nonzero(filled)
-            area = len(xs)
-            pts = np.stack([xs + x0, ys + y0], 1).astype(np.float32)
-            (cx, cy), _, ang = cv2.minAreaRect(pts)
-            # float centroid of the filled footprint (sub-pixel); minAreaRect for orientation
-            centre = np.array([xs.mean() + x0, ys.mean() + y0]) + [c0, r0]
-            blobs.append((area, centre, math.radians(ang)))
+            cv2.fillPoly(dark, [pts], 0, shift=4)
+        if self.obstacles:
+            om = self._obstacle_mask((self.cam.height_px, self.cam.width_px))
+            cv2.subtract(dark, om[r0 : r0 + h, c0 : c0 + w], dst=dark)  # both 0 / 255
+        blobs = self._blobs(dark, c0, r0) if cv2.countNonZero(dark) else []
         # global greedy assignment, shortest (part, blob) distance first: a part iterated
         # first can no longer take a blob that is another part's own (nearer) continuation
         pairs = []
@@ -204,3 +182,47 @@ class PartDetector:
             self.parts[name] = np.array([xy[0], xy[1], -blobs[i][2]])
             self.seen[name] = True
         return dict(self.parts)
+
+    @staticmethod
+    def _blobs(dark: np.ndarray, c0: int, r0: int) -> list[tuple[int, np.ndarray, float]]:
+        """``(area_px, centre_px, angle_rad)`` of the part-sized dark components of ``dark``
+        (window pixels, 255 = dark; window origin ``(c0, r0)`` on the sensor) that do not
+        touch the window's edge; centres in full-sensor pixels.
+
+        The components are labelled in the bounding box of the dark pixels only (the window
+        is mostly backlight; labelling all of it was most of the detector's cost). The box
+        starts on even rows and columns, so block-based labelling sees the same 2 x 2 blocks
+        and numbers the components as it would in the whole window."""
+        import cv2
+
+        h, w = dark.shape
+        bx, by, bw, bh = cv2.boundingRect(dark)
+        bx, by = bx - bx % 2, by - by % 2
+        box = dark[by : by + bh + 2, bx : bx + bw + 2]
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(box, connectivity=8)
+        blobs = []
+        for k in range(1, n):
+            area = stats[k, cv2.CC_STAT_AREA]
+            if area < 20:
+                continue
+            x0, y0 = stats[k, 0], stats[k, 1]
+            X0, Y0 = x0 + bx, y0 + by  # window pixels
+            if X0 == 0 or Y0 == 0 or X0 + stats[k, 2] == w or Y0 + stats[k, 3] == h:
+                # cut by the window's (or the sensor's) edge: its centroid is pulled inwards
+                # (square layout seed 600: a part halved by the window's edge was detected
+                # 60 um from its goal, 15 um by the truth), so it does not update the part
+                continue
+            blob = (labels[y0 : y0 + stats[k, 3], x0 : x0 + stats[k, 2]] == k).astype(np.uint8)
+            # the part's footprint: the component with its holes filled (SU-8 parts have
+            # through-holes, Fig. 6a; PartSpec.holes_m), so that area and centroid are the
+            # outline's; a component without holes is unchanged
+            outer, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            filled = cv2.drawContours(np.zeros_like(blob), outer, -1, 1, thickness=-1) | blob
+            ys, xs = np.nonzero(filled)
+            area = len(xs)
+            pts = np.stack([xs + X0, ys + Y0], 1).astype(np.float32)
+            (cx, cy), _, ang = cv2.minAreaRect(pts)
+            # float centroid of the filled footprint (sub-pixel); minAreaRect for orientation
+            centre = np.array([xs.mean() + X0, ys.mean() + Y0]) + [c0, r0]
+            blobs.append((area, centre, math.radians(ang)))
+        return blobs
