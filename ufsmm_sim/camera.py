@@ -439,14 +439,26 @@ class CameraTwin:
         if noisy:
             # shot noise (Poisson of N = DN / 255 * full well electrons, Gaussian approximation:
             # variance DN * 255 / full_well in DN^2) plus read noise, as one Gaussian draw of
-            # sigma(DN) from a table of the 256 grey levels
-            lut, scale = self._sigma_table()
-            sigma_q = cv2.LUT(out, lut)
-            noise_q = cv2.multiply(
-                sigma_q, self._normal(out.size).reshape(out.shape), dtype=cv2.CV_16S
-            )
-            out = cv2.addWeighted(out, 1.0, noise_q, 1.0 / (scale * NORMAL_STEPS), 0.0)
+            # sigma(DN) from a table of the 256 grey levels; a table of every (level,
+            # sample) pair applies it in one pass (ufsmm_sim.camera_kernels: the same
+            # frames as OpenCV's LUT, multiply and addWeighted)
+            from ufsmm_sim.camera_kernels import apply_noise
+
+            out = apply_noise(out, self._normal(out.size), self._noise_table())
         return out
+
+    def _noise_table(self) -> np.ndarray:
+        """:func:`ufsmm_sim.camera_kernels.noise_table` of :meth:`_sigma_table` (cached)."""
+        eff = self.effects
+        key = (eff.full_well_e, eff.read_noise_dn)
+        cached = self.__dict__.get("_noise_tab")
+        if cached is None or cached[0] != key:
+            from ufsmm_sim.camera_kernels import noise_table
+
+            lut, scale = self._sigma_table()
+            cached = (key, noise_table(lut, 1.0 / (scale * NORMAL_STEPS)))
+            self._noise_tab = cached
+        return cached[1]
 
     def _sigma_table(self) -> tuple[np.ndarray, float]:
         """Noise sigma of each grey level 0-255, as uint8 in steps of ``1 / scale`` DN, and
