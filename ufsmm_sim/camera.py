@@ -296,7 +296,7 @@ class CameraTwin:
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
                 self._bend_spring(rend.scene)
                 backlight = self._absorbance_scene(rend.scene)
-                img = rend.render()
+                img = self._render_once(rend)
                 if backlight is not None:
                     cv2.subtract(backlight, img, dst=img)
                 return img
@@ -324,6 +324,27 @@ class CameraTwin:
             m.cam_pos[self._cam_id] = self._cam_pos0
             m.cam_fovy[self._cam_id] = self._fovy0
 
+    def _render_once(self, rend) -> np.ndarray:
+        """``rend.render()`` (a new RGB image, top row first) with one copy less: the GL
+        rows are read into a buffer kept per renderer and flipped into the new image in
+        one pass (``Renderer.render`` flips in place through a temporary copy). Falls back
+        to ``rend.render()`` if the renderer lacks the attributes this relies on."""
+        mj = self._mj
+        ctx, rect = getattr(rend, "_mjr_context", None), getattr(rend, "_rect", None)
+        gl = getattr(rend, "_gl_context", None)
+        if ctx is None or rect is None or gl is None:
+            return rend.render()
+        import cv2
+
+        bufs = self.__dict__.setdefault("_gl_rows", {})
+        buf = bufs.get(id(rend))
+        if buf is None or buf.shape != (rend.height, rend.width, 3):
+            buf = bufs[id(rend)] = np.empty((rend.height, rend.width, 3), np.uint8)
+        gl.make_current()
+        mj.mjr_render(rect, rend.scene, ctx)
+        mj.mjr_readPixels(buf, None, rect, ctx)
+        return cv2.flip(buf, 0)  # GL's first row is the image's bottom one
+
     def _init_spring(self) -> None:
         """Look up the drawn spring's driven geoms (:mod:`ufsmm_sim.spring_drawing`)."""
         mj, m = self._mj, self.sim.model
@@ -348,14 +369,18 @@ class CameraTwin:
         defl = rot.T @ (d.xpos[self._probe_bid] - p0) / U.LENGTH
         cen, ang, half = self._spring.driven(defl[:2])
         zc, hz = self._spring.z
-        local = np.c_[cen, np.full(len(cen), zc)] * U.LENGTH
+        n = len(ang)
+        local = np.empty((n, 3))
+        local[:, :2], local[:, 2] = cen, zc
+        local *= U.LENGTH
         pos = p0 + local @ rot.T
         c, s = np.cos(ang), np.sin(ang)
-        n = len(ang)
         rz = np.zeros((n, 3, 3))
         rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = c, -s, s, c, 1.0
         mats = (rot @ rz).reshape(n, 9)
-        size = np.c_[half, np.full(n, hz)] * U.LENGTH
+        size = np.empty((n, 3))
+        size[:, :2], size[:, 2] = half, hz
+        size *= U.LENGTH
         for g, k in self._spring_slots(scene):
             g.pos[:] = pos[k]
             g.mat[:] = mats[k].reshape(3, 3)
