@@ -313,9 +313,9 @@ class CameraTwin:
                 self._bend_spring(rend.scene)
                 backlight = self._absorbance_scene(rend.scene)
                 if backlight is None:
-                    acc += rend.render()
+                    acc += self._render_once(rend)
                 else:
-                    acc -= rend.render()
+                    acc -= self._render_once(rend)
                     acc += np.asarray(backlight[:3], dtype=np.float32)
             d.qpos[:] = q0
             mj.mj_kinematics(m, d)
