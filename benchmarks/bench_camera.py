@@ -109,7 +109,7 @@ def render_parts(sim: SimBackend, roi, n: int, repeats: int) -> tuple[list, ...]
     def absorbance():
         upd()
         backlight = twin._absorbance_scene(rend.scene)
-        img = rend.render()
+        img = twin._render_once(rend)  # the camera's read-back (one copy less than render())
         cv2.subtract(backlight, img, dst=img)
 
     try:

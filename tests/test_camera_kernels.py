@@ -3,7 +3,9 @@ frames of the three OpenCV passes it replaced (``LUT`` of sigma per grey level, 
 with the int8 normal bank to int16, ``addWeighted`` rounding to nearest, ties to even):
 the reference here is that OpenCV chain itself, on random images and noise settings drawn
 from full well 200-20 000 e and read noise 0-5 DN (both noise-table scales: 64 steps per DN
-and fewer)."""
+and fewer). Likewise the one-pass read-back (flip, ``B - render``, illumination map) against
+``cv2.flip``, ``cv2.subtract`` and ``cv2.multiply`` on random renders, backlights and maps
+(vignetting 0-0.5, ramps up to the allowed maximum)."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import numpy as np
 import pytest
 
 from ufsmm_sim.camera import NORMAL_STEPS, CameraEffects
-from ufsmm_sim.camera_kernels import apply_noise, noise_table
+from ufsmm_sim.camera_kernels import absorbance_lit, apply_noise, noise_table
 
 
 def _sigma_lut(full_well_e: float, read_noise_dn: float) -> tuple[np.ndarray, float]:
@@ -63,3 +65,27 @@ def test_bad_inputs_are_refused():
         apply_noise(img, np.zeros(47, np.int8), table)
     with pytest.raises(ValueError, match="256 entries"):
         noise_table(np.zeros(255, np.uint8), 1 / 1024)
+
+
+@pytest.mark.parametrize("draw", range(5))
+def test_one_pass_read_back_equals_flip_subtract_multiply(draw):
+    rng = np.random.default_rng(1810 + draw)
+    h, w = int(rng.integers(16, 400)), int(rng.integers(16, 400))
+    back = rng.integers(150, 256, 3).astype(float)
+    rows = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+    rows[rng.random((h, w)) < 0.6] = 0  # the black clear colour: the backlight itself
+    # a map as CameraTwin._vignette makes it: radial loss times a linear ramp, up to ~1.1
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    r2 = ((xx - rng.uniform(0, w)) ** 2 + (yy - rng.uniform(0, h)) ** 2) / (w * w + h * h)
+    ramp = 1 + rng.uniform(0, 0.11) * (xx / w - 0.5) * rng.choice([-1, 1])
+    light = np.repeat(((1 - rng.uniform(0, 0.5) * r2) * ramp)[..., None], 3, axis=2)
+    light = light.astype(np.float32)
+    want = cv2.subtract((*back, 0.0), cv2.flip(rows, 0))
+    want = cv2.multiply(want, light, dtype=cv2.CV_8U)
+    np.testing.assert_array_equal(absorbance_lit(rows, (*back, 0.0), light), want)
+
+
+def test_read_back_refuses_a_fractional_backlight():
+    rows = np.zeros((4, 4, 3), np.uint8)
+    with pytest.raises(ValueError, match="grey levels"):
+        absorbance_lit(rows, (240.5, 240.0, 240.0), np.ones((4, 4, 3), np.float32))

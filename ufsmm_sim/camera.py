@@ -208,8 +208,12 @@ class CameraTwin:
                     f"roi {roi} lies outside the {cam.width_px}x{cam.height_px} sensor"
                 )
         st = self.sim.state()  # the render leaves the state as it was (motion blur restores it)
-        img = self._render_exposure(c0, r0, w, h, st.robot_vel)
-        img = self._effects(img, c0, r0)
+        eff = self.effects
+        light = None
+        if eff.vignetting > 0 or eff.backlight_ramp > 0:
+            light = self._vignette(c0, r0, w, h)
+        img, lit = self._render_exposure(c0, r0, w, h, st.robot_vel, light)
+        img = self._effects(img, c0, r0, lit=lit)
         frame = Frame(
             rgb=img, t_s=st.t_s, index=self._index, origin_px=(c0, r0), truth=self.truth(st)
         )
@@ -268,10 +272,21 @@ class CameraTwin:
         return self._renderers[key]
 
     def _render_exposure(
-        self, c0: int, r0: int, w: int, h: int, robot_vel: np.ndarray | None = None
-    ) -> np.ndarray:
+        self,
+        c0: int,
+        r0: int,
+        w: int,
+        h: int,
+        robot_vel: np.ndarray | None = None,
+        light: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, bool]:
         """Render the window, averaging sub-exposure poses of the robot for motion blur
-        (``robot_vel``: the robot's ``State.robot_vel`` now, if the caller has it)."""
+        (``robot_vel``: the robot's ``State.robot_vel`` now, if the caller has it).
+
+        Returns the image and whether the illumination map ``light`` (h, w, 3) is already
+        applied to it: a single absorbance render applies it in the same pass as the
+        read-back's flip and ``B - render`` (:func:`ufsmm_sim.camera_kernels.absorbance_lit`,
+        the same bytes as the effects' multiply after it)."""
         import cv2
 
         sim, eff = self.sim, self.effects
@@ -296,10 +311,12 @@ class CameraTwin:
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
                 self._bend_spring(rend.scene)
                 backlight = self._absorbance_scene(rend.scene)
+                if backlight is not None and light is not None:
+                    return self._render_once(rend, backlight, light), True
                 img = self._render_once(rend)
                 if backlight is not None:
                     cv2.subtract(backlight, img, dst=img)
-                return img
+                return img, False
             qa, va = sim._q_robot, sim._v_robot
             q0 = d.qpos.copy()
             acc = np.zeros((h, w, 3), dtype=np.float32)
@@ -319,22 +336,29 @@ class CameraTwin:
                     acc += np.asarray(backlight[:3], dtype=np.float32)
             d.qpos[:] = q0
             mj.mj_kinematics(m, d)
-            return (acc / n).astype(np.uint8)
+            return (acc / n).astype(np.uint8), False
         finally:
             m.cam_pos[self._cam_id] = self._cam_pos0
             m.cam_fovy[self._cam_id] = self._fovy0
 
-    def _render_once(self, rend) -> np.ndarray:
+    def _render_once(self, rend, backlight=None, light: np.ndarray | None = None) -> np.ndarray:
         """``rend.render()`` (a new RGB image, top row first) with one copy less: the GL
         rows are read into a buffer kept per renderer and flipped into the new image in
-        one pass (``Renderer.render`` flips in place through a temporary copy). Falls back
-        to ``rend.render()`` if the renderer lacks the attributes this relies on."""
+        one pass (``Renderer.render`` flips in place through a temporary copy). With the
+        ``backlight`` of an absorbance scene and an illumination map ``light``, that pass
+        also makes ``B - render`` and lights it. Falls back to ``rend.render()`` (and
+        OpenCV for the rest) if the renderer lacks the attributes this relies on."""
+        import cv2
+
         mj = self._mj
         ctx, rect = getattr(rend, "_mjr_context", None), getattr(rend, "_rect", None)
         gl = getattr(rend, "_gl_context", None)
         if ctx is None or rect is None or gl is None:
-            return rend.render()
-        import cv2
+            img = rend.render()
+            if light is not None:
+                cv2.subtract(backlight, img, dst=img)
+                img = cv2.multiply(img, light, dtype=cv2.CV_8U)
+            return img
 
         bufs = self.__dict__.setdefault("_gl_rows", {})
         buf = bufs.get(id(rend))
@@ -343,6 +367,10 @@ class CameraTwin:
         gl.make_current()
         mj.mjr_render(rect, rend.scene, ctx)
         mj.mjr_readPixels(buf, None, rect, ctx)
+        if light is not None:
+            from ufsmm_sim.camera_kernels import absorbance_lit
+
+            return absorbance_lit(buf, backlight, light)
         return cv2.flip(buf, 0)  # GL's first row is the image's bottom one
 
     def _init_spring(self) -> None:
@@ -438,19 +466,21 @@ class CameraTwin:
         floor.pos[2] -= 1e6
         return (float(b8[0]), float(b8[1]), float(b8[2]), 0.0)
 
-    def _effects(self, img: np.ndarray, c0: int, r0: int) -> np.ndarray:
+    def _effects(self, img: np.ndarray, c0: int, r0: int, lit: bool = False) -> np.ndarray:
+        """The effects after the render, in the module docstring's order; ``lit``: the
+        illumination map is already applied (:meth:`_render_exposure`)."""
         import cv2
 
         eff = self.effects
         noisy = eff.full_well_e > 0 or eff.read_noise_dn > 0
-        lit = eff.vignetting > 0 or eff.backlight_ramp > 0
-        if not (lit or eff.defocus_sigma_px > 0 or eff.bayer or noisy):
+        light_map = eff.vignetting > 0 or eff.backlight_ramp > 0
+        if not (light_map or eff.defocus_sigma_px > 0 or eff.bayer or noisy):
             return img
         # 8-bit OpenCV ops throughout (module docstring, "Speed"); each rounds to nearest
         # and saturates to 0-255
         out = img
         h, w = out.shape[:2]
-        if lit:
+        if light_map and not lit:
             out = cv2.multiply(out, self._vignette(c0, r0, w, h), dtype=cv2.CV_8U)
         if eff.defocus_sigma_px > 0:
             # kernel radius 2 sigma, not OpenCV's 4 sigma: the dropped tail is < 0.5% of the

@@ -10,6 +10,11 @@ the same float32 arithmetic (:func:`noise_table`) and one look-up per pixel
 (:func:`apply_noise`): the same frames, in one pass (0.37 against 0.69 ms for a 512 px
 window on one core, 2.0 against 3.2 ms for a full frame).
 
+The first pass over a rendered window is one compiled pass too (:func:`absorbance_lit`):
+the GL rows flipped (GL reads the bottom row first), the backlight ``B - render`` of the
+absorbance drawing and the illumination map (vignetting times the backlight ramp), the same
+bytes as ``cv2.flip``, ``cv2.subtract`` and ``cv2.multiply`` to 8 bits one after the other.
+
 Numba (``nogil``, cached on disk after the first compile), as the allocation kernel.
 """
 
@@ -72,4 +77,49 @@ def apply_noise(img: np.ndarray, normal: np.ndarray, table: np.ndarray) -> np.nd
     flat = np.ascontiguousarray(img).reshape(-1)
     out = np.empty(img.shape, np.uint8)
     _apply(flat, np.ascontiguousarray(normal).reshape(-1), table, out.reshape(-1))
+    return out
+
+
+@njit(**_JIT)
+def _absorbance_lit(rows, back, light, out):  # pragma: no cover - compiled
+    h = out.shape[0]
+    w3 = out.shape[1] * out.shape[2]
+    for r in range(h):
+        src = rows[h - 1 - r].reshape(w3)
+        gain = light[r].reshape(w3)
+        dst = out[r].reshape(w3)
+        for i in range(w3):
+            a = max(back[i] - np.int16(src[i]), np.int16(0))
+            dst[i] = np.uint8(min(np.rint(np.float32(a) * gain[i]), np.float32(255.0)))
+
+
+def absorbance_lit(rows: np.ndarray, backlight, light: np.ndarray) -> np.ndarray:
+    """The lit frame of an absorbance render, in one pass.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (h, w, 3), uint8, C-contiguous
+        The render as GL reads it (bottom row first), in absorbance ``B - c``.
+    backlight : sequence of 3 numbers
+        ``B``, grey levels 0-255 per channel (integers).
+    light : ndarray, shape (h, w, 3), float32, C-contiguous
+        Illumination map of the window (1 = the sensor centre's light).
+
+    Returns
+    -------
+    ndarray, shape (h, w, 3), uint8
+        ``round(light * max(B - flipud(rows), 0))``, ties to even, saturated at 255: what
+        ``cv2.subtract(B, flipud(rows))`` then ``cv2.multiply(.., light, dtype=CV_8U)`` give.
+    """
+    h, w = rows.shape[:2]
+    if rows.dtype != np.uint8 or rows.shape != (h, w, 3) or light.shape != rows.shape:
+        raise ValueError("absorbance_lit needs (h, w, 3) uint8 rows and a float32 map of them")
+    b = np.asarray(backlight[:3], dtype=np.float64)
+    if np.any(b != np.rint(b)) or np.any(b < 0) or np.any(b > 255):
+        raise ValueError(f"backlight must be 3 grey levels 0-255, got {backlight!r}")
+    back = np.tile(b.astype(np.int16), w)
+    out = np.empty((h, w, 3), np.uint8)
+    _absorbance_lit(
+        np.ascontiguousarray(rows), back, np.ascontiguousarray(light, dtype=np.float32), out
+    )
     return out
