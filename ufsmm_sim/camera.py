@@ -36,6 +36,14 @@ Two choices keep a full frame with the default effects inside ~16 ms on one core
   standard normal samples stored in 1/16 steps (clipped at +-7.9). The rounding after
   vignetting and after defocus adds 2/12 DN^2 to the ~8.6 DN^2 noise variance of the
   backlight (+1 %).
+
+Later cuts (issue 18, scenario loop), each giving the same bytes as the passes it replaced
+(tested against them in ``tests/test_camera_kernels.py``): the GL rows are read into a buffer
+kept per renderer and, in one compiled pass, flipped, turned into ``B - render`` and lit
+(vignetting and ramp), where ``Renderer.render`` flipped through a temporary copy and three
+OpenCV passes followed; the noise (sigma table, product with the bank, rounded sum) is one
+look-up per pixel in a table of every (grey level, sample) pair
+(:mod:`ufsmm_sim.camera_kernels`).
 """
 
 from __future__ import annotations
