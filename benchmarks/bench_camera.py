@@ -7,7 +7,12 @@ one thread (``cv2.setNumThreads(1)``). Medians (min-max) of ``--repeats`` repeat
 table and writes benchmarks/results/camera.md. For the headline number pin one core (llvmpipe
 then renders with one thread too):
 
-    taskset -c 0 env PYTHONPATH=. python benchmarks/bench_camera.py [--repeats 5]
+    taskset -c 0 env PYTHONPATH=. python benchmarks/bench_camera.py [--repeats 5] [--baseline REV]
+
+With ``--baseline REV`` it also times ``grab`` with the default effects (512 px ROI and full
+frame, robot at rest) in the tree of that git revision and in this one, in subprocesses that
+alternate (so both see the same load), and reports the ratio: on a loaded machine the
+absolute rates drift with the load, the ratio much less.
 """
 
 from __future__ import annotations
@@ -195,9 +200,65 @@ def twin_loop(sim: SimBackend, frame: str | None, repeats: int, seconds: float =
     return out[1:], float(np.mean(samples))
 
 
+AB_CODE = """
+import json, os, sys, time
+os.environ.setdefault("MUJOCO_GL", "egl")
+import cv2
+cv2.setNumThreads(1)
+from ufsmm_sim.camera import CameraEffects, world_to_px
+from ufsmm_sim.sim import SimBackend
+sim = SimBackend(robot=%d)
+sim.reset(pose=%r)
+cam = sim.rig.camera
+x, y, _ = sim.robot_pose()
+col, row = world_to_px([x, y], cam)
+sim.camera.effects = CameraEffects()
+out = {}
+for name, roi, n in (("roi512", (int(round(col - 256)), int(round(row - 256)), 512, 512), 150),
+                     ("full", None, 30)):
+    for _ in range(10):
+        sim.camera.grab(roi)
+    t = time.process_time()
+    for _ in range(n):
+        sim.camera.grab(roi)
+    out[name] = (time.process_time() - t) / n * 1e3
+print(json.dumps(out))
+"""
+
+
+def same_run_ab(rev: str, repeats: int) -> dict[str, dict[str, list[float]]]:
+    """ms of CPU per ``grab`` (default effects, robot at rest) in the ``rev`` tree and in
+    this one, alternating subprocesses (they inherit this process's CPU affinity)."""
+    import json
+    import subprocess
+    import tempfile
+
+    from bench_scene import export
+
+    code = AB_CODE % (ROBOT, POSE)
+    res: dict[str, dict[str, list[float]]] = {"baseline": {}, "current": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = {"baseline": export(rev, Path(tmp)), "current": HERE.parents[0]}
+        caches = {k: Path(tmp) / f"numba-{k}" for k in trees}
+        for i in range(repeats + 1):  # the first round is a warm-up (kernels compile)
+            for name, tree in trees.items():
+                env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(caches[name]))
+                proc = subprocess.run(
+                    [sys.executable, "-c", code], env=env, capture_output=True, text=True
+                )
+                if proc.returncode != 0:
+                    raise RuntimeError(f"{name} tree failed:\n{proc.stderr[-2000:]}")
+                if i == 0:
+                    continue
+                for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items():
+                    res[name].setdefault(k, []).append(v)
+    return res
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--baseline", default=None, help="git revision to compare grab with")
     args = ap.parse_args()
     k = args.repeats
     cv2.setNumThreads(1)
@@ -320,6 +381,32 @@ def main() -> None:
             "",
         ]
     )
+    if args.baseline:
+        ab = same_run_ab(args.baseline, k)
+        t4 = [
+            "| grab, default effects, robot at rest | baseline ms of CPU | current ms of CPU | "
+            "current / baseline | current frames per CPU second |",
+            "|---|---|---|---|---|",
+        ]
+        for key, label in (("roi512", "ROI 512 x 512"), ("full", "full 1280 x 1024")):
+            b, c = ab["baseline"][key], ab["current"][key]
+            ratio = statistics.median(c) / statistics.median(b)
+            t4.append(
+                f"| {label} | {fmt(b, 2)} | {fmt(c, 2)} | {ratio:.2f} | "
+                f"{1e3 / statistics.median(c):.0f} |"
+            )
+        text += "\n".join(
+            [
+                "",
+                f"## Same run against the baseline `{args.baseline}`",
+                "",
+                f"{k} alternating subprocess pairs (one tree, then the other), each timing "
+                "`grab` 150 times (ROI) and 30 times (full frame) after 10 unmeasured.",
+                "",
+                *t4,
+                "",
+            ]
+        )
     print(text)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(text + NOTES)
@@ -329,34 +416,38 @@ def main() -> None:
 NOTES = """
 The "alone" effect columns each include nothing else (vignetting: the illumination map,
 i.e. radial vignetting times the backlight ramp); their sum is less than the default-effects
-column, which also pays each intermediate 8-bit image's fresh allocation.
+column, which also pays each intermediate 8-bit image's fresh allocation. In `grab` the
+illumination map is applied in the read-back pass instead (below), so `grab` costs less
+than the render and effects columns add up to.
 
-## What meets and misses the targets (issues 3 and 18)
+## What changed in issue 18's scenario-loop work (same bytes)
 
-Read from the tables above (frames per CPU second of one pinned core; on a quiet machine the
-wall rates are the same).
+- The GL rows are read into a buffer kept per renderer and, for a single absorbance render
+  with vignetting or a ramp, flipped, turned into `B - render` and lit in one compiled pass
+  (`ufsmm_sim.camera_kernels.absorbance_lit`); `Renderer.render` flipped in place through
+  a temporary copy, and `cv2.subtract` and `cv2.multiply` followed.
+- The noise (sigma table, product with the bank, rounded sum: three OpenCV passes and two
+  temporaries) is one look-up per pixel in a 256 x 256 table of every (grey level, sample)
+  pair (`camera_kernels.apply_noise`); the "shot + read noise" column is that pass.
+- Both are tested byte for byte against the OpenCV passes they replace
+  (`tests/test_camera_kernels.py`), and frames of random robots, poses, windows and noise
+  settings were compared with the tree before the change: identical.
 
-- **Full frame with the default effects, robot at rest: about 50 fps, short of 60.** Two
-  changes of issue 18 doubled it (27 -> 52 fps on a quiet core, same machine): the backlight
-  is no longer drawn (the render of the scene in absorbance, `B - render`, costs less than
-  half the direct render that fills the window with the floor plane) and the effects run on
-  8-bit images (~21 -> ~8.5 ms). What is left is ~4 ms of render and read-back, ~8.5 ms of
-  effects (vignetting, defocus, noise: three full passes plus the noise's table and
-  product) and ~3 ms of copies around them.
-- **Clean full frames: ~200 fps; ROI 256 x 256: met** with clean and default effects.
-  **ROI 512 x 512: met clean, ~250 fps with the default effects** (target 300).
+## Reading the tables (issues 3 and 18)
+
+- Frames per CPU second of one pinned core. On a loaded machine CPU time per frame grows
+  too (shared caches, the other hyperthread): compare rows of one run, and the same-run
+  baseline table (`--baseline`), whose ratio holds across loads better than the rates.
 - **Motion blur** renders the robot at up to 6 sub-instants of the exposure: at 5 mm/s that
   is 4 renders plus a float accumulation, and every size misses its target while the robot
   moves. In the twin loop the robot moves only for the approach.
-- **Twin loop at 40 Hz** keeps up with a 512 px ROI frame and, on a quiet core, with a full
-  frame too.
 - `update_scene` is negligible for this small scene; the render cost is llvmpipe
   rasterising and reading back the window, single-threaded under `taskset -c 0` (without
   pinning llvmpipe uses both cores and renders faster, but then the number is not one
   core's).
 - Ways further (not done): render motion blur once and smear it along the velocity instead
-  of re-rendering; fuse the three effect passes (one pass per pixel in compiled code); keep
-  the effects' intermediate images between frames.
+  of re-rendering; run the defocus inside the compiled read-back pass (one pass less over
+  the frame, if it can match OpenCV's fixed-point Gaussian byte for byte).
 - The machine is a shared 2-core VM: the min-max spread is load from other jobs.
 """
 
