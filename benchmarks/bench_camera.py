@@ -238,14 +238,24 @@ def same_run_ab(rev: str, repeats: int) -> dict[str, dict[str, list[float]]]:
     code = AB_CODE % (ROBOT, POSE)
     res: dict[str, dict[str, list[float]]] = {"baseline": {}, "current": {}}
     with tempfile.TemporaryDirectory() as tmp:
-        trees = {"baseline": export(rev, Path(tmp)), "current": HERE.parents[0]}
+        base = Path(tmp) / "baseline"
+        base.mkdir()
+        trees = {"baseline": export(rev, base), "current": HERE.parents[0]}
         caches = {k: Path(tmp) / f"numba-{k}" for k in trees}
+        # run outside both trees: ``python -c`` puts its working folder first on sys.path
+        cwd = Path(tmp) / "run"
+        cwd.mkdir()
         for i in range(repeats + 1):  # the first round is a warm-up (kernels compile)
             for name, tree in trees.items():
                 env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=str(caches[name]))
                 proc = subprocess.run(
-                    [sys.executable, "-c", code], env=env, capture_output=True, text=True
+                    [sys.executable, "-c", code], env=env, cwd=cwd, capture_output=True, text=True
                 )
+                if i == 0 and proc.returncode == 0:
+                    probe = [sys.executable, "-c", "import ufsmm_sim; print(ufsmm_sim.__file__)"]
+                    where = subprocess.run(probe, env=env, cwd=cwd, capture_output=True, text=True)
+                    if not where.stdout.startswith(str(tree)):
+                        raise RuntimeError(f"{name} imported {where.stdout.strip()}, not {tree}")
                 if proc.returncode != 0:
                     raise RuntimeError(f"{name} tree failed:\n{proc.stderr[-2000:]}")
                 if i == 0:
