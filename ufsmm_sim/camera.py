@@ -36,6 +36,14 @@ Two choices keep a full frame with the default effects inside ~16 ms on one core
   standard normal samples stored in 1/16 steps (clipped at +-7.9). The rounding after
   vignetting and after defocus adds 2/12 DN^2 to the ~8.6 DN^2 noise variance of the
   backlight (+1 %).
+
+Later cuts (issue 18, scenario loop), each giving the same bytes as the passes it replaced
+(tested against them in ``tests/test_camera_kernels.py``): the GL rows are read into a buffer
+kept per renderer and, in one compiled pass, flipped, turned into ``B - render`` and lit
+(vignetting and ramp), where ``Renderer.render`` flipped through a temporary copy and three
+OpenCV passes followed; the noise (sigma table, product with the bank, rounded sum) is one
+look-up per pixel in a table of every (grey level, sample) pair
+(:mod:`ufsmm_sim.camera_kernels`).
 """
 
 from __future__ import annotations
@@ -207,9 +215,13 @@ class CameraTwin:
                 raise ValueError(
                     f"roi {roi} lies outside the {cam.width_px}x{cam.height_px} sensor"
                 )
-        img = self._render_exposure(c0, r0, w, h)
-        img = self._effects(img, c0, r0)
-        st = self.sim.state()
+        st = self.sim.state()  # the render leaves the state as it was (motion blur restores it)
+        eff = self.effects
+        light = None
+        if eff.vignetting > 0 or eff.backlight_ramp > 0:
+            light = self._vignette(c0, r0, w, h)
+        img, lit = self._render_exposure(c0, r0, w, h, st.robot_vel, light)
+        img = self._effects(img, c0, r0, lit=lit)
         frame = Frame(
             rgb=img, t_s=st.t_s, index=self._index, origin_px=(c0, r0), truth=self.truth(st)
         )
@@ -267,8 +279,22 @@ class CameraTwin:
                 q.offsamples = saved
         return self._renderers[key]
 
-    def _render_exposure(self, c0: int, r0: int, w: int, h: int) -> np.ndarray:
-        """Render the window, averaging sub-exposure poses of the robot for motion blur."""
+    def _render_exposure(
+        self,
+        c0: int,
+        r0: int,
+        w: int,
+        h: int,
+        robot_vel: np.ndarray | None = None,
+        light: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, bool]:
+        """Render the window, averaging sub-exposure poses of the robot for motion blur
+        (``robot_vel``: the robot's ``State.robot_vel`` now, if the caller has it).
+
+        Returns the image and whether the illumination map ``light`` (h, w, 3) is already
+        applied to it: a single absorbance render applies it in the same pass as the
+        read-back's flip and ``B - render`` (:func:`ufsmm_sim.camera_kernels.absorbance_lit`,
+        the same bytes as the effects' multiply after it)."""
         import cv2
 
         sim, eff = self.sim, self.effects
@@ -283,7 +309,7 @@ class CameraTwin:
         rend = self._renderer(w, h)
         n = 1
         if eff.motion_blur and cam.exposure_s > 0:
-            v = sim.state().robot_vel
+            v = sim.state().robot_vel if robot_vel is None else robot_vel
             blur_px = math.hypot(v[0], v[1]) * cam.exposure_s / p
             blur_px += abs(v[2]) * cam.exposure_s * 0.6e-3 / p  # tip of the robot turning
             n = int(min(eff.max_blur_samples, max(1, math.ceil(blur_px))))
@@ -293,10 +319,12 @@ class CameraTwin:
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
                 self._bend_spring(rend.scene)
                 backlight = self._absorbance_scene(rend.scene)
-                img = rend.render()
+                if backlight is not None and light is not None:
+                    return self._render_once(rend, backlight, light), True
+                img = self._render_once(rend)
                 if backlight is not None:
                     cv2.subtract(backlight, img, dst=img)
-                return img
+                return img, False
             qa, va = sim._q_robot, sim._v_robot
             q0 = d.qpos.copy()
             acc = np.zeros((h, w, 3), dtype=np.float32)
@@ -310,16 +338,48 @@ class CameraTwin:
                 self._bend_spring(rend.scene)
                 backlight = self._absorbance_scene(rend.scene)
                 if backlight is None:
-                    acc += rend.render()
+                    acc += self._render_once(rend)
                 else:
-                    acc -= rend.render()
+                    acc -= self._render_once(rend)
                     acc += np.asarray(backlight[:3], dtype=np.float32)
             d.qpos[:] = q0
             mj.mj_kinematics(m, d)
-            return (acc / n).astype(np.uint8)
+            return (acc / n).astype(np.uint8), False
         finally:
             m.cam_pos[self._cam_id] = self._cam_pos0
             m.cam_fovy[self._cam_id] = self._fovy0
+
+    def _render_once(self, rend, backlight=None, light: np.ndarray | None = None) -> np.ndarray:
+        """``rend.render()`` (a new RGB image, top row first) with one copy less: the GL
+        rows are read into a buffer kept per renderer and flipped into the new image in
+        one pass (``Renderer.render`` flips in place through a temporary copy). With the
+        ``backlight`` of an absorbance scene and an illumination map ``light``, that pass
+        also makes ``B - render`` and lights it. Falls back to ``rend.render()`` (and
+        OpenCV for the rest) if the renderer lacks the attributes this relies on."""
+        import cv2
+
+        mj = self._mj
+        ctx, rect = getattr(rend, "_mjr_context", None), getattr(rend, "_rect", None)
+        gl = getattr(rend, "_gl_context", None)
+        if ctx is None or rect is None or gl is None:
+            img = rend.render()
+            if light is not None:
+                cv2.subtract(backlight, img, dst=img)
+                img = cv2.multiply(img, light, dtype=cv2.CV_8U)
+            return img
+
+        bufs = self.__dict__.setdefault("_gl_rows", {})
+        buf = bufs.get(id(rend))
+        if buf is None or buf.shape != (rend.height, rend.width, 3):
+            buf = bufs[id(rend)] = np.empty((rend.height, rend.width, 3), np.uint8)
+        gl.make_current()
+        mj.mjr_render(rect, rend.scene, ctx)
+        mj.mjr_readPixels(buf, None, rect, ctx)
+        if light is not None:
+            from ufsmm_sim.camera_kernels import absorbance_lit
+
+            return absorbance_lit(buf, backlight, light)
+        return cv2.flip(buf, 0)  # GL's first row is the image's bottom one
 
     def _init_spring(self) -> None:
         """Look up the drawn spring's driven geoms (:mod:`ufsmm_sim.spring_drawing`)."""
@@ -345,14 +405,18 @@ class CameraTwin:
         defl = rot.T @ (d.xpos[self._probe_bid] - p0) / U.LENGTH
         cen, ang, half = self._spring.driven(defl[:2])
         zc, hz = self._spring.z
-        local = np.c_[cen, np.full(len(cen), zc)] * U.LENGTH
+        n = len(ang)
+        local = np.empty((n, 3))
+        local[:, :2], local[:, 2] = cen, zc
+        local *= U.LENGTH
         pos = p0 + local @ rot.T
         c, s = np.cos(ang), np.sin(ang)
-        n = len(ang)
         rz = np.zeros((n, 3, 3))
         rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = c, -s, s, c, 1.0
         mats = (rot @ rz).reshape(n, 9)
-        size = np.c_[half, np.full(n, hz)] * U.LENGTH
+        size = np.empty((n, 3))
+        size[:, :2], size[:, 2] = half, hz
+        size *= U.LENGTH
         for g, k in self._spring_slots(scene):
             g.pos[:] = pos[k]
             g.mat[:] = mats[k].reshape(3, 3)
@@ -410,19 +474,21 @@ class CameraTwin:
         floor.pos[2] -= 1e6
         return (float(b8[0]), float(b8[1]), float(b8[2]), 0.0)
 
-    def _effects(self, img: np.ndarray, c0: int, r0: int) -> np.ndarray:
+    def _effects(self, img: np.ndarray, c0: int, r0: int, lit: bool = False) -> np.ndarray:
+        """The effects after the render, in the module docstring's order; ``lit``: the
+        illumination map is already applied (:meth:`_render_exposure`)."""
         import cv2
 
         eff = self.effects
         noisy = eff.full_well_e > 0 or eff.read_noise_dn > 0
-        lit = eff.vignetting > 0 or eff.backlight_ramp > 0
-        if not (lit or eff.defocus_sigma_px > 0 or eff.bayer or noisy):
+        light_map = eff.vignetting > 0 or eff.backlight_ramp > 0
+        if not (light_map or eff.defocus_sigma_px > 0 or eff.bayer or noisy):
             return img
         # 8-bit OpenCV ops throughout (module docstring, "Speed"); each rounds to nearest
         # and saturates to 0-255
         out = img
         h, w = out.shape[:2]
-        if lit:
+        if light_map and not lit:
             out = cv2.multiply(out, self._vignette(c0, r0, w, h), dtype=cv2.CV_8U)
         if eff.defocus_sigma_px > 0:
             # kernel radius 2 sigma, not OpenCV's 4 sigma: the dropped tail is < 0.5% of the
@@ -436,14 +502,26 @@ class CameraTwin:
         if noisy:
             # shot noise (Poisson of N = DN / 255 * full well electrons, Gaussian approximation:
             # variance DN * 255 / full_well in DN^2) plus read noise, as one Gaussian draw of
-            # sigma(DN) from a table of the 256 grey levels
-            lut, scale = self._sigma_table()
-            sigma_q = cv2.LUT(out, lut)
-            noise_q = cv2.multiply(
-                sigma_q, self._normal(out.size).reshape(out.shape), dtype=cv2.CV_16S
-            )
-            out = cv2.addWeighted(out, 1.0, noise_q, 1.0 / (scale * NORMAL_STEPS), 0.0)
+            # sigma(DN) from a table of the 256 grey levels; a table of every (level,
+            # sample) pair applies it in one pass (ufsmm_sim.camera_kernels: the same
+            # frames as OpenCV's LUT, multiply and addWeighted)
+            from ufsmm_sim.camera_kernels import apply_noise
+
+            out = apply_noise(out, self._normal(out.size), self._noise_table())
         return out
+
+    def _noise_table(self) -> np.ndarray:
+        """:func:`ufsmm_sim.camera_kernels.noise_table` of :meth:`_sigma_table` (cached)."""
+        eff = self.effects
+        key = (eff.full_well_e, eff.read_noise_dn)
+        cached = self.__dict__.get("_noise_tab")
+        if cached is None or cached[0] != key:
+            from ufsmm_sim.camera_kernels import noise_table
+
+            lut, scale = self._sigma_table()
+            cached = (key, noise_table(lut, 1.0 / (scale * NORMAL_STEPS)))
+            self._noise_tab = cached
+        return cached[1]
 
     def _sigma_table(self) -> tuple[np.ndarray, float]:
         """Noise sigma of each grey level 0-255, as uint8 in steps of ``1 / scale`` DN, and
