@@ -12,6 +12,7 @@ replayed frames and writes a session with ``source="rig"`` through
 from __future__ import annotations
 
 import csv
+import gc
 import json
 import math
 import shutil
@@ -117,6 +118,13 @@ def _record_on_rig(port, frames_dir, commands, out):
 
 
 def _rig_sessions(root, plans, max_frames=4000):
+    """Twin sessions replayed through the emulated board. The host's heartbeat thread must
+    reach the board every 200 ms (its watchdog): late in the whole suite the process's heap
+    is large, and a full garbage collection holds the GIL for longer than that (the
+    heartbeat's largest gap was 273 ms in two CI runs, where the file alone passes; full
+    collections of 50-105 ms measured after only three test files, 260,000 objects). The
+    collector is paused while the board runs (the recording allocates little; a rig host in
+    its own process starts with a small heap)."""
     from ufsmm_sim.rig.emulator import FirmwareEmulator
 
     emu = FirmwareEmulator()
@@ -125,7 +133,12 @@ def _rig_sessions(root, plans, max_frames=4000):
         out = {}
         for plan in plans:
             cmds = _record_twin(root / f"twin_{plan}", plan, max_frames)
-            _record_on_rig(emu.port, root / f"twin_{plan}" / "frames", cmds, root / plan)
+            gc.collect()
+            gc.disable()
+            try:
+                _record_on_rig(emu.port, root / f"twin_{plan}" / "frames", cmds, root / plan)
+            finally:
+                gc.enable()
             out[plan] = root / plan
     finally:
         emu.stop()
