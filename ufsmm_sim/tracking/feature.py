@@ -11,7 +11,11 @@ SURF is non-free, so SIFT keypoints stand in for it (PITFALLS, "OpenCV 5"). Per 
    the camera is orthographic, and the full 8-parameter ``findHomography`` on the ~30-60
    corner and edge keypoints of a plain silicon frame came out 2-4 % off in scale and
    perspective, i.e. pixels of error across the robot. Fewer than :data:`MIN_INLIERS`
-   inliers, or a scale off by more than :data:`SCALE_TOL`, is an honest failure.
+   inliers, or a scale off by more than :data:`SCALE_TOL`, is an honest failure. The
+   accepted similarity is then taken as the rigid motion it describes (scale 1,
+   :func:`_rigid_part`): its fitted scale scattered by 0.1-0.6 % from frame to frame, and
+   the baseline's one draw of it shifted every later reading of that start-up by up to
+   0.5 px along the body-probe axis.
 2. **Rectification.** ``warpPerspective`` of the frame by the homography into the
    template's robot-aligned frame (1 px = 1 sensor px; template columns = robot +x, rows =
    robot -y, robot origin at the template centre), then a dense refinement: ECC alignment
@@ -69,6 +73,23 @@ def _smooth(grey: np.ndarray) -> np.ndarray:
     staircase of a rotated straight edge otherwise gives keypoints that depend on the angle,
     so template and frame shared only 6-8 of ~60-150."""
     return cv2.GaussianBlur(grey, (0, 0), BLUR_SIGMA_PX)
+
+
+def _rigid_part(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """The rigid motion (rotation + translation, scale 1) nearest the similarity ``H``
+    (3, 3), template -> frame px: ``H``'s rotation, and the translation that maps the
+    inliers' centroid ``src`` (n, 2) onto theirs in ``dst`` (n, 2). The template is cut
+    from a frame at the camera's one magnification, so scale 1 is known; the fitted
+    similarity's scale scatters by ~0.1-0.5 % between frames (a few keypoints on a plain
+    frame), the Euclidean ECC refinement never corrects it, and it enters the deformation
+    as that fraction of the ~100-150 px between the SSD patches (up to 0.5 px)."""
+    a = H[:2, :2]
+    s = math.sqrt(abs(float(np.linalg.det(a))))
+    rot = a / s
+    t = dst.mean(axis=0) - rot @ src.mean(axis=0)
+    out = np.eye(3)
+    out[:2, :2], out[:2, 2] = rot, t
+    return out
 
 
 class FeatureTracker:
@@ -289,7 +310,7 @@ class FeatureTracker:
         if max(abs(sx - 1), abs(sy - 1)) > SCALE_TOL or shear > SCALE_TOL or persp > SCALE_TOL:
             return None, "implausible homography (not a rigid motion)"
         self._quality = float(min(1.0, n_in / (4 * MIN_INLIERS)))
-        return H / H[2, 2], ""
+        return _rigid_part(H / H[2, 2], src[inl.ravel() > 0], dst[inl.ravel() > 0]), ""
 
     def _pose(self, H) -> dict:
         o = H @ np.array([self._c[0], self._c[1], 1.0])
