@@ -6,7 +6,8 @@ SURF is non-free, so SIFT keypoints stand in for it (PITFALLS, "OpenCV 5"). Per 
    template footprint grown by :data:`SEARCH_MARGIN_PX`; the whole frame at start-up and
    after a loss), matched to the start-up template's keypoints on the robot's *rigid* part
    (rear plate, Ni body, rails: :attr:`ufsmm_sim.geometry.RobotShape.rigid_region_m`; the
-   spring window and the probe move and are masked out), Lowe ratio test 0.8, then a RANSAC
+   spring window and the probe move and are masked out), Lowe ratio test 0.8 (against the
+   nearest descriptor at another place: :func:`_distinct_ratio_matches`), then a RANSAC
    (2 px) fit of the homography restricted to a similarity (``estimateAffinePartial2D``):
    the camera is orthographic, and the full 8-parameter ``findHomography`` on the ~30-60
    corner and edge keypoints of a plain silicon frame came out 2-4 % off in scale and
@@ -16,6 +17,16 @@ SURF is non-free, so SIFT keypoints stand in for it (PITFALLS, "OpenCV 5"). Per 
    :func:`_rigid_part`): its fitted scale scattered by 0.1-0.6 % from frame to frame, and
    the baseline's one draw of it shifted every later reading of that start-up by up to
    0.5 px along the body-probe axis.
+   A keypoint's descriptor reaches several pixels past its place, so the keypoints on the
+   rails' ends and the window's corners also saw the probe, the end effector and the
+   bending spring, and lost their matches as the deflection changed them (robot 2 with the
+   drawn meander: the rails' front corners inliers in 8 % of the frames, 52 % with the old
+   two-beam drawing; 7 % of its noisy frames lost for too few inliers). So the template's
+   descriptors and those of each frame are computed with the *moving region* (the window
+   inside the rigid region's cut and the end effector's sweep in front of the rails,
+   :meth:`FeatureTracker._moving_region`) painted with the backlight level, in the frame
+   at the pose predicted by the last frame; without a prediction (start-up, after a loss)
+   the unpainted template and frame are matched first and the fit redone painted.
 2. **Rectification.** ``warpPerspective`` of the frame by the homography into the
    template's robot-aligned frame (1 px = 1 sensor px; template columns = robot +x, rows =
    robot -y, robot origin at the template centre), then a dense refinement: ECC alignment
@@ -67,12 +78,41 @@ BLUR_SIGMA_PX = 1.2
 RATIO = 0.8
 """Lowe ratio test threshold."""
 
+DISTINCT_PX = 2.0
+"""Frame keypoints closer than this are one place in the ratio test
+(:func:`_distinct_ratio_matches`)."""
+
 
 def _smooth(grey: np.ndarray) -> np.ndarray:
     """Gaussian pre-blur (sigma :data:`BLUR_SIGMA_PX`) for keypoint detection: the aliased
     staircase of a rotated straight edge otherwise gives keypoints that depend on the angle,
     so template and frame shared only 6-8 of ~60-150."""
     return cv2.GaussianBlur(grey, (0, 0), BLUR_SIGMA_PX)
+
+
+def _distinct_ratio_matches(knn, kp) -> list:
+    """Lowe's ratio test against the nearest descriptor at another place.
+
+    SIFT gives a keypoint per dominant orientation, so a corner is often two or three
+    keypoints at one place, and the plain test compared a match with its own twin and
+    dropped it. Here the second neighbour is the nearest one more than
+    :data:`DISTINCT_PX` from the best one's place (``knn``: ``knnMatch(k=4)``, ``kp``: the
+    frame keypoints)."""
+    good = []
+    for cand in knn:
+        if not cand:
+            continue
+        best = cand[0]
+        bx, by = kp[best.trainIdx].pt
+        other = None
+        for m in cand[1:]:
+            x, y = kp[m.trainIdx].pt
+            if (x - bx) ** 2 + (y - by) ** 2 > DISTINCT_PX**2:
+                other = m
+                break
+        if other is None or best.distance < RATIO * other.distance:
+            good.append(best)
+    return good
 
 
 def _rigid_part(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -127,6 +167,7 @@ class FeatureTracker:
         # body patch: rear plate and Ni body
         (x0, x1), (y0, _y1) = g.rear_plate_x, g.rear_plate_y
         self._body_box = self._box(x0 - 20e-6, x1 + 20e-6, y0 - 20e-6, g.rails_y[0])
+        self._moving = self._moving_region(g, eff_w)
         self._sift = cv2.SIFT_create()
         self._matcher = cv2.BFMatcher(cv2.NORM_L2)
         self.reset()
@@ -136,8 +177,11 @@ class FeatureTracker:
         """Forget the template, baseline and track."""
         self._tpl = None  # rectified grey template (float32)
         self._tpl_mask = None  # its rigid region (uint8), for the dense refinement
-        self._kp_xy = None  # template keypoints (N, 2)
-        self._desc = None
+        # template keypoints (N, 2) and descriptors, the moving region painted out
+        # ("painted", for frames painted at a predicted pose) or not ("raw", for a search
+        # without one)
+        self._kp_xy = {}
+        self._desc = {}
         self._patches = None
         self._base_u: list[np.ndarray] = []
         self.u0: np.ndarray | None = None
@@ -203,6 +247,24 @@ class FeatureTracker:
         r1 = int(math.ceil(self._c[1] - y0 / self._px))
         return max(0, c0), max(0, r0), min(self._tw, c1), min(self._th, r1)
 
+    def _moving_region(self, g, eff_w: float) -> list[np.ndarray]:
+        """Template-px polygons of where the moving parts (probe, end effector, the bending
+        spring) can be at any deflection: the spring window inside the rigid region's cut,
+        and the end effector's sweep in front of the rails' ends."""
+        from ufsmm_sim.geometry import RIGID_CUT_AHEAD_OF_LEDGE_M, RIGID_INSET_FROM_RAILS_M
+
+        px, lim = self._px, self._lim
+        xi = g.window_half_width - RIGID_INSET_FROM_RAILS_M
+        y0 = g.rear_plate_y[1] + RIGID_CUT_AHEAD_OF_LEDGE_M
+        y1 = g.rails_y[1] + 2 * px
+        xs = eff_w / 2 + (lim[0] + 6) * px
+        top = g.probe_front_y + (lim[1] + 24) * px
+        out = []
+        for x0, x1, ya, yb in ((-xi, xi, y0, y1), (-xs, xs, y1, top)):
+            c0, r0, c1, r1 = self._box(x0, x1, ya, yb)
+            out.append(np.array([[c0, r0], [c1, r0], [c1, r1], [c0, r1]], np.float32))
+        return out
+
     def _tpl_to_img(self, x_px: float, y_px: float, theta: float) -> np.ndarray:
         """Affine homography template -> full-sensor pixel for a robot pose (origin px)."""
         c, s = math.cos(theta), math.sin(theta)
@@ -228,12 +290,31 @@ class FeatureTracker:
         cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 255, shift=4)
         # keep the outer edges' keypoints (their support reaches into the backlight)
         mask = cv2.dilate(mask, np.ones((9, 9), np.uint8))
-        kp, desc = self._sift.detectAndCompute(_smooth(tpl), mask)
-        self._tpl = tpl.astype(np.float32)
         self._tpl_mask = mask
-        self._kp_xy = np.array([k.pt for k in kp], np.float32).reshape(-1, 2)
-        self._desc = desc
+        self._describe(tpl)
         self._H = A
+
+    def _describe(self, tpl: np.ndarray) -> None:
+        """Take ``tpl`` (the rectified robot, template size, uint8) as the template: its
+        keypoints and descriptors on the rigid region, with the moving region painted out
+        (:meth:`_painted`) and without."""
+        for key, img in (("painted", self._painted(tpl, np.eye(3))), ("raw", tpl)):
+            kp, desc = self._sift.detectAndCompute(_smooth(img), self._tpl_mask)
+            self._kp_xy[key] = np.array([k.pt for k in kp], np.float32).reshape(-1, 2)
+            self._desc[key] = desc
+        self._tpl = tpl.astype(np.float32)
+
+    def _painted(self, img: np.ndarray, H: np.ndarray) -> np.ndarray:
+        """``img`` (uint8) with the moving region (:meth:`_moving_region`, mapped by the
+        template -> ``img`` homography ``H``) filled with the backlight level (the median of
+        ``img``'s border), so that no keypoint descriptor depends on the deflection."""
+        border = np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]])
+        out = img.copy()
+        polys = [cv2.perspectiveTransform(p[None], H)[0] for p in self._moving]
+        cv2.fillPoly(
+            out, [np.round(p * 16).astype(np.int32) for p in polys], int(np.median(border)), shift=4
+        )
+        return out
 
     def _refine(self, grey, shift, H, rect):
         """Dense refinement of the keypoint similarity: ECC alignment (Euclidean) of the
@@ -271,30 +352,51 @@ class FeatureTracker:
         )
 
     def _homography(self, grey, origin):
-        """Template -> full-sensor homography from SIFT matches, or (None, reason)."""
-        if self._desc is None or len(self._kp_xy) < MIN_INLIERS:
+        """Template -> full-sensor homography from SIFT matches, or (None, reason).
+
+        The frame's moving region is painted out (:meth:`_painted`) where the robot's pose
+        is predicted: from the last frame's, or, after a loss, from a first fit on the
+        unpainted frame (whose matches near the window are fewer), refitted painted."""
+        if any(d is None or len(d) < MIN_INLIERS for d in self._desc.values()):
             return None, "too few template keypoints"
+        if self._H is not None:
+            H, why = self._fit(grey, origin, self._H, paint=True)
+            if H is not None:
+                return H, why
+        H0, why0 = self._fit(grey, origin, self._H, paint=False)
+        if H0 is None:
+            return None, why if self._H is not None else why0
+        H, _ = self._fit(grey, origin, H0, paint=True)
+        return (H0 if H is None else H), ""
+
+    def _fit(self, grey, origin, H_pred, paint: bool):
+        """One keypoint fit in the search window around the pose ``H_pred`` (the whole
+        frame if None), the moving region painted out at ``H_pred`` if ``paint``."""
         h, w = grey.shape
         ox, oy = origin
         c0, r0, c1, r1 = 0, 0, w, h
-        if self._H is not None:
+        if H_pred is not None:
             corners = np.array(
                 [[0, 0], [self._tw, 0], [self._tw, self._th], [0, self._th]], np.float32
             )
-            pts = cv2.perspectiveTransform(corners[None], self._H)[0] - (ox, oy)
+            pts = cv2.perspectiveTransform(corners[None], H_pred)[0] - (ox, oy)
             m = SEARCH_MARGIN_PX
             c0, r0 = (int(max(0, v - m)) for v in pts.min(axis=0))
             c1, r1 = int(min(w, pts[:, 0].max() + m)), int(min(h, pts[:, 1].max() + m))
             if c1 - c0 < 32 or r1 - r0 < 32:
                 c0, r0, c1, r1 = 0, 0, w, h
-        kp, desc = self._sift.detectAndCompute(_smooth(grey[r0:r1, c0:c1]), None)
+        win = grey[r0:r1, c0:c1]
+        if paint and H_pred is not None:
+            to_win = np.array([[1, 0, -(c0 + ox)], [0, 1, -(r0 + oy)], [0, 0, 1]], float)
+            win = self._painted(win, to_win @ H_pred)
+        kp, desc = self._sift.detectAndCompute(_smooth(win), None)
         if desc is None or len(kp) < MIN_INLIERS:
             return None, f"too few keypoints in the frame ({0 if desc is None else len(kp)})"
-        pairs = self._matcher.knnMatch(self._desc, desc, k=2)
-        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < RATIO * p[1].distance]
+        key = "painted" if paint and H_pred is not None else "raw"
+        good = _distinct_ratio_matches(self._matcher.knnMatch(self._desc[key], desc, k=4), kp)
         if len(good) < MIN_INLIERS:
             return None, f"too few keypoint matches ({len(good)} < {MIN_INLIERS})"
-        src = self._kp_xy[[m.queryIdx for m in good]]
+        src = self._kp_xy[key][[m.queryIdx for m in good]]
         dst = np.array([kp[m.trainIdx].pt for m in good], np.float32) + (c0 + ox, r0 + oy)
         A, inl = cv2.estimateAffinePartial2D(
             src, dst, method=cv2.RANSAC, ransacReprojThreshold=2.0, maxIters=2000
