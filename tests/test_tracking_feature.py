@@ -2,11 +2,15 @@
 
 Independent expectation: ``truth["deflection_px"]`` (set kinematically) and
 ``truth["robot_px"]``. SSD matching with a parabola vertex has a pixel-locking bias of up
-to ~0.1-0.2 px, and the rectification (bilinear warp by a fitted similarity) adds ~0.1 px, so
-the baseline is expected at a few tenths of a pixel, a few times worse than the colour
-tracker (measured, robots 2/5/7: mean 0.10-0.23 px, max 0.52 px clean; mean 0.15-0.28 px,
-max 0.74 px with noise and defocus, where
-1 frame in ~70 fails honestly with too few RANSAC inliers). The paper quantised to 1 px.
+to ~0.1-0.2 px (up to 0.4-0.5 px on a start-up near a multiple of 90 deg, where every edge of
+the point-sampled render sits at one sub-pixel phase), and the rectification (bilinear warp
+by a fitted rigid motion) adds ~0.1 px, so the baseline is expected at about a tenth of a
+pixel on average and a few tenths at worst, about the colour tracker's mean and a few
+times its worst. Measured with this test's draw size (robots 2/5/7, 6 start-ups x 8
+deflections each), seeds 1-5 and 11: per-robot mean 0.075-0.138 px, max 0.57 px clean;
+mean 0.040-0.112 px, max 0.66 px with noise and defocus; 0 of 1728 frames lost (with 3
+start-ups, seeds 1-8 and 11: means 0.058-0.189 / 0.033-0.171 px, 0 of 1296 lost). The
+paper quantised to 1 px.
 """
 
 from __future__ import annotations
@@ -23,8 +27,15 @@ from ufsmm_sim.commands import track
 from ufsmm_sim.sim import SimBackend
 from ufsmm_sim.tracking.feature import FeatureTracker
 
+POSES, PER_POSE = 6, 8
+"""Start-ups (random pose) per robot, and deflected frames per start-up, of the accuracy
+test. A start-up's reading errors are correlated (a pose near a multiple of 90 deg puts
+every edge of the point-sampled render at one sub-pixel phase: up to 0.4 px of one-signed
+pixel locking on all its frames), so the per-robot mean's spread is set by the number of
+start-ups: with 3 of them a robot 7 mean moved 0.08-0.19 px between draws."""
 
-def _run(rid, effects, rng, poses=3, per_pose=8):
+
+def _run(rid, effects, rng, poses=POSES, per_pose=PER_POSE):
     sim = SimBackend(robot=rid)
     sim.camera.effects = effects
     px = sim.rig.camera.pixel_size_m
@@ -64,11 +75,10 @@ def _run(rid, effects, rng, poses=3, per_pose=8):
 def test_feature_tracker_accuracy(kind):
     """Bounds (justified by the module docstring): clean mean <= 0.3 px and max <= 0.75 px;
     with noise + defocus mean <= 0.4 px and max <= 1.0 px. Honest failures (too few RANSAC
-    inliers under noise) at most 8 % of the 72 frames, pooled over the three robots: the
-    rate is ~3 % (measured 2-4 of 96 frames of robot 7 on other draws), and 24 frames of one
-    robot cannot bound a 3 % rate (P(>= 3 of 24) ~ 4 % per robot and noise realisation; the
-    per-robot 10 % bound this test had failed when issue 18's 8-bit noise changed the
-    realisation, not the statistics: tests/test_camera.py checks those)."""
+    inliers) at most 8 % of the frames, pooled over the three robots: none in 1728 frames of
+    other draws; before the moving region was painted out of the keypoint descriptors
+    (``ufsmm_sim.tracking.feature``) ~2 % clean and ~5 % noisy, in bursts of up to 6 of a
+    start-up's 8 frames on robot 2, which 72 frames could not bound at 8 %."""
     rng = np.random.default_rng(11)
     eff = CameraEffects.clean() if kind == "clean" else CameraEffects(motion_blur=False)
     mean_max, worst_max = (0.3, 0.75) if kind == "clean" else (0.4, 1.0)
@@ -79,8 +89,12 @@ def test_feature_tracker_accuracy(kind):
         assert e.mean() <= mean_max and e.max() <= worst_max
         pooled.append(e)
         fails += f
-    assert len(fails) <= 0.08 * 72, fails
-    print(f"feature pooled {kind}: mean {np.concatenate(pooled).mean():.3f} px")
+    n = 3 * POSES * PER_POSE
+    assert len(fails) <= 0.08 * n, fails
+    print(
+        f"feature pooled {kind}: mean {np.concatenate(pooled).mean():.3f} px, "
+        f"{len(fails)} of {n} lost"
+    )
 
 
 def test_feature_tracker_fails_honestly():
