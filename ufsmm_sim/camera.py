@@ -269,14 +269,18 @@ class CameraTwin:
         samples = int(self.effects.antialias_samples)
         key = (w, h, samples)
         if key not in self._renderers:
-            # the offscreen buffer's multisampling is read from the model when the context is
-            # made; set it for this renderer only
-            q = self.sim.model.vis.quality
-            saved, q.offsamples = q.offsamples, samples
+            # the offscreen buffer's multisampling and size are read from the model when the
+            # context is made; set them for this renderer only. The size matters: mjr_render
+            # clears the whole offscreen buffer, not the viewport, and a window's renderer
+            # with the full sensor's 1280 x 1024 buffer spent ~0.6 ms a frame clearing pixels
+            # it never draws (llvmpipe, 512 px window; same bytes)
+            q, g = self.sim.model.vis.quality, self.sim.model.vis.global_
+            saved = q.offsamples, g.offwidth, g.offheight
+            q.offsamples, g.offwidth, g.offheight = samples, w, h
             try:
                 self._renderers[key] = self._mj.Renderer(self.sim.model, height=h, width=w)
             finally:
-                q.offsamples = saved
+                q.offsamples, g.offwidth, g.offheight = saved
         return self._renderers[key]
 
     def _render_exposure(
