@@ -14,7 +14,13 @@ import numpy as np
 import pytest
 
 from ufsmm_sim.camera import NORMAL_STEPS, CameraEffects
-from ufsmm_sim.camera_kernels import absorbance_lit, apply_noise, noise_table
+from ufsmm_sim.camera_kernels import (
+    absorbance_lit,
+    add_exposure,
+    apply_noise,
+    mean_exposure,
+    noise_table,
+)
 
 
 def _sigma_lut(full_well_e: float, read_noise_dn: float) -> tuple[np.ndarray, float]:
@@ -89,3 +95,44 @@ def test_read_back_refuses_a_fractional_backlight():
     rows = np.zeros((4, 4, 3), np.uint8)
     with pytest.raises(ValueError, match="grey levels"):
         absorbance_lit(rows, (240.5, 240.0, 240.0), np.ones((4, 4, 3), np.float32))
+
+
+@pytest.mark.parametrize("draw", range(6))
+def test_summed_sub_exposures_equal_the_float_average(draw):
+    """The motion blur's average of n sub-exposure renders (uint16 sums, one look-up per
+    byte) against the float32 average the camera took before, truncated to 8 bits, for
+    absorbance renders (frame = B - render) and direct ones, n from 1 to 12."""
+    rng = np.random.default_rng(4180 + draw)
+    h, w = int(rng.integers(8, 300)), int(rng.integers(8, 300))
+    n = int(rng.integers(1, 13))
+    back = rng.integers(150, 256, 3)
+    absorbance = draw % 2 == 0
+    top = back.min() if absorbance else 255
+    renders = [rng.integers(0, top + 1, (h, w, 3)).astype(np.uint8) for _ in range(n)]
+    for r in renders:  # many pixels of the black clear colour, as on the rig's backlight
+        r[rng.random((h, w)) < 0.5] = 0
+    sums = np.zeros((h, w, 3), np.uint16)
+    acc = np.zeros((h, w, 3), np.float32)
+    for r in renders:
+        add_exposure(r, sums)
+        if absorbance:
+            acc -= r[::-1]
+            acc += back.astype(np.float32)
+        else:
+            acc += r[::-1]
+    want = (acc / n).astype(np.uint8)
+    got = mean_exposure(sums, n, tuple(float(b) for b in back) if absorbance else None)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_summed_sub_exposures_refuse_bad_input():
+    sums = np.zeros((4, 4, 3), np.uint16)
+    with pytest.raises(ValueError, match="uint16 sums"):
+        add_exposure(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 5, 3), np.uint16))
+    with pytest.raises(ValueError, match="sub-exposures"):
+        mean_exposure(sums, 0)
+    with pytest.raises(ValueError, match="grey levels"):
+        mean_exposure(sums, 2, (240.5, 240.0, 240.0))
+    add_exposure(np.full((4, 4, 3), 200, np.uint8), sums)
+    with pytest.raises(ValueError, match="above n x backlight"):
+        mean_exposure(sums, 1, (150.0, 150.0, 150.0))  # a render brighter than B

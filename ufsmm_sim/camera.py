@@ -43,7 +43,11 @@ kept per renderer and, in one compiled pass, flipped, turned into ``B - render``
 (vignetting and ramp), where ``Renderer.render`` flipped through a temporary copy and three
 OpenCV passes followed; the noise (sigma table, product with the bank, rounded sum) is one
 look-up per pixel in a table of every (grey level, sample) pair
-(:mod:`ufsmm_sim.camera_kernels`).
+(:mod:`ufsmm_sim.camera_kernels`). The motion blur's sub-exposures are summed exactly in 16
+bits straight from the GL rows and averaged once by look-up, where each was flipped, converted
+to float and added twice (x0.63 for a 512 px window with 4 sub-exposures). Each window's
+renderer has an offscreen buffer of the window's size: ``mjr_render`` clears the whole buffer,
+and a 512 px window with the full sensor's buffer spent ~0.6 ms a frame clearing it.
 """
 
 from __future__ import annotations
@@ -329,9 +333,14 @@ class CameraTwin:
                 if backlight is not None:
                     cv2.subtract(backlight, img, dst=img)
                 return img, False
+            from ufsmm_sim.camera_kernels import add_exposure, mean_exposure
+
             qa, va = sim._q_robot, sim._v_robot
             q0 = d.qpos.copy()
-            acc = np.zeros((h, w, 3), dtype=np.float32)
+            # the sub-exposures' 8-bit renders summed exactly in 16 bits, averaged once
+            # (camera_kernels.mean_exposure: the bytes of the float average truncated)
+            sums = np.zeros((h, w, 3), dtype=np.uint16)
+            back0 = None
             for k in range(n):
                 tau = cam.exposure_s * ((k + 0.5) / n - 0.5)  # exposure centred on "now"
                 for qi, vi in zip(qa, va, strict=True):
@@ -341,37 +350,52 @@ class CameraTwin:
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
                 self._bend_spring(rend.scene)
                 backlight = self._absorbance_scene(rend.scene)
-                if backlight is None:
-                    acc += self._render_once(rend)
-                else:
-                    acc -= self._render_once(rend)
-                    acc += np.asarray(backlight[:3], dtype=np.float32)
+                if k == 0:
+                    back0 = backlight
+                elif backlight != back0:  # colours do not change within an exposure
+                    raise RuntimeError("the backlight changed between sub-exposures")
+                rows = self._read_rows(rend)
+                if rows is None:
+                    rows = np.ascontiguousarray(rend.render()[::-1])  # back to GL's row order
+                add_exposure(rows, sums)
             d.qpos[:] = q0
             mj.mj_kinematics(m, d)
-            return (acc / n).astype(np.uint8), False
+            return mean_exposure(sums, n, back0), False
         finally:
             m.cam_pos[self._cam_id] = self._cam_pos0
             m.cam_fovy[self._cam_id] = self._fovy0
 
     def _render_once(self, rend, backlight=None, light: np.ndarray | None = None) -> np.ndarray:
         """``rend.render()`` (a new RGB image, top row first) with one copy less: the GL
-        rows are read into a buffer kept per renderer and flipped into the new image in
-        one pass (``Renderer.render`` flips in place through a temporary copy). With the
+        rows (:meth:`_read_rows`) are flipped into the new image in one pass
+        (``Renderer.render`` flips in place through a temporary copy). With the
         ``backlight`` of an absorbance scene and an illumination map ``light``, that pass
         also makes ``B - render`` and lights it. Falls back to ``rend.render()`` (and
         OpenCV for the rest) if the renderer lacks the attributes this relies on."""
         import cv2
 
-        mj = self._mj
-        ctx, rect = getattr(rend, "_mjr_context", None), getattr(rend, "_rect", None)
-        gl = getattr(rend, "_gl_context", None)
-        if ctx is None or rect is None or gl is None:
+        buf = self._read_rows(rend)
+        if buf is None:
             img = rend.render()
             if light is not None:
                 cv2.subtract(backlight, img, dst=img)
                 img = cv2.multiply(img, light, dtype=cv2.CV_8U)
             return img
+        if light is not None:
+            from ufsmm_sim.camera_kernels import absorbance_lit
 
+            return absorbance_lit(buf, backlight, light)
+        return cv2.flip(buf, 0)  # GL's first row is the image's bottom one
+
+    def _read_rows(self, rend) -> np.ndarray | None:
+        """Render ``rend``'s scene and read it, bottom row first, into a buffer kept per
+        renderer (overwritten by the next call); None if the renderer lacks the attributes
+        this relies on (then use ``rend.render()``)."""
+        mj = self._mj
+        ctx, rect = getattr(rend, "_mjr_context", None), getattr(rend, "_rect", None)
+        gl = getattr(rend, "_gl_context", None)
+        if ctx is None or rect is None or gl is None:
+            return None
         bufs = self.__dict__.setdefault("_gl_rows", {})
         buf = bufs.get(id(rend))
         if buf is None or buf.shape != (rend.height, rend.width, 3):
@@ -379,11 +403,7 @@ class CameraTwin:
         gl.make_current()
         mj.mjr_render(rect, rend.scene, ctx)
         mj.mjr_readPixels(buf, None, rect, ctx)
-        if light is not None:
-            from ufsmm_sim.camera_kernels import absorbance_lit
-
-            return absorbance_lit(buf, backlight, light)
-        return cv2.flip(buf, 0)  # GL's first row is the image's bottom one
+        return buf
 
     def _init_spring(self) -> None:
         """Look up the drawn spring's driven geoms (:mod:`ufsmm_sim.spring_drawing`)."""

@@ -123,3 +123,92 @@ def absorbance_lit(rows: np.ndarray, backlight, light: np.ndarray) -> np.ndarray
         np.ascontiguousarray(rows), back, np.ascontiguousarray(light, dtype=np.float32), out
     )
     return out
+
+
+@njit(**_JIT)
+def _add_flipped(rows, sums):  # pragma: no cover - compiled
+    h = sums.shape[0]
+    w3 = sums.shape[1] * sums.shape[2]
+    for r in range(h):
+        src = rows[h - 1 - r].reshape(w3)
+        dst = sums[r].reshape(w3)
+        for i in range(w3):
+            dst[i] += np.uint16(src[i])
+
+
+@njit(**_JIT)
+def _mean_exposure(sums, nback, table, out):  # pragma: no cover - compiled
+    h = sums.shape[0]
+    w3 = sums.shape[1] * sums.shape[2]
+    top = table.size - 1
+    for r in range(h):
+        src = sums[r].reshape(w3)
+        dst = out[r].reshape(w3)
+        for i in range(w3):
+            v = nback[i] - np.int32(src[i]) if nback[i] >= 0 else np.int32(src[i])
+            if v < 0 or v > top:
+                raise ValueError("a sum lies outside 0..n x 255 (or above n x backlight)")
+            dst[i] = table[v]
+
+
+#: sub-exposures a uint16 sum of 8-bit renders holds without overflow
+MAX_EXPOSURES = 257
+
+
+def add_exposure(rows: np.ndarray, sums: np.ndarray) -> None:
+    """Add one sub-exposure's GL ``rows`` (bottom row first), flipped, to ``sums`` in place.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (h, w, 3), uint8, C-contiguous
+        A render as GL reads it.
+    sums : ndarray, shape (h, w, 3), uint16, C-contiguous
+        The running sum of the window's sub-exposures (top row first).
+    """
+    if rows.dtype != np.uint8 or sums.dtype != np.uint16 or rows.shape != sums.shape:
+        raise ValueError("add_exposure needs (h, w, 3) uint8 rows and uint16 sums of that shape")
+    if not (rows.flags.c_contiguous and sums.flags.c_contiguous):
+        raise ValueError("add_exposure needs C-contiguous rows and sums")
+    _add_flipped(rows, sums)
+
+
+def mean_exposure(sums: np.ndarray, n: int, backlight=None) -> np.ndarray:
+    """The motion-blurred frame of ``n`` sub-exposures summed by :func:`add_exposure`.
+
+    Parameters
+    ----------
+    sums : ndarray, shape (h, w, 3), uint16
+        Sum of the ``n`` renders (top row first).
+    n : int
+        Number of sub-exposures, 1 to :data:`MAX_EXPOSURES`.
+    backlight : sequence of 3 numbers or None
+        ``B`` of an absorbance drawing (each render is ``B - frame``), integer grey levels;
+        None: the renders are the frames themselves.
+
+    Returns
+    -------
+    ndarray, shape (h, w, 3), uint8
+        ``floor(mean over the sub-exposures of the frame)``: the same bytes as the float32
+        average ``(sum_k (B - render_k)) / n`` truncated to 8 bits (exact here: the sums are
+        integers below 2^24, and the quotient of two such integers is never within float32's
+        rounding of the next integer).
+    """
+    n = int(n)
+    if not 1 <= n <= MAX_EXPOSURES:
+        raise ValueError(f"n must be 1 to {MAX_EXPOSURES} sub-exposures, got {n}")
+    if sums.dtype != np.uint16 or sums.ndim != 3 or sums.shape[2] != 3:
+        raise ValueError(f"sums must be (h, w, 3) uint16, got {sums.dtype} {sums.shape}")
+    h, w = sums.shape[:2]
+    out = np.empty((h, w, 3), np.uint8)
+    if backlight is None:
+        nback = np.full(3 * w, -1, np.int32)  # < 0: the renders are the frames
+    else:
+        b = np.asarray(backlight[:3], dtype=np.float64)
+        if np.any(b != np.rint(b)) or np.any(b < 0) or np.any(b > 255):
+            raise ValueError(f"backlight must be 3 grey levels 0-255, got {backlight!r}")
+        nback = np.tile((b * n).astype(np.int32), w)
+    # floor(v / n) of every possible v by look-up: an integer division per byte costs more
+    # than the rest of the pass
+    table = (np.arange(n * 255 + 1) // n).astype(np.uint8)
+    _mean_exposure(np.ascontiguousarray(sums), nback, table, out)
+    return out
