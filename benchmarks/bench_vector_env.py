@@ -7,6 +7,8 @@ Prints a table and writes benchmarks/results/vector_env.md. For N = 1, 8, 64 twi
 * ``threads/physics``: 2 worker threads running the MuJoCo stepping (``loop.advance``) of
   the N envs, actuation and sensing in the calling thread (the default),
 * ``threads/step``: 2 worker threads running whole ``env.step`` calls,
+* ``processes``: 2 worker processes, each stepping its half of the envs serially
+  (``parallel="processes"``, one message per worker per step),
 * ``async``: Gymnasium's AsyncVectorEnv (one process per env; ``--async-max`` caps N),
 
 and, in the same run, one single env (``gymnasium.make``) for the ratio. Every configuration
@@ -14,7 +16,7 @@ gets the same random actions (uniform in [-1, 1]^2, fixed seed) from the same se
 do identical physics (the batch is bit-identical to single envs). Repeats are interleaved
 (each configuration once per round), medians quoted. Rates: env steps per second of wall
 time (total, and per core of the 2 used), and env steps per CPU-second (all threads of this
-process; for ``async`` the worker processes' CPU time from /proc).
+process; for ``processes`` and ``async`` the worker processes' CPU time from /proc).
 
     PYTHONPATH=. python benchmarks/bench_vector_env.py [--steps 128] [--repeats 5]
 """
@@ -32,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 import ufsmm_sim  # noqa: F401 - registers the envs
+import ufsmm_sim.sim as sim_module
 from ufsmm_sim.envs.vector import PushVectorEnv
 from ufsmm_sim.machine import cpu_name, load_average
 
@@ -90,21 +93,21 @@ class Runner:
         self.env.close()
 
 
-class _TimedMujoco:
-    """The ``mujoco`` module with ``mj_step`` timed (CPU time of this thread): how much of a
-    control step is native, GIL-free work."""
+class _TimedHolds:
+    """``ufsmm_sim.sim.run_holds`` timed (CPU time of this thread): the compiled held-magnetics
+    loop (``mj_step`` and the magnetics, :mod:`ufsmm_sim.hold_loop`), which runs without the
+    GIL: how much of a control step is native, GIL-free work."""
 
-    def __init__(self, mj) -> None:
-        self._mj = mj
+    def __init__(self, fn) -> None:
+        self._fn = fn
         self.seconds = 0.0
 
-    def mj_step(self, *args) -> None:
+    def __call__(self, *args, **kwargs):
         t = time.thread_time()
-        self._mj.mj_step(*args)
-        self.seconds += time.thread_time() - t
-
-    def __getattr__(self, name: str):
-        return getattr(self._mj, name)
+        try:
+            return self._fn(*args, **kwargs)
+        finally:
+            self.seconds += time.thread_time() - t
 
 
 def step_breakdown(actions: np.ndarray, steps: int) -> dict[str, float]:
@@ -113,10 +116,10 @@ def step_breakdown(actions: np.ndarray, steps: int) -> dict[str, float]:
     (``mj_step`` plus the hold bookkeeping), holds per step and the allocator's fallbacks."""
     env = gym.make(ENV_ID).unwrapped
     env.reset(seed=0)
-    timed = _TimedMujoco(env.sim._mj)
     for a in actions[:8, 0]:  # warm-up
         env.step(a)
-    env.sim._mj = timed
+    timed = _TimedHolds(sim_module.run_holds)
+    sim_module.run_holds = timed
     alloc = env.actuator.allocator.stats
     calls0, fb0, holds0 = alloc["calls"], alloc["fallback"], env.sim.hold_stats["holds"]
     t_begin = t_adv = t_end = 0.0
@@ -138,6 +141,7 @@ def step_breakdown(actions: np.ndarray, steps: int) -> dict[str, float]:
         "holds": (env.sim.hold_stats["holds"] - holds0) / steps,
         "fallback": (alloc["fallback"] - fb0) / max(1, alloc["calls"] - calls0),
     }
+    sim_module.run_holds = timed._fn
     env.close()
     return out
 
@@ -170,6 +174,16 @@ def main() -> None:
                 acts,
             ),
         ]
+        if n > 1:
+            runners.append(
+                Runner(
+                    f"processes ({CORES})",
+                    n,
+                    lambda n=n: PushVectorEnv(n, num_processes=CORES, parallel="processes"),
+                    acts,
+                    pids=lambda env: [p.pid for p in env._workers._procs],
+                )
+            )
         if 1 < n <= args.async_max:
             runners.append(
                 Runner(
@@ -197,7 +211,10 @@ def main() -> None:
     br = step_breakdown(rng.uniform(-1.0, 1.0, (64, 1, 2)).astype(np.float32), args.steps)
     share = br["native"]
     bound = 1.0 / (1.0 - share)
-    print(f"native (mj_step) share of a control step: {share:.1%}; 2-thread bound x{bound:.2f}")
+    print(
+        f"GIL-free (compiled hold loop) share of a control step: {share:.1%}; "
+        f"2-thread bound x{bound:.2f}"
+    )
     lines = [
         "| N | configuration | steps/s (wall, total) | per core (/2) | steps per CPU-s "
         "| x single env |",
@@ -220,12 +237,13 @@ def main() -> None:
     share_line = (
         f"\nOne single env's control step, CPU time over {args.steps} steps of random actions "
         f"like the above: {br['step_ms']:.2f} ms; actuation (current allocation) "
-        f"{br['actuation']:.0%}, physics advance {br['advance']:.0%} (of which inside "
-        f"`mj_step`: **{share:.1%}** of the step), sensing and observation the rest; "
-        f"{br['holds']:.1f} holds of the magnetics per 25 ms step; {br['fallback']:.0%} of "
-        "the allocations fell back to the full solver. With all but the `mj_step` share "
-        "holding the GIL, 2 threads can at best run one env's Python while the other is in "
-        f"`mj_step`: at most x{bound:.2f} (1 / (1 - share)) over one thread.\n"
+        f"{br['actuation']:.0%}, physics advance {br['advance']:.0%} (of which inside the "
+        f"compiled held-magnetics loop, `mj_step` included: **{share:.1%}** of the step), "
+        f"sensing and observation the rest; {br['holds']:.1f} holds of the magnetics per "
+        f"25 ms step; {br['fallback']:.0%} of the allocations fell back to the full solver. "
+        "With all but the compiled loop's share holding the GIL, 2 threads can at best run "
+        "one env's Python while the other is in that loop: at most "
+        f"x{bound:.2f} (1 / (1 - share)) over one thread.\n"
     )
     OUT.write_text(head + table + "\n" + share_line + NOTES)
     print(f"wrote {OUT}")
@@ -233,7 +251,8 @@ def main() -> None:
 
 NOTES = """
 Columns: env steps per second of wall time for the whole batch, that divided by the 2 cores,
-env steps per CPU-second (this process's threads; for `async` its worker processes too),
+env steps per CPU-second (this process's threads; for `processes` and `async` the worker
+processes' too),
 and the wall rate over the single env's in the same run. "single env" rows repeat the
 single-env rate measured beside each N.
 
@@ -241,18 +260,17 @@ single-env rate measured beside each N.
 
 - The batch is bit-identical to N single envs (tests/test_vector_env.py), so every row does
   the same physics and allocation work; only the scheduling differs.
-- A control step is mostly Python (breakdown above): the hold bookkeeping of the held
-  magnetics (many short holds while the robot turns: the 2 mrad heading bound), the
-  allocation's glue around its compiled, GIL-free solve (`magnetics/allocation_kernel.py`)
-  and the observation. MuJoCo's `mj_step`, which releases the GIL, is the native share. Threads
-  overlap only that share with another env's Python, so two threads cannot come near 2x
-  (bound above), and the GIL hand-over between threads costs some of it; on a machine as
-  loaded as this one (load averages in the machine line, 2 cores) no configuration gets a
-  second core's worth anyway. With 2 threads the steps per CPU-second drop: the GIL
-  hand-over costs more than the overlap gains.
-- Processes (`async`, Gymnasium's AsyncVectorEnv: `gymnasium.make_vec(id, N,
-  vectorization_mode="async")`) do not share a GIL and use both cores; they pay pickling
-  and pipes per step and one process (and MuJoCo model) per env.
+- A control step is mostly Python (breakdown above): the allocation's glue around its
+  compiled, GIL-free solve (`magnetics/allocation_kernel.py`), the hold bookkeeping between
+  the compiled held-magnetics loop's calls (`hold_loop.py`: `mj_step` and the magnetics
+  without the GIL) and the observation. Threads overlap only the compiled share with another
+  env's Python, so two threads cannot come near 2x (bound above), and the GIL hand-over
+  between threads costs some of it.
+- `processes` (`PushVectorEnv(N, parallel="processes")`, `ufsmm_sim/envs/workers.py`): two
+  worker processes, each with its half of the envs, one message each per batch step. They
+  share no GIL and use both cores; the message's cost is spread over N / 2 env steps, so the
+  gain grows with N. Gymnasium's `async` (one process per env) pays a message per env step,
+  about a step's worth, and one process (and MuJoCo model) per env.
 - Steps per CPU-second is the figure least disturbed by other jobs on the shared machine.
   At N = 1 the "threads" rows run one thread too (the pool is capped at N): their spread
   against the serial row is the run's measurement noise in the wall column.

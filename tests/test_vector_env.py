@@ -224,3 +224,70 @@ def test_a_worker_failure_surfaces_in_the_caller():
         assert venv.envs[0].sim.state().t_s == pytest.approx(0.025)
     finally:
         venv.close()
+
+
+@pytest.mark.parametrize("mode", ["NextStep", pytest.param("SameStep", marks=pytest.mark.slow)])
+def test_worker_processes_match_gymnasium_sync_vector_env(mode):
+    """``parallel="processes"``: 3 envs in 2 worker processes (shares of 2 and 1) against
+    Gymnasium's SyncVectorEnv of the single envs, over several truncated episodes: the whole
+    output (observations, rewards, flags, infos with their masks) bit-identical."""
+    rng = np.random.default_rng(1823)
+    n, steps = 3, 15
+    ref = gym.make_vec(
+        "ufsmm_sim/Push-v0",
+        num_envs=n,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": AutoresetMode(mode)},
+        max_episode_steps=6,
+    )
+    venv = PushVectorEnv(
+        n, parallel="processes", num_processes=2, max_episode_steps=6, autoreset_mode=mode
+    )
+    try:
+        assert venv.num_processes == 2 and [len(s) for s in venv._shares] == [2, 1]
+        seed = int(rng.integers(0, 2**31))
+        _assert_same(venv.reset(seed=seed), ref.reset(seed=seed), "reset")
+        acts = _actions(rng, n, steps)
+        resets = 0
+        for t in range(steps):
+            got = venv.step(acts[t])
+            _assert_same(got, ref.step(acts[t]), f"step {t}")
+            resets += int(np.sum(got[3]))
+        assert resets >= 2 * n
+        assert venv.get_attr("force_source") == ("truth",) * n
+    finally:
+        venv.close()
+        ref.close()
+
+
+@pytest.mark.slow
+def test_worker_processes_partial_reset_attributes_and_failures():
+    """A reset mask that leaves one worker's share untouched (that worker is not asked),
+    attributes set and read across the workers, and a worker's exception raised in the
+    caller with the worker's traceback attached, the batch still usable afterwards."""
+    rng = np.random.default_rng(71)
+    acts = _actions(rng, 4, 5)
+    ref = PushVectorEnv(4, num_threads=1)
+    venv = PushVectorEnv(4, parallel="processes", num_processes=2)
+    try:
+        for v in (ref, venv):
+            v.reset(seed=11)
+            for a in acts:
+                v.step(a)
+        mask = np.array([False, False, True, False])
+        want = ref.reset(seed=[None, None, 40, None], options={"reset_mask": mask})
+        got = venv.reset(seed=[None, None, 40, None], options={"reset_mask": mask})
+        _assert_same(got, want, "masked reset")
+        venv.set_attr("tag", ["a", "b", "c", "d"])
+        assert venv.get_attr("tag") == ("a", "b", "c", "d")
+        with pytest.raises(AttributeError, match="no_such_method") as err:
+            venv.call("no_such_method")
+        assert any("worker process" in note for note in err.value.__notes__)
+        _assert_same(venv.step(acts[0]), ref.step(acts[0]), "step after the failure")
+    finally:
+        venv.close()
+        ref.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        venv.step(acts[0])
+    with pytest.raises(ValueError, match="num_processes"):
+        PushVectorEnv(2, parallel="processes", num_processes=0)

@@ -1,15 +1,19 @@
 """Batched push environments: a Gymnasium :class:`~gymnasium.vector.VectorEnv` stepping N twins
-in native threads.
+in native threads or in worker processes.
 
 ``gymnasium.make_vec("ufsmm_sim/Push-v0", num_envs=N)`` (the ids' ``vector_entry_point``) or
 ``PushVectorEnv(N)`` builds one: N independent copies of the single env (each its own
 ``MjModel``/``MjData``, actuator and random generator) stepped by a pool of ``num_threads``
 worker threads (default: the CPUs this process may use, at most N). Each worker runs whole
 control steps of its contiguous share of the envs (allocation, ``loop.advance``, sensing).
-MuJoCo's ``mj_step`` releases the GIL, so one worker's physics overlaps another's Python
+The compiled held-magnetics loop (:mod:`ufsmm_sim.hold_loop`: ``mj_step`` and the
+magnetics) runs without the GIL, so one worker's physics overlaps another's Python
 (allocation, the hold bookkeeping, the observation); the Python parts still take turns on the
 GIL, so the gain over a serial loop is bounded by the native share of a step
-(benchmarks/results/vector_env.md measures it).
+(benchmarks/results/vector_env.md measures it). ``parallel="processes"`` puts contiguous
+shares of the envs into ``num_processes`` worker processes instead
+(:mod:`ufsmm_sim.envs.workers`: one message per worker per step, no shared GIL), the same
+envs with the same seeds and actions, so the same bit-identical batch.
 
 Why whole steps per env rather than one ``mujoco.rollout`` over all N: the magnetics are held
 over an *adaptive* number of physics steps per robot (:mod:`ufsmm_sim.sim`: the hold length
@@ -49,6 +53,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
 
 from ufsmm_sim.envs.core import MicroPushEnv
+from ufsmm_sim.envs.workers import WorkerPool, merge_infos
+
+#: the ``parallel`` modes of :class:`MicroPushVectorEnv`
+PARALLEL = ("physics", "step", "processes")
 
 
 def _cpus() -> int:
@@ -79,7 +87,13 @@ class MicroPushVectorEnv(VectorEnv):
     parallel : str
         What the workers run: ``"physics"`` (default; each env's actuation and sensing in the
         calling thread, only ``loop.advance``, the MuJoCo stepping with the held magnetics, in
-        the workers) or ``"step"`` (whole ``env.step`` calls in the workers).
+        the worker threads), ``"step"`` (whole ``env.step`` calls in the worker threads) or
+        ``"processes"`` (worker processes, each stepping its share of the envs serially:
+        :mod:`ufsmm_sim.envs.workers`; the envs then live in the workers and :attr:`envs`
+        is empty).
+    num_processes : int or None
+        Worker processes of ``parallel="processes"``; None: the CPUs this process may use,
+        capped at N. Ignored otherwise.
     **env_kwargs
         Passed to every ``env_class(**env_kwargs)`` (e.g. ``action_type``, ``force_source``).
     """
@@ -96,6 +110,7 @@ class MicroPushVectorEnv(VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         copy: bool = True,
         parallel: str = "physics",
+        num_processes: int | None = None,
         **env_kwargs: Any,
     ) -> None:
         cls = env_class or type(self).env_class
@@ -124,32 +139,64 @@ class MicroPushVectorEnv(VectorEnv):
             isinstance(num_threads, (int, np.integer)) and num_threads >= 1
         ):
             raise ValueError(f"num_threads must be an int >= 1 or None, got {num_threads!r}")
-        if parallel not in ("physics", "step"):
-            raise ValueError(f"parallel must be 'physics' or 'step', got {parallel!r}")
+        if parallel not in PARALLEL:
+            raise ValueError(f"parallel must be one of {PARALLEL}, got {parallel!r}")
+        if num_processes is not None and not (
+            isinstance(num_processes, (int, np.integer)) and num_processes >= 1
+        ):
+            raise ValueError(f"num_processes must be an int >= 1 or None, got {num_processes!r}")
         self.parallel = parallel
         self.num_envs = int(num_envs)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.autoreset_mode = mode
         self.copy = bool(copy)
-        self.envs: list[MicroPushEnv] = [cls(**env_kwargs) for _ in range(self.num_envs)]
-        first = self.envs[0]
-        self.render_mode = first.render_mode
-        self.metadata = dict(first.metadata, autoreset_mode=mode)
-        self.single_observation_space = first.observation_space
-        self.single_action_space = first.action_space
+        self._workers: WorkerPool | None = None
+        if parallel == "processes":
+            procs = min(self.num_envs, _cpus()) if num_processes is None else int(num_processes)
+            self.num_processes = min(procs, self.num_envs)
+            self.num_threads = 1
+            self._pool = None
+            self.envs: list[MicroPushEnv] = []
+            self._shares = list(np.array_split(np.arange(self.num_envs), self.num_processes))
+            sub_kwargs = dict(
+                env_kwargs,
+                max_episode_steps=self.max_episode_steps,
+                num_threads=1,
+                autoreset_mode=mode,
+                copy=False,
+                parallel="step",
+            )
+            self._workers = WorkerPool(self._shares, cls, sub_kwargs)
+            first_info = self._workers.info
+            self.render_mode = first_info["render_mode"]
+            self.metadata = dict(first_info["metadata"], autoreset_mode=mode)
+            self.single_observation_space = first_info["single_observation_space"]
+            self.single_action_space = first_info["single_action_space"]
+            self._share_spaces = [
+                batch_space(self.single_observation_space, len(idx)) for idx in self._shares
+            ]
+            self._share_obs: list[Any] = [None] * len(self._shares)
+        else:
+            self.num_processes = 0
+            self.envs = [cls(**env_kwargs) for _ in range(self.num_envs)]
+            first = self.envs[0]
+            self.render_mode = first.render_mode
+            self.metadata = dict(first.metadata, autoreset_mode=mode)
+            self.single_observation_space = first.observation_space
+            self.single_action_space = first.action_space
+            threads = min(self.num_envs, _cpus()) if num_threads is None else int(num_threads)
+            if first.force_source == "vision" or first.render_mode is not None:
+                threads = 1  # GL contexts belong to their thread
+            self.num_threads = min(threads, self.num_envs)
+            # contiguous shares, so each worker touches the same envs every step
+            self._shares = list(np.array_split(np.arange(self.num_envs), self.num_threads))
+            self._pool = (
+                ThreadPoolExecutor(self.num_threads, thread_name_prefix="ufsmm-vec")
+                if self.num_threads > 1
+                else None
+            )
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        threads = min(self.num_envs, _cpus()) if num_threads is None else int(num_threads)
-        if first.force_source == "vision" or first.render_mode is not None:
-            threads = 1  # GL contexts belong to their thread
-        self.num_threads = min(threads, self.num_envs)
-        # contiguous shares, so each worker touches the same envs every step
-        self._shares = [s for s in np.array_split(np.arange(self.num_envs), self.num_threads)]
-        self._pool = (
-            ThreadPoolExecutor(self.num_threads, thread_name_prefix="ufsmm-vec")
-            if self.num_threads > 1
-            else None
-        )
         self._obs_buf = create_empty_array(self.single_observation_space, self.num_envs)
         self._env_obs: list[Any] = [None] * self.num_envs
         self._rewards = np.zeros(self.num_envs, dtype=np.float64)
@@ -203,7 +250,8 @@ class MicroPushVectorEnv(VectorEnv):
             )
         options = dict(options) if options is not None else None
         mask = np.ones(self.num_envs, dtype=np.bool_)
-        if options is not None and "reset_mask" in options:
+        masked = options is not None and "reset_mask" in options
+        if masked:
             mask = options.pop("reset_mask")
             if not (
                 isinstance(mask, np.ndarray)
@@ -217,6 +265,8 @@ class MicroPushVectorEnv(VectorEnv):
                 raise ValueError("options['reset_mask'] must select at least one env")
             if self._needs_reset:
                 raise ValueError("reset_mask needs a full reset first")
+        if self._workers is not None:
+            return self._reset_workers(seeds, options, mask, masked)
         items = [(seeds[i], options) if mask[i] else None for i in range(self.num_envs)]
         res = self._run(lambda i, it: None if it is None else self._reset_one(i, *it), items)
         infos: dict[str, Any] = {}
@@ -246,6 +296,8 @@ class MicroPushVectorEnv(VectorEnv):
                 f"autoreset is disabled and envs {done} are done: reset them "
                 "(options={'reset_mask': ...}) before stepping"
             )
+        if self._workers is not None:
+            return self._step_workers(acts)
         autoreset = self._autoreset_envs.copy()
 
         def finish(i: int, out: tuple):
@@ -305,10 +357,15 @@ class MicroPushVectorEnv(VectorEnv):
 
     def render(self) -> tuple[Any, ...]:
         """Each env's :meth:`MicroPushEnv.render` (None without ``render_mode``)."""
+        if self._workers is not None:
+            return self.call("render")
         return tuple(env.render() for env in self.envs)
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
         """Call method ``name`` (or read attribute ``name``) of every env."""
+        if self._workers is not None:
+            parts = self._workers.request("call", [((name, *args), kwargs)] * len(self._shares))
+            return tuple(x for part in parts for x in part)
         out = []
         for env in self.envs:
             attr = getattr(env, name)
@@ -317,6 +374,9 @@ class MicroPushVectorEnv(VectorEnv):
 
     def get_attr(self, name: str) -> tuple[Any, ...]:
         """Attribute ``name`` of every env."""
+        if self._workers is not None:
+            parts = self._workers.request("get_attr", [((name,), {})] * len(self._shares))
+            return tuple(x for part in parts for x in part)
         return tuple(getattr(env, name) for env in self.envs)
 
     def set_attr(self, name: str, values: list[Any] | tuple[Any, ...] | Any) -> None:
@@ -325,16 +385,74 @@ class MicroPushVectorEnv(VectorEnv):
             values = [values] * self.num_envs
         if len(values) != self.num_envs:
             raise ValueError(f"need {self.num_envs} values, got {len(values)}")
+        if self._workers is not None:
+            self._workers.request(
+                "set_attr", [((name, [values[i] for i in idx]), {}) for idx in self._shares]
+            )
+            return
         for env, v in zip(self.envs, values, strict=True):
             setattr(env, name, v)
 
     def close_extras(self, **kwargs: Any) -> None:
-        """Stop the worker threads and close every env (coils at zero)."""
+        """Stop the worker threads or processes and close every env (coils at zero)."""
+        if self._workers is not None:
+            self._workers.close()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
         for env in self.envs:
             env.close()
+
+    # ---------------------------------------------------------------- worker processes
+    def _reset_workers(self, seeds: list, options: dict | None, mask: np.ndarray, masked: bool):
+        """:meth:`reset` of ``parallel="processes"``: each share with a selected env resets
+        those envs (its seeds, and its part of the mask if the caller gave one)."""
+        reqs: list[tuple[tuple, dict] | None] = []
+        for idx in self._shares:
+            if not mask[idx].any():
+                reqs.append(None)
+                continue
+            opts = None if options is None else dict(options)
+            if masked:
+                opts = dict(opts or {}, reset_mask=mask[idx].copy())
+            reqs.append(((), {"seed": [seeds[i] for i in idx], "options": opts}))
+        answers = self._workers.request("reset", reqs)
+        infos = []
+        for k, ans in enumerate(answers):
+            if ans is None:
+                infos.append({})
+                continue
+            self._share_obs[k], info = ans
+            infos.append(info)
+        self._terminations[mask] = self._truncations[mask] = self._autoreset_envs[mask] = False
+        self._needs_reset = False
+        return self._merged_obs(), merge_infos(infos, [len(i) for i in self._shares])
+
+    def _step_workers(self, acts: np.ndarray):
+        """:meth:`step` of ``parallel="processes"``: each share steps its envs' actions."""
+        answers = self._workers.request("step", [((acts[idx],), {}) for idx in self._shares])
+        infos = []
+        for k, (obs, rew, term, trunc, info) in enumerate(answers):
+            idx = self._shares[k]
+            self._share_obs[k] = obs
+            self._rewards[idx], self._terminations[idx], self._truncations[idx] = rew, term, trunc
+            infos.append(info)
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return (
+            self._merged_obs(),
+            self._rewards.copy(),
+            self._terminations.copy(),
+            self._truncations.copy(),
+            merge_infos(infos, [len(i) for i in self._shares]),
+        )
+
+    def _merged_obs(self):
+        self._env_obs = [
+            o
+            for space, obs in zip(self._share_spaces, self._share_obs, strict=True)
+            for o in iterate(space, obs)
+        ]
+        return self._batched_obs()
 
     # ------------------------------------------------------------------------------ helpers
     def _batched_obs(self):
