@@ -15,7 +15,9 @@ parent merges the shares' batched observations and info dicts (:func:`merge_info
 layout of Gymnasium's ``VectorEnv._add_info``).
 
 Processes start with the ``spawn`` method: a fresh interpreter, no inherited threads or GL
-state (forking a process that holds MuJoCo or OpenGL threads is unsafe). A worker's exception
+state (forking a process that holds MuJoCo or OpenGL threads is unsafe); as with any spawned
+pool, a script that builds such a batch at its top level needs the ``if __name__ ==
+"__main__":`` guard (the workers import the main module). A worker's exception
 is sent back and raised in the caller, with the worker's traceback attached as a note.
 """
 
