@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -97,11 +98,14 @@ class PartShape:
         v = cv.transform(self.outline, (0.0, 0.0, theta))
         return float(np.max(v @ np.asarray(direction, dtype=float)))
 
-    @property
+    @cached_property
     def normal_angles(self) -> np.ndarray:
-        """Angles of the outline's outward edge normals in the part frame, rad (k,)."""
+        """Angles of the outline's outward edge normals in the part frame, rad (k,);
+        computed once per shape (every flush-heading query of the planner asks), read-only."""
         nrm = cv.normals(self.outline)
-        return np.arctan2(nrm[:, 1], nrm[:, 0])
+        angles = np.arctan2(nrm[:, 1], nrm[:, 0])
+        angles.flags.writeable = False
+        return angles
 
     @property
     def radius_m(self) -> float:
