@@ -195,9 +195,7 @@ class VideoSink:
     """Records waiting for the worker at most (then :meth:`write` waits)."""
 
     def __init__(self, path: Path, cam, overlay, threshold_N: float, axis: str, scale: float):
-        import queue
-        import threading
-
+        from ufsmm_sim.queue_worker import QueueWorker
         from ufsmm_sim.video import H264Writer
 
         self.composer = VideoComposer(scale)
@@ -205,49 +203,34 @@ class VideoSink:
         self.threshold_N, self.axis, self.scale = threshold_N, axis, scale
         vw, vh = round(cam.width_px * scale), round(cam.height_px * scale)
         self._w = H264Writer(path, cam.fps, (vw, vh))
-        self._error: BaseException | None = None
         self._reported = False
-        self._queue: queue.Queue = queue.Queue(maxsize=self.QUEUE_RECORDS)
-        self._thread = threading.Thread(target=self._work, name="video-sink", daemon=True)
-        self._thread.start()
+        self._worker = QueueWorker(self._encode, name="video-sink", maxsize=self.QUEUE_RECORDS)
 
     def write(self, rec) -> None:
         if rec.frame is None:
             return
         self._raise_if_failed()
-        if not self._thread.is_alive():
+        if not self._worker.alive:
             raise RuntimeError("VideoSink.write after close")
-        if self._error is None:
-            self._queue.put(rec)
+        if self._worker.error is None:
+            self._worker.put(rec)
 
-    def _work(self) -> None:
-        """The worker: compose, overlay and encode queued records until the ``None`` mark;
-        after a failure it only drains the queue."""
-        while True:
-            rec = self._queue.get()
-            if rec is None:
-                return
-            if self._error is not None:
-                continue
-            try:
-                view = self.composer.compose(rec.frame, rec.full_frame)
-                img = self.overlay(
-                    view, rec.reading, self.threshold_N, rec.parts, scale=self.scale, mode=self.axis
-                )
-                self._w.write(img)
-            except BaseException as exc:  # handed to the loop's thread
-                self._error = exc
+    def _encode(self, rec) -> None:
+        """On the worker thread: compose, overlay and encode one record."""
+        view = self.composer.compose(rec.frame, rec.full_frame)
+        img = self.overlay(
+            view, rec.reading, self.threshold_N, rec.parts, scale=self.scale, mode=self.axis
+        )
+        self._w.write(img)
 
     def _raise_if_failed(self) -> None:
         """Raise the worker's failure in this thread, once."""
-        if self._error is not None and not self._reported:
+        if self._worker.error is not None and not self._reported:
             self._reported = True
-            raise self._error
+            raise self._worker.error
 
     def close(self) -> None:
-        if self._thread.is_alive():
-            self._queue.put(None)
-            self._thread.join()
+        self._worker.close()
         try:
             self._w.close()
         finally:

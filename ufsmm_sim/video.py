@@ -17,14 +17,14 @@ the system allows it. Frames reach the file in the order written.
 from __future__ import annotations
 
 import functools
-import queue
 import shutil
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
+
+from ufsmm_sim.queue_worker import QueueWorker
 
 
 @functools.cache
@@ -133,27 +133,14 @@ class H264Writer:
             raise OSError(f"cannot start ffmpeg for {self.path}: {exc}") from exc
         _widen_pipe(self._proc.stdin, 3 * w * h)
         self.frames = 0
-        self._error: BaseException | None = None
-        self._queue: queue.Queue[bytes | None] = queue.Queue(maxsize=self.QUEUE_FRAMES)
-        self._thread = threading.Thread(
-            target=self._feed, name=f"h264-writer {self.path.name}", daemon=True
+        # frames into ffmpeg's stdin on a worker thread; after a failure it keeps draining
+        # (write never blocks on a dead encoder) and leaves the error for the caller
+        self._worker = QueueWorker(
+            self._proc.stdin.write,
+            name=f"h264-writer {self.path.name}",
+            maxsize=self.QUEUE_FRAMES,
+            catch=(BrokenPipeError, OSError, ValueError),
         )
-        self._thread.start()
-
-    def _feed(self) -> None:
-        """The writer thread: queued frames into ffmpeg's stdin until the ``None`` mark.
-        After a failure it keeps draining the queue (so :meth:`write` never blocks on a
-        dead encoder) and leaves the error for the caller's thread."""
-        while True:
-            data = self._queue.get()
-            if data is None:
-                return
-            if self._error is not None:
-                continue
-            try:
-                self._proc.stdin.write(data)
-            except (BrokenPipeError, OSError, ValueError) as exc:
-                self._error = exc
 
     def write(self, rgb: np.ndarray) -> None:
         """Append one frame, uint8 (height, width, 3) RGB of the writer's size."""
@@ -164,35 +151,35 @@ class H264Writer:
                 f"{self.size[0]} x 3"
             )
         self._raise_if_failed()
-        if not self._thread.is_alive():
+        if not self._worker.alive:
             raise OSError(f"{self.path} is closed")
-        self._queue.put(a.tobytes())  # a copy: the caller may reuse its array
+        self._worker.put(a.tobytes())  # a copy: the caller may reuse its array
         self.frames += 1
 
     def _raise_if_failed(self) -> None:
-        if self._error is not None:
+        if self._worker.error is not None:
             raise OSError(
                 f"ffmpeg stopped while writing {self.path}: {self._stderr()}"
-            ) from self._error
+            ) from self._worker.error
 
     def close(self) -> None:
         """Finish the file. Safe to call twice."""
         if self._proc.stdin is None or self._proc.stdin.closed:
             return
-        if self._thread.is_alive():
-            self._queue.put(None)
-            self._thread.join()
+        self._worker.close()
         try:
             self._proc.stdin.close()
         except OSError:
             pass
         rc = self._proc.wait()
-        err = self._stderr() if rc != 0 or self._error is not None else ""
+        err = self._stderr() if rc != 0 or self._worker.error is not None else ""
         self._proc.stderr.close()
         if rc != 0:
             raise OSError(f"ffmpeg failed writing {self.path} (exit {rc}): {err}")
-        if self._error is not None:
-            raise OSError(f"ffmpeg stopped while writing {self.path}: {err}") from self._error
+        if self._worker.error is not None:
+            raise OSError(
+                f"ffmpeg stopped while writing {self.path}: {err}"
+            ) from self._worker.error
 
     def _stderr(self) -> str:
         try:
