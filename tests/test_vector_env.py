@@ -123,11 +123,14 @@ def test_batch_is_bit_identical_to_single_envs(parallel, threads, kwargs):
             env.close()
 
 
+@pytest.mark.parametrize("parallel", ["threads", "processes"])
 @pytest.mark.parametrize("mode", ["NextStep", pytest.param("SameStep", marks=pytest.mark.slow)])
-def test_autoreset_and_infos_match_gymnasium_sync_vector_env(mode):
+def test_autoreset_and_infos_match_gymnasium_sync_vector_env(mode, parallel):
     """Against Gymnasium's SyncVectorEnv of the same single envs, over several episodes
     (truncated after 6 steps), in both autoreset modes: observations, rewards, flags and the
-    whole info dict (masks, final_obs / final_info) bit-identical."""
+    whole info dict (masks, final_obs / final_info) bit-identical; for the batch from
+    ``make_vec`` (2 worker threads) and for ``parallel="processes"`` (2 worker processes,
+    shares of 2 envs and 1, their infos merged)."""
     rng = np.random.default_rng(182)
     n, steps = 3, 15
     ref = gym.make_vec(
@@ -137,9 +140,20 @@ def test_autoreset_and_infos_match_gymnasium_sync_vector_env(mode):
         vector_kwargs={"autoreset_mode": AutoresetMode(mode)},
         max_episode_steps=6,
     )
-    venv = gym.make_vec("ufsmm_sim/Push-v0", num_envs=n, max_episode_steps=6, autoreset_mode=mode)
+    if parallel == "threads":
+        venv = gym.make_vec(
+            "ufsmm_sim/Push-v0", num_envs=n, max_episode_steps=6, autoreset_mode=mode
+        )
+    else:
+        venv = PushVectorEnv(
+            n, parallel="processes", num_processes=2, max_episode_steps=6, autoreset_mode=mode
+        )
     try:
-        assert isinstance(venv, PushVectorEnv) and venv.num_threads == 2
+        assert isinstance(venv, PushVectorEnv)
+        if parallel == "threads":
+            assert venv.num_threads == 2
+        else:
+            assert venv.num_processes == 2 and [len(s) for s in venv._shares] == [2, 1]
         seed = int(rng.integers(0, 2**31))
         _assert_same(venv.reset(seed=seed), ref.reset(seed=seed), "reset")
         acts = _actions(rng, n, steps)
@@ -224,40 +238,6 @@ def test_a_worker_failure_surfaces_in_the_caller():
         assert venv.envs[0].sim.state().t_s == pytest.approx(0.025)
     finally:
         venv.close()
-
-
-@pytest.mark.parametrize("mode", ["NextStep", pytest.param("SameStep", marks=pytest.mark.slow)])
-def test_worker_processes_match_gymnasium_sync_vector_env(mode):
-    """``parallel="processes"``: 3 envs in 2 worker processes (shares of 2 and 1) against
-    Gymnasium's SyncVectorEnv of the single envs, over several truncated episodes: the whole
-    output (observations, rewards, flags, infos with their masks) bit-identical."""
-    rng = np.random.default_rng(1823)
-    n, steps = 3, 15
-    ref = gym.make_vec(
-        "ufsmm_sim/Push-v0",
-        num_envs=n,
-        vectorization_mode="sync",
-        vector_kwargs={"autoreset_mode": AutoresetMode(mode)},
-        max_episode_steps=6,
-    )
-    venv = PushVectorEnv(
-        n, parallel="processes", num_processes=2, max_episode_steps=6, autoreset_mode=mode
-    )
-    try:
-        assert venv.num_processes == 2 and [len(s) for s in venv._shares] == [2, 1]
-        seed = int(rng.integers(0, 2**31))
-        _assert_same(venv.reset(seed=seed), ref.reset(seed=seed), "reset")
-        acts = _actions(rng, n, steps)
-        resets = 0
-        for t in range(steps):
-            got = venv.step(acts[t])
-            _assert_same(got, ref.step(acts[t]), f"step {t}")
-            resets += int(np.sum(got[3]))
-        assert resets >= 2 * n
-        assert venv.get_attr("force_source") == ("truth",) * n
-    finally:
-        venv.close()
-        ref.close()
 
 
 @pytest.mark.slow
