@@ -488,31 +488,55 @@ def _least_squares(prob, x, free, which, h, max_nfev, bounds, xtol=3e-3, ftol=1e
     return f.full(sol.x), sol
 
 
+def _coarse_then_fine(evaluate, lo: float, hi: float, n_coarse: int):
+    """The grid both line searches use: ``n_coarse`` points over ``[lo, hi]``, then the 4
+    midway and third-way points either side of the best (each set one call of ``evaluate``,
+    i.e. one parallel batch).
+
+    Parameters
+    ----------
+    evaluate : callable
+        ``evaluate(ss) -> (costs (len(ss),), extras (len(ss) items))`` at the grid points
+        ``ss`` (log scales along the search direction).
+
+    Returns
+    -------
+    grid, cost : ndarray
+        Every point evaluated and its cost, sorted by grid position.
+    extras : list
+        ``evaluate``'s extras in the same order.
+    at_edge : bool
+        Whether the coarse grid's best point was one of its ends.
+    """
+    coarse = np.linspace(lo, hi, n_coarse)
+    c_coarse, ex_coarse = evaluate(coarse)
+    j = int(np.argmin(c_coarse))
+    step = coarse[1] - coarse[0]
+    fine = coarse[j] + np.linspace(-step, step, 7)[[1, 2, 4, 5]]
+    c_fine, ex_fine = evaluate(fine)
+    grid = np.concatenate([coarse, fine])
+    cost = np.concatenate([c_coarse, c_fine])
+    extras = list(ex_coarse) + list(ex_fine)
+    order = np.argsort(grid)
+    return grid[order], cost[order], [extras[i] for i in order], bool(j in (0, n_coarse - 1))
+
+
 def _scan(
     prob, x, direction, which, bounds, span=(0.4, 2.5), n_coarse: int = 11
 ) -> tuple[np.ndarray, dict]:
     """Grid search along ``direction`` (log scales) on segments ``which``: ``n_coarse``
-    points over ``span`` (factors of the start), then 7 around the best, then the parabola
-    through the best points. Every grid of a pass is one parallel batch."""
-    lo, hi = math.log(span[0]), math.log(span[1])
+    points over ``span`` (factors of the start), then 4 around the best
+    (:func:`_coarse_then_fine`), then the parabola through the best points."""
     x = np.asarray(x, float)
 
     def costs(ss):
         blocks = prob.blocks([x + direction * s for s in ss], which)
         per_seg = np.array([[0.5 * float(r @ r) for r in b] for b in blocks])
-        return per_seg.sum(axis=1), per_seg
+        return per_seg.sum(axis=1), list(per_seg)
 
-    coarse = np.linspace(lo, hi, n_coarse)
-    c_coarse, seg_coarse = costs(coarse)
-    j = int(np.argmin(c_coarse))
-    step = coarse[1] - coarse[0]
-    fine = coarse[j] + np.linspace(-step, step, 7)[[1, 2, 4, 5]]
-    c_fine, seg_fine = costs(fine)
-    grid = np.concatenate([coarse, fine])
-    cost = np.concatenate([c_coarse, c_fine])
-    per_seg = np.concatenate([seg_coarse, seg_fine])
-    order = np.argsort(grid)
-    grid, cost, per_seg = grid[order], cost[order], per_seg[order]
+    grid, cost, per_seg, at_edge = _coarse_then_fine(
+        costs, math.log(span[0]), math.log(span[1]), n_coarse
+    )
     s_best = _parabola_min(grid, cost)
     bl, bh = math.log(bounds[0]), math.log(bounds[1])
     # keep every moved parameter inside the bounds
@@ -524,8 +548,8 @@ def _scan(
         "grid_log_scale": grid.tolist(),
         "cost": cost.tolist(),
         "best_scale": math.exp(s_best),
-        "per_segment_cost": per_seg,
-        "at_edge": bool(j in (0, len(coarse) - 1)),
+        "per_segment_cost": np.array(per_seg),
+        "at_edge": at_edge,
     }
     return x + direction * s_best, info
 
@@ -543,9 +567,10 @@ def _profile_scan(
     """Grid along parameter ``k``'s profile: at each point ``x + s direction`` every other
     parameter is re-fitted by one Gauss-Newton step on the residuals there (Jacobian ``J``'s
     other columns), and the profile cost is the cost at the re-fitted point. ``n_coarse``
-    points over ``span`` (factors of parameter ``k``), then 4 around the best, then the
-    parabola through the best points, whose re-fitted point is kept if it is no worse than
-    the best grid point's. Every pass is two parallel batches (the grid, its re-fits).
+    points over ``span`` (factors of parameter ``k``), then 4 around the best
+    (:func:`_coarse_then_fine`), then the parabola through the best points, whose re-fitted
+    point is kept if it is no worse than the best grid point's. Every pass is two parallel
+    batches (the grid, its re-fits).
 
     Why the re-fit: the linearised direction alone (:func:`profile_direction`) is only as
     good as the Jacobian it comes from, and friction's column is at the objective's
@@ -572,17 +597,13 @@ def _profile_scan(
         res2 = prob.residuals(out)
         return out, np.array([0.5 * float(r @ r) for r in res2])
 
-    coarse = np.linspace(math.log(span[0]), math.log(span[1]), n_coarse)
-    pts_c, c_coarse = refit(coarse)
-    j = int(np.argmin(c_coarse))
-    step = coarse[1] - coarse[0]
-    fine = coarse[j] + np.linspace(-step, step, 7)[[1, 2, 4, 5]]
-    pts_f, c_fine = refit(fine)
-    grid = np.concatenate([coarse, fine])
-    cost = np.concatenate([c_coarse, c_fine])
-    pts = pts_c + pts_f
-    order = np.argsort(grid)
-    grid, cost, pts = grid[order], cost[order], [pts[i] for i in order]
+    def evaluate(ss):
+        pts, cost = refit(ss)
+        return cost, pts
+
+    grid, cost, pts, at_edge = _coarse_then_fine(
+        evaluate, math.log(span[0]), math.log(span[1]), n_coarse
+    )
     ib = int(np.argmin(cost))
     best, best_cost = pts[ib], float(cost[ib])
     s_par = _parabola_min(grid, cost)
@@ -595,7 +616,7 @@ def _profile_scan(
         "cost": cost.tolist(),
         "best_scale": math.exp(float(best[k] - x[k])),
         "best_cost": best_cost,
-        "at_edge": bool(j in (0, len(coarse) - 1)),
+        "at_edge": at_edge,
     }
     return best, info
 
