@@ -194,8 +194,11 @@ def main() -> None:
                     pids=lambda env: [p.pid for p in env.processes],
                 )
             )
-        for r in runners:  # warm-up (field-map blocks, allocator warm starts)
-            r.measure(max(8, args.steps // 8))
+        # warm-up (field-map blocks, allocator warm starts): a whole measurement each, since
+        # worker processes build their own field-map blocks, which the in-process runners
+        # share with each other
+        for r in runners:
+            r.measure(args.steps)
             r.wall.clear()
             r.cpu.clear()
         for _ in range(args.repeats):

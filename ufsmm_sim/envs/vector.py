@@ -164,7 +164,7 @@ class MicroPushVectorEnv(VectorEnv):
                 num_threads=1,
                 autoreset_mode=mode,
                 copy=False,
-                parallel="step",
+                parallel="physics",  # one thread: each env's step split as in a serial batch
             )
             self._workers = WorkerPool(self._shares, cls, sub_kwargs)
             first_info = self._workers.info

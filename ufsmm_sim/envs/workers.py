@@ -6,9 +6,11 @@ hold bookkeeping, the observation: ``benchmarks/results/vector_env.md``), which 
 so threads overlap only the compiled, GIL-free share of a step. Gymnasium's own
 ``AsyncVectorEnv`` runs one env per process and pays a message per env per step, about as
 much as a ~0.7 ms step itself; here one message per *worker* per step carries a whole share of
-envs (N / workers steps of work), so the messages cost a few percent.
+envs (N / workers steps of work). A batch step still pays ~1 ms of pickling, waking the
+workers and merging their answers, so the gain grows with N: x1.5 over a serial batch at
+N = 64 on 2 cores, x1.1 at N = 8 (benchmarks/results/vector_env.md).
 
-Each worker builds ``MicroPushVectorEnv(n_k, parallel="step", num_threads=1, ...)`` of the
+Each worker builds ``MicroPushVectorEnv(n_k, num_threads=1, ...)`` (a serial batch) of the
 same env class and arguments, and the parent sends it the same per-env seeds and actions a
 serial batch would give those envs, so the batch stays bit-identical to N single envs. The
 parent merges the shares' batched observations and info dicts (:func:`merge_infos`, the
