@@ -120,7 +120,7 @@ def render_parts(sim: SimBackend, roi, n: int, repeats: int) -> tuple[list, ...]
     try:
         t_upd = times_ms(upd, n, repeats)
         upd()
-        t_bend = times_ms(lambda: twin._bend_spring(rend.scene), n, repeats)
+        t_bend = times_ms(lambda: twin._bend_spring(rend), n, repeats)
         t_ren = times_ms(rend.render, n, repeats)
         t_abs = times_ms(absorbance, n, repeats)
         t_abs = [a - u for a, u in zip(t_abs, t_upd, strict=True)]

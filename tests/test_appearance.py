@@ -12,9 +12,9 @@ bound). The reference image is read in place, never copied.
 
 Measured (robot 2, default effects): the rig's robot is 78 px wide (9.36 um per px), the
 twin's 118-119 sensor px (730 um / 6.17 um). Backlight 239 vs 237-239, gradient 1.00 vs
-0.97-1.01 DN per 100 px (centred crop), spring contrast 0.52 vs 0.47, fiducial contrast 0.46
-vs 0.50; fiducial diameter 7.5 px (70 um) vs 8.8-9.3 px for the twin's d2 = 80 um disc,
-+18 to +24 %: a strict xfail below. The paper's own masks 2 and 3 of the same frame give
+1.00-1.04 DN per 100 px (centred crop), spring contrast 0.52 vs 0.47, fiducial contrast 0.46
+vs 0.50; fiducial diameter 7.5 px (70 um) vs 8.7-9.1 px for the twin's d2 = 80 um disc,
++17 to +22 %: a strict xfail below. The paper's own masks 2 and 3 of the same frame give
 7.9 and 7.7 px (74 and 72 um), so the rig's fiducials are 68-74 um, nearer d2 = 80 than
 any other of Fig. 2's labels (d1 = 45, l1 = 50): the geometry keeps d2.
 """
@@ -112,9 +112,13 @@ def test_backlight_gradient_within_15_percent(reference):
 @pytest.mark.xfail(
     strict=True,
     reason="issue 14 item 5: the twin's fiducial is drawn at the geometry's d2 = 80 um "
-    "(models/robot_geometry.yaml): 8.8 px at the reference's scale (the robot's width) "
+    "(models/robot_geometry.yaml): 8.7-9.1 px at the reference's scale (the robot's width) "
     "against the rig's 7.5 px (70 um; the paper's own masks 72-74 um); no Fig. 2 label is "
-    "nearer, and drawing the size measured here would test the figure against itself",
+    "nearer, and drawing the size measured here would test the figure against itself. Two "
+    "explanations failed: a PDMS dome (Beer-Lambert through a paraboloid cap) predicts "
+    "7.2-8.0 px but its pale rim contradicts the rig's radial profile (branch wave2-dome6); "
+    "the published figure's JPEG chroma subsampling (4:2:0, quality 50-95) makes the twin's "
+    "reading larger (9.0-9.6 px), not smaller",
 )
 def test_fiducial_diameter_within_15_percent(reference):
     ref_rgb, ref = reference

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from ufsmm_sim.camera import CameraEffects, px_to_world, world_to_px
-from ufsmm_sim.catalog import load_rig
+from ufsmm_sim.catalog import load_rig, load_robot
 from ufsmm_sim.sim import SimBackend
 from ufsmm_sim.tracking.colours import FIDUCIAL_HSV, SPRING_HSV
 
@@ -240,6 +240,31 @@ def _raster(polys, pose, cam, shape):
     local = to_robot(pose, px_to_world(np.c_[cc.ravel(), rr.ravel()].astype(float), cam))
     m[r0:r1, c0:c1] = contains_xy(u, local[:, 0], local[:, 1]).reshape(cc.shape)
     return m
+
+
+def test_spring_mesh_outlines_are_the_drawn_pieces():
+    """The one mesh the camera draws the spring with (``SpringDrawing.corners``, moved by
+    numpy) against the pieces built independently with shapely (rotated about their centres,
+    the probe's moved by the deflection): the same outlines to 1e-12 m, for random robots
+    and deflections within the stops, counter-clockwise (the top faces face the camera)."""
+    from shapely.geometry import Polygon
+
+    from ufsmm_sim.geometry import robot_shape
+    from ufsmm_sim.spring_drawing import spring_drawing
+
+    rng = np.random.default_rng(1814)
+    for rid in rng.choice(np.arange(1, 8), 3, replace=False):
+        robot = load_robot(int(rid))
+        dr = spring_drawing(robot_shape(robot).spring_meander)
+        d = rng.uniform(-1, 1, 2) * np.asarray(robot.deflection_limit_m)
+        fixed, probe, driven = _spring_pieces(robot, d)
+        want = [*fixed, *probe, *driven]
+        got = dr.corners(d)
+        assert got.shape == (dr.n_pieces, 4, 2) == (len(want), 4, 2)
+        for poly, quad in zip(want, got, strict=True):
+            q = Polygon(quad)
+            assert q.exterior.is_ccw
+            assert poly.symmetric_difference(q).area < 1e-18, (rid, poly, quad)
 
 
 def test_spring_bends_with_the_deflection():

@@ -325,7 +325,7 @@ class CameraTwin:
             if n == 1:
                 mj.mj_camlight(m, d)
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
-                self._bend_spring(rend.scene)
+                self._bend_spring(rend)
                 backlight = self._absorbance_scene(rend.scene)
                 if backlight is not None and light is not None:
                     return self._render_once(rend, backlight, light), True
@@ -348,7 +348,7 @@ class CameraTwin:
                 mj.mj_kinematics(m, d)
                 mj.mj_camlight(m, d)
                 rend.update_scene(d, camera=self._cam_id, scene_option=self._option)
-                self._bend_spring(rend.scene)
+                self._bend_spring(rend)
                 backlight = self._absorbance_scene(rend.scene)
                 if k == 0:
                     back0 = backlight
@@ -406,65 +406,49 @@ class CameraTwin:
         return buf
 
     def _init_spring(self) -> None:
-        """Look up the drawn spring's driven geoms (:mod:`ufsmm_sim.spring_drawing`)."""
+        """Look up the drawn spring's mesh (:mod:`ufsmm_sim.spring_drawing`, one mesh geom on
+        the robot body) and the map from the robot frame to the mesh's compiled frame."""
         mj, m = self._mj, self.sim.model
+        from ufsmm_sim.model import SPRING_MESH
+
         self._spring = spring_drawing(robot_shape(self.sim.robot).spring_meander)
-        ids = [mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, n) for n in self._spring.driven_names]
-        if any(i < 0 for i in ids):
-            raise RuntimeError("the model lacks the drawn spring's geoms (spring_drawing)")
-        self._spring_geom = {gid: k for k, gid in enumerate(ids)}
-        self._spring_ids = ids
+        mesh = mj.mj_name2id(m, mj.mjtObj.mjOBJ_MESH, SPRING_MESH)
+        geom = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, SPRING_MESH)
+        if mesh < 0 or geom < 0:
+            raise RuntimeError(f"the model lacks the drawn spring's mesh {SPRING_MESH!r}")
+        adr, nv = int(m.mesh_vertadr[mesh]), int(m.mesh_vertnum[mesh])
+        if nv != 4 * self._spring.n_pieces:
+            raise RuntimeError(
+                f"the drawn spring's mesh has {nv} vertices, not 4 per piece "
+                f"({4 * self._spring.n_pieces}): MuJoCo merged some"
+            )
+        # MuJoCo moves a mesh's vertices to its centroid and principal axes and puts the
+        # inverse into the geom's frame: a robot-frame point v is vertex R^T (v - p)
+        rot = np.empty(9)
+        mj.mju_quat2Mat(rot, m.geom_quat[geom])
+        rot, pos = rot.reshape(3, 3), m.geom_pos[geom].copy()
+        rest = (self._spring.vertices((0.0, 0.0)) * U.LENGTH - pos) @ rot
+        err = float(np.max(np.abs(rest - m.mesh_vert[adr : adr + nv])))
+        if err > 1e-4:  # MuJoCo units (mm): float32 vertices hold ~1e-7 of the ~1 mm span
+            raise RuntimeError(f"the drawn spring's mesh frame is not the expected one ({err})")
+        self._spring_mesh = (mesh, adr, nv, rot, pos)
         self._robot_bid = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "robot")
         self._probe_bid = mj.mj_name2id(m, mj.mjtObj.mjOBJ_BODY, "probe")
 
-    def _bend_spring(self, scene) -> None:
-        """Place the spring's driven geoms of ``scene`` (an updated ``mjvScene``) for the
-        probe's deflection at this instant: the probe body's offset from the robot body, in
-        the robot frame (so every sub-exposure of the motion blur gets its own)."""
-        if not self._spring_geom:
-            return
-        d = self.sim.data
-        rot = d.xmat[self._robot_bid].reshape(3, 3)
-        p0 = d.xpos[self._robot_bid]
-        defl = rot.T @ (d.xpos[self._probe_bid] - p0) / U.LENGTH
-        cen, ang, half = self._spring.driven(defl[:2])
-        zc, hz = self._spring.z
-        n = len(ang)
-        local = np.empty((n, 3))
-        local[:, :2], local[:, 2] = cen, zc
-        local *= U.LENGTH
-        pos = p0 + local @ rot.T
-        c, s = np.cos(ang), np.sin(ang)
-        rz = np.zeros((n, 3, 3))
-        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = c, -s, s, c, 1.0
-        mats = (rot @ rz).reshape(n, 9)
-        size = np.empty((n, 3))
-        size[:, :2], size[:, 2] = half, hz
-        size *= U.LENGTH
-        for g, k in self._spring_slots(scene):
-            g.pos[:] = pos[k]
-            g.mat[:] = mats[k].reshape(3, 3)
-            g.size[:] = size[k]
-
-    def _spring_slots(self, scene) -> list:
-        """``(mjvGeom, k)`` of the driven spring geoms in ``scene``. mjv_updateScene adds the
-        model's geoms in a fixed order, so the slots found once are checked (object id) and
-        kept; looking them up among all the scene's geoms cost ~0.3 ms a frame."""
-        geom_kind = self._mj.mjtObj.mjOBJ_GEOM
-        key = (id(scene), scene.ngeom)
-        cached = self.__dict__.get("_slots")
-        if cached is not None and cached[0] == key:
-            slots = [(scene.geoms[j], k) for j, k in cached[1]]
-            if all(g.objid == self._spring_ids[k] for g, k in slots):
-                return slots
-        found = []
-        for j in range(scene.ngeom):
-            g = scene.geoms[j]
-            k = self._spring_geom.get(g.objid) if g.objtype == geom_kind else None
-            if k is not None:
-                found.append((j, k))
-        self._slots = (key, found)
-        return [(scene.geoms[j], k) for j, k in found]
+    def _bend_spring(self, rend) -> None:
+        """Move the drawn spring's mesh to the probe's deflection at this instant (the probe
+        body's offset from the robot body, in the robot frame, so every sub-exposure of the
+        motion blur gets its own) and upload it to ``rend``'s GL context."""
+        mj, m, d = self._mj, self.sim.model, self.sim.data
+        ctx, gl = getattr(rend, "_mjr_context", None), getattr(rend, "_gl_context", None)
+        if ctx is None or gl is None:
+            raise RuntimeError("cannot bend the drawn spring: the renderer has no GL context")
+        rot_b = d.xmat[self._robot_bid].reshape(3, 3)
+        defl = rot_b.T @ (d.xpos[self._probe_bid] - d.xpos[self._robot_bid]) / U.LENGTH
+        mesh, adr, nv, rot, pos = self._spring_mesh
+        m.mesh_vert[adr : adr + nv] = (self._spring.vertices(defl[:2]) * U.LENGTH - pos) @ rot
+        gl.make_current()
+        mj.mjr_uploadMesh(m, ctx, mesh)
 
     def _absorbance_scene(self, scene) -> tuple[float, float, float, float] | None:
         """Turn ``scene`` (an updated ``mjvScene``) into its absorbance drawing: the floor

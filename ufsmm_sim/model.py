@@ -60,7 +60,7 @@ from ufsmm_sim import units as U
 from ufsmm_sim.catalog import Rig, Robot
 from ufsmm_sim.geometry import Box, robot_shape
 from ufsmm_sim.scene import PartSpec, SceneSpec, polygon_centroid
-from ufsmm_sim.spring_drawing import spring_drawing
+from ufsmm_sim.spring_drawing import box_mesh, spring_drawing
 
 SILICON_DENSITY = 2329.0
 NICKEL_DENSITY = 8908.0
@@ -108,6 +108,7 @@ FOOT_RADIUS_M = 10e-6
 underside is). Only its position and friction matter (see :func:`floor_contact`)."""
 
 FIDUCIAL_HEIGHT_M = 2e-6  # a thin PDMS disc on top of the silicon
+SPRING_MESH = "spring_drawn"  # the drawn spring's mesh and its geom (ufsmm_sim.camera bends it)
 
 VERTICAL_FILM_FACTOR = 1e4
 """The robot's vertical (z) damping as a multiple of its Couette drag ``mu A / h``. Lifting a
@@ -393,7 +394,7 @@ def build_model(robot: Robot, rig: Rig, scene: SceneSpec | None = None) -> Model
         resolution=f"{cam.width_px} {cam.height_px}",
     )
     _add_dish_wall(world, rig)
-    info = _add_robot(world, robot, rig, solref)
+    info = _add_robot(world, asset, robot, rig, solref)
     part_drag = {}
     for p in scene.parts:
         part_drag[p.name] = _add_part(world, asset, p, rig)
@@ -455,7 +456,7 @@ def _add_dish_wall(world: ET.Element, rig: Rig) -> None:
         )
 
 
-def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
+def _add_robot(world: ET.Element, asset: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
     g = robot.geometry
     mu, h = rig.dish.fluid_viscosity_Pa_s, rig.substrate.film_gap_m
     rho_f = rig.dish.fluid_density_kg_m3
@@ -503,17 +504,24 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
     for b in frame:
         _geom_box(rb, b, material="silicon", **visual)
     _geom_box(rb, shape.ni, material="nickel", **visual)
-    # the drawn spring (ufsmm_sim.spring_drawing): the outer legs bonded to the frame and
-    # the U-turn pieces that the camera twin bends with the deflection on the body, the arms
-    # on the probe (below)
+    # the drawn spring (ufsmm_sim.spring_drawing): every piece (the outer legs bonded to the
+    # frame, the U-turns, the corners and arms the probe carries) as the top faces of one
+    # mesh on the body (spring_drawing.TOP_FACES says why the top suffices), at rest; the camera twin moves its vertices to the probe's deflection before
+    # each render. One mesh is one draw call: as ~80 box geoms the spring cost llvmpipe ~10 us
+    # each per render, ~0.8 ms of a 512 px window's ~3 ms
     drawing = spring_drawing(shape.spring_meander)
-    rest = zip(
-        (*drawing.fixed, *drawing.driven_rest),
-        (*drawing.fixed_angles, *drawing.driven_rest_angles),
-        strict=True,
+    verts, faces = box_mesh(drawing.corners((0.0, 0.0)), drawing.z[0] + drawing.z[1])
+    ET.SubElement(
+        asset,
+        "mesh",
+        name=SPRING_MESH,
+        vertex=_mm(verts.ravel()),
+        face=" ".join(str(int(i)) for i in faces.ravel()),
+        inertia="shell",  # a surface (the pieces' top faces): no volume
     )
-    for b, ang in rest:
-        _geom_box(rb, b, material="spring", quat=_quat_z(ang), **visual)
+    ET.SubElement(
+        rb, "geom", name=SPRING_MESH, type="mesh", mesh=SPRING_MESH, material="spring", **visual
+    )
     _fiducial(rb, "fiducial_body", g.body_fiducial, fr, "fid_body", t)
     # -- collision: the frame and the spring's envelope meet parts and obstacles
     for b in (*frame, shape.spring_region):
@@ -560,8 +568,6 @@ def _add_robot(world: ET.Element, robot: Robot, rig: Rig, solref: str) -> dict:
         )
     for b in probe:
         _geom_box(pb, b, material="silicon", **visual)
-    for b, ang in zip(drawing.probe, drawing.probe_angles, strict=True):
-        _geom_box(pb, b, material="spring", quat=_quat_z(ang), **visual)
     ET.SubElement(
         pb,
         "geom",

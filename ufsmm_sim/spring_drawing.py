@@ -61,6 +61,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -70,7 +71,10 @@ __all__ = [
     "JOINT_OVERLAP_M",
     "MAX_MITRE_TURN_RAD",
     "SPRING_LIFT_M",
+    "TOP_FACES",
     "SpringDrawing",
+    "box_corners",
+    "box_mesh",
     "spring_drawing",
 ]
 
@@ -111,19 +115,18 @@ class SpringDrawing:
     ----------
     fixed : tuple of Box
         Pieces bonded to the frame (the outer legs and the outer turns' bonded flanks), at
-        rest: drawn on the robot body, each turned about z by ``fixed_angles``.
+        rest, each turned about z by ``fixed_angles``.
     fixed_angles : tuple of float
         Rotation of each fixed piece about z from the robot's x axis, rad.
     probe : tuple of Box
-        Pieces that move rigidly with the probe (the inner corners and the arms), at rest:
-        drawn on the probe body, so MuJoCo carries them; turned by ``probe_angles``.
+        Pieces that move rigidly with the probe (the inner corners and the arms), at rest,
+        turned by ``probe_angles``; :meth:`corners` moves them by the deflection.
     probe_angles : tuple of float
     driven_names : tuple of str
-        Names of the visual geoms :meth:`driven` places each frame, in its order: per side
-        the bending U-turns' pieces.
+        Names of the bending pieces (per side the U-turns' pieces), in :meth:`driven`'s order.
     driven_rest : tuple of Box
-        Those geoms at zero deflection (what the model is built with), each turned about z
-        by the matching ``driven_rest_angles``.
+        Those pieces at zero deflection, each turned about z by the matching
+        ``driven_rest_angles``.
     driven_rest_angles : tuple of float
         Rotation of each rest piece about z from the robot's x axis, rad.
     z : (float, float)
@@ -163,6 +166,86 @@ class SpringDrawing:
             an.append(ang[c.moving])
             hs.append(half[c.moving])
         return np.concatenate(cs), np.concatenate(an), np.concatenate(hs)
+
+    @property
+    def n_pieces(self) -> int:
+        """Every drawn piece: bonded, probe-borne and bending."""
+        return len(self.fixed) + len(self.probe) + len(self.driven_names)
+
+    @cached_property
+    def _rigid(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Centres (k, 2), angles (k,), half sizes (k, 2) of the bonded then the probe-borne
+        pieces at rest, and which are probe-borne (k,)."""
+        boxes = (*self.fixed, *self.probe)
+        cen = np.array([b.centre[:2] for b in boxes], dtype=float).reshape(-1, 2)
+        half = np.array([b.half[:2] for b in boxes], dtype=float).reshape(-1, 2)
+        ang = np.array((*self.fixed_angles, *self.probe_angles), dtype=float)
+        on_probe = np.r_[np.zeros(len(self.fixed), bool), np.ones(len(self.probe), bool)]
+        return cen, ang, half, on_probe
+
+    def corners(self, deflection_m) -> np.ndarray:
+        """Outline of every drawn piece at deflection ``(dx, dy)`` m, robot frame: the bonded
+        pieces at rest, the probe-borne ones moved by the deflection, then the bending ones
+        (:meth:`driven`), each counter-clockwise; shape (:attr:`n_pieces`, 4, 2), m."""
+        d = np.asarray([float(v) for v in deflection_m], dtype=float)
+        cen, ang, half, on_probe = self._rigid
+        dc, da, dh = self.driven(d)
+        return box_corners(
+            np.concatenate([cen + on_probe[:, None] * d, dc]),
+            np.concatenate([ang, da]),
+            np.concatenate([half, dh]),
+        )
+
+    def vertices(self, deflection_m) -> np.ndarray:
+        """The drawn spring as one mesh at deflection ``(dx, dy)``: :func:`box_mesh`'s
+        vertices of :meth:`corners` at the pieces' top, (4 :attr:`n_pieces`, 3), m, robot
+        frame; its faces are :func:`box_mesh`'s for :attr:`n_pieces` pieces."""
+        return box_mesh(self.corners(deflection_m), self.z[0] + self.z[1])[0]
+
+
+#: the two triangles of a box's top face whose corners 0-3 run counter-clockwise seen from +z
+#: (the camera looks straight down through an orthographic projection: a box's sides are
+#: edge-on and its bottom hidden, so its top face draws exactly its pixels)
+TOP_FACES = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32)
+
+
+def box_corners(centres: np.ndarray, angles: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Corners of boxes in the plane, counter-clockwise, (n, 4, 2).
+
+    Parameters
+    ----------
+    centres : ndarray, shape (n, 2)
+    angles : ndarray, shape (n,)
+        Rotation of each box about its centre from the x axis, rad.
+    half : ndarray, shape (n, 2)
+        Half-length along the rotated x and half-width.
+    """
+    unit = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    local = unit[None, :, :] * np.asarray(half, dtype=float)[:, None, :]
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    out = np.empty_like(local)
+    out[..., 0] = c * local[..., 0] - s * local[..., 1]
+    out[..., 1] = s * local[..., 0] + c * local[..., 1]
+    return out + np.asarray(centres, dtype=float)[:, None, :]
+
+
+def box_mesh(corners: np.ndarray, z_top: float):
+    """The top faces of boxes of outlines ``corners`` (n, 4, 2), counter-clockwise, at height
+    ``z_top``, as one mesh.
+
+    Returns
+    -------
+    vertices : ndarray, shape (4 n, 3)
+    faces : ndarray, shape (2 n, 3), int32
+        :data:`TOP_FACES` of each box (normals +z).
+    """
+    corners = np.asarray(corners, dtype=float)
+    n = len(corners)
+    v = np.empty((n, 4, 3))
+    v[..., :2] = corners
+    v[..., 2] = z_top
+    faces = (TOP_FACES[None, :, :] + 4 * np.arange(n, dtype=np.int32)[:, None, None]).reshape(-1, 3)
+    return v.reshape(-1, 3), faces
 
 
 def _chain_pieces(c: _Chain, d: np.ndarray, hw: float):
