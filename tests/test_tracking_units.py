@@ -193,6 +193,31 @@ def test_coarse_pairs_find_the_fiducials():
             assert np.hypot(*(p - f.truth["fiducial_probe_px"])) < 3.0
 
 
+def _paper_pipeline_errors(rng: np.random.Generator, scale) -> list[float]:
+    """Deflection errors (px) of the paper's pipeline on robots 2 and 6, two random poses
+    each, four deflections per pose uniform in +-``scale`` (per axis) of the hard stops,
+    default effects; every heading within 10 mrad."""
+    errs = []
+    for rid in (2, 6):
+        sim = SimBackend(robot=rid)
+        sim.camera.effects = CameraEffects()
+        lim = np.asarray(sim.robot.deflection_limit_m)
+        for _ in range(2):
+            pose = (rng.uniform(-1e-3, 1e-3), rng.uniform(-1e-3, 1e-3), rng.uniform(-3, 3))
+            sim.reset(pose=pose)
+            tr = PaperColorTracker(rid, CAM)
+            for _ in range(5):
+                assert not tr.update(sim.camera.grab()).ok
+            for _ in range(4):
+                sim.set_deflection(rng.uniform(-1, 1, 2) * np.asarray(scale) * lim)
+                f = sim.camera.grab()
+                r = tr.update(f)
+                t = np.array(f.truth["deflection_px"])
+                errs.append(math.hypot(r.dx_um * 1e-6 / PX - t[0], r.dy_um * 1e-6 / PX - t[1]))
+                assert abs(math.remainder(r.theta_rad - pose[2], 2 * math.pi)) < 0.01
+    return errs
+
+
 @pytest.mark.xfail(
     strict=True,
     reason="issue 14 item 5: the paper's PCA heading follows the drawn spring's own "
@@ -207,24 +232,7 @@ def test_paper_pipeline_within_one_pixel():
     """The paper's pipeline (full-frame dilate/erode, HSV, thresholds, PCA on the spring)
     measures the deflection within 1 px (its resolution is defined by a 1 px tracking
     accuracy) on random poses and deflections, default effects; measured mean ~0.2 px."""
-    rng = np.random.default_rng(2)
-    errs = []
-    for rid in (2, 6):
-        sim = SimBackend(robot=rid)
-        sim.camera.effects = CameraEffects()
-        for _ in range(2):
-            pose = (rng.uniform(-1e-3, 1e-3), rng.uniform(-1e-3, 1e-3), rng.uniform(-3, 3))
-            sim.reset(pose=pose)
-            tr = PaperColorTracker(rid, CAM)
-            for _ in range(5):
-                assert not tr.update(sim.camera.grab()).ok
-            for _ in range(4):
-                sim.set_deflection(rng.uniform(-0.5, 0.5, 2) * sim.robot.deflection_limit_m)
-                f = sim.camera.grab()
-                r = tr.update(f)
-                t = np.array(f.truth["deflection_px"])
-                errs.append(math.hypot(r.dx_um * 1e-6 / PX - t[0], r.dy_um * 1e-6 / PX - t[1]))
-                assert abs(math.remainder(r.theta_rad - pose[2], 2 * math.pi)) < 0.01
+    errs = _paper_pipeline_errors(np.random.default_rng(2), 0.5)
     print(f"paper pipeline: mean {np.mean(errs):.3f} px, max {np.max(errs):.3f} px")
     assert np.max(errs) <= 1.0
 
@@ -236,25 +244,7 @@ def test_paper_pipeline_within_one_pixel_on_y_pushes():
     effects. The combined deflections of the xfail above tilt the mask's axis through the
     dx * dy cross moment; with dx this small the tilt stays under the 10 mrad gate
     (measured: mean 0.23 px, max 0.42 px; 0.47-0.64 px max on other draws)."""
-    rng = np.random.default_rng(2)
-    errs = []
-    for rid in (2, 6):
-        sim = SimBackend(robot=rid)
-        sim.camera.effects = CameraEffects()
-        lim = np.asarray(sim.robot.deflection_limit_m)
-        for _ in range(2):
-            pose = (rng.uniform(-1e-3, 1e-3), rng.uniform(-1e-3, 1e-3), rng.uniform(-3, 3))
-            sim.reset(pose=pose)
-            tr = PaperColorTracker(rid, CAM)
-            for _ in range(5):
-                assert not tr.update(sim.camera.grab()).ok
-            for _ in range(4):
-                sim.set_deflection(rng.uniform(-1, 1, 2) * np.array([0.05, 1.0]) * lim)
-                f = sim.camera.grab()
-                r = tr.update(f)
-                t = np.array(f.truth["deflection_px"])
-                errs.append(math.hypot(r.dx_um * 1e-6 / PX - t[0], r.dy_um * 1e-6 / PX - t[1]))
-                assert abs(math.remainder(r.theta_rad - pose[2], 2 * math.pi)) < 0.01
+    errs = _paper_pipeline_errors(np.random.default_rng(2), (0.05, 1.0))
     print(f"paper pipeline, y pushes: mean {np.mean(errs):.3f} px, max {np.max(errs):.3f} px")
     assert np.max(errs) <= 1.0
 
