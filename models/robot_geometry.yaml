@@ -18,8 +18,8 @@
 #   l2       length of one spring beam
 #   d2       diameter of both circular fiducials. Checked on the rig frame of Fig. 6c
 #            (ufsmm_sim/appearance.py, tests/test_appearance.py): at the robot's width
-#            (78 px = W1) its body fiducial is 7.5 px = 70 um, the paper's own masks of that
-#            frame 72-74 um; no other label is as near (d1 = 45, l1 = 50), so d2 stays
+#            (78 px = W1) its body fiducial is 8.1 px = 76 um at half contrast, the twin's
+#            80 um disc 8.3-8.6 px there; no other label is as near (d1 = 45, l1 = 50)
 #   x2       width of the frame's side rails around the spring window
 #   x3       lateral offset of the body fiducial from the centre line, and the width of each
 #            spring meander

@@ -13,10 +13,12 @@ bound). The reference image is read in place, never copied.
 Measured (robot 2, default effects): the rig's robot is 78 px wide (9.36 um per px), the
 twin's 118-119 sensor px (730 um / 6.17 um). Backlight 239 vs 237-239, gradient 1.00 vs
 1.00-1.04 DN per 100 px (centred crop), spring contrast 0.52 vs 0.47, fiducial contrast 0.46
-vs 0.50; fiducial diameter 7.5 px (70 um) vs 8.7-9.1 px for the twin's d2 = 80 um disc,
-+17 to +22 %: a strict xfail below. The paper's own masks 2 and 3 of the same frame give
-7.9 and 7.7 px (74 and 72 um), so the rig's fiducials are 68-74 um, nearer d2 = 80 than
-any other of Fig. 2's labels (d1 = 45, l1 = 50): the geometry keeps d2.
+vs 0.50; fiducial diameter at half contrast 8.2 px (77 um) vs 8.2-8.9 px for the twin's
+d2 = 80 um disc (8.55 px at this scale), +0 to +8 %. The diameter is measured at half
+contrast because the classes' areas are not one measurement: each image's HSV boxes are
+tuned to it (RIG_FIG6_HSV for the rig's, FIDUCIAL_HSV for the twin's), and the area inside a
+box depends on where the box cuts the blurred rim. By class area the rig's fiducial is
+7.5 px against the twin's 8.7-9.2 px (+17 to +22 %), which had been a strict xfail here.
 """
 
 from __future__ import annotations
@@ -26,9 +28,11 @@ import numpy as np
 import pytest
 
 from ufsmm_sim.appearance import (
+    _largest,
     _largest_pair,
     _mask,
     frame_statistics,
+    half_contrast_diameter,
     robot_width_px,
     twin_crop_like_reference,
 )
@@ -109,21 +113,88 @@ def test_backlight_gradient_within_15_percent(reference):
         assert abs(turn) <= 20, (t["gradient_deg"], ref["gradient_deg"])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 14 item 5: the twin's fiducial is drawn at the geometry's d2 = 80 um "
-    "(models/robot_geometry.yaml): 8.7-9.1 px at the reference's scale (the robot's width) "
-    "against the rig's 7.5 px (70 um; the paper's own masks 72-74 um); no Fig. 2 label is "
-    "nearer, and drawing the size measured here would test the figure against itself. Two "
-    "explanations failed: a PDMS dome (Beer-Lambert through a paraboloid cap) predicts "
-    "7.2-8.0 px but its pale rim contradicts the rig's radial profile (branch wave2-dome6); "
-    "the published figure's JPEG chroma subsampling (4:2:0, quality 50-95) makes the twin's "
-    "reading larger (9.0-9.6 px), not smaller",
-)
 def test_fiducial_diameter_within_15_percent(reference):
+    """The fiducial's half-contrast diameter (the same measurement on both images, free of
+    each image's HSV thresholds) of twin crops at random places in the central view, random
+    noise seeds, against the reference's."""
     ref_rgb, ref = reference
-    twin = _twin_stats(ref_rgb, ref, (0.3e-3, 0.2e-3, 0.0), seed=2)
-    assert abs(twin["fiducial_diameter"] / ref["fiducial_diameter"] - 1) <= TOL
+    rng = np.random.default_rng(17)
+    for k in range(3):
+        pose = (rng.uniform(-1.5e-3, 1.5e-3), rng.uniform(-1.0e-3, 1.0e-3), 0.0)
+        twin = _twin_stats(ref_rgb, ref, pose, seed=10 + k)
+        ratio = twin["fiducial_diameter"] / ref["fiducial_diameter"]
+        assert abs(ratio - 1) <= TOL, (pose, twin["fiducial_diameter"], ref["fiducial_diameter"])
+
+
+def _blurred_disc(rng, diameter, sigma, colour, surround, n=96, ss=8):
+    """A disc of ``diameter`` px (area-sampled, ``ss`` x ``ss`` per px) of ``colour`` at a
+    random sub-pixel place near the centre, on a surround of two grey halves, blurred by a
+    Gaussian of ``sigma`` px, with 2 DN of noise."""
+    centre = rng.uniform(n / 2 - 0.5, n / 2 + 0.5, 2)
+    yy, xx = (np.mgrid[0 : n * ss, 0 : n * ss] + 0.5) / ss
+    cover = (np.hypot(yy - centre[0], xx - centre[1]) <= diameter / 2).astype(float)
+    cover = cover.reshape(n, ss, n, ss).mean(axis=(1, 3))[..., None]
+    bg = np.empty((n, n, 3))
+    bg[:, : n // 2], bg[:, n // 2 :] = surround
+    img = cv2.GaussianBlur(bg * (1 - cover) + np.asarray(colour) * cover, (0, 0), sigma)
+    return np.clip(np.round(img + rng.normal(0, 2.0, img.shape)), 0, 255).astype(np.uint8)
+
+
+def test_half_contrast_diameter_reads_blurred_discs():
+    """Random discs (8-20 px, Gaussian blur 0.4-1.5 px, random colours of chroma >= 40 DN,
+    on dark silicon, bright backlight or half of each), each found by a class mask cut at a
+    random 20-80 % of its contrast: the half-contrast diameter is the drawn one less the
+    half level's curvature shift (a blurred circle's half level lies s^2 / 2R inside it, s^2
+    the blur's variance plus the pixel's own 1/12 px^2) within 0.25 px, whatever the mask's
+    threshold (the masks' own equivalent diameters are off by -2.7 to +1.9 px here)."""
+    rng = np.random.default_rng(23)
+    done = 0
+    while done < 60:
+        d, sigma = rng.uniform(8, 20), rng.uniform(0.4, 1.5)
+        colour = rng.uniform(30, 230, 3)
+        chroma = colour - colour.mean()
+        if np.linalg.norm(chroma) < 40:
+            continue
+        img = _blurred_disc(rng, d, sigma, colour, rng.choice([25.0, 230.0], 2))
+        f = img.astype(float)
+        proj = (f - f.mean(axis=2, keepdims=True)) @ (chroma / np.linalg.norm(chroma))
+        mask = _largest(proj > rng.uniform(0.2, 0.8) * np.linalg.norm(chroma))
+        got = half_contrast_diameter(img, mask)
+        expected = d - (sigma**2 + 1 / 12) / (d / 2)
+        assert abs(got - expected) <= 0.25, (d, sigma, colour, got, expected)
+        done += 1
+
+
+def test_half_contrast_diameter_of_twin_fiducials_is_the_drawn_one():
+    """Both fiducials of twin frames (sensor scale, default effects) of four robots at
+    random poses: the half-contrast diameter is the drawn d2 / PIXEL_SIZE_M (12.97 px)
+    within 0.3 px."""
+    rng = np.random.default_rng(29)
+    for robot in (1, 3, 6, 7):
+        sim = SimBackend(robot=robot, seed=robot)
+        drawn = sim.robot.geometry.fiducial_diameter / PIXEL_SIZE_M
+        for _ in range(2):
+            xy = rng.uniform(-1.5e-3, 1.5e-3, 2)
+            sim.reset(pose=(xy[0], xy[1], rng.uniform(-np.pi, np.pi)))
+            rgb = sim.camera.grab().rgb
+            hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+            for colour, boxes in FIDUCIAL_HSV.items():
+                got = half_contrast_diameter(rgb, _largest(_mask(hsv, boxes)))
+                assert abs(got - drawn) <= 0.3, (robot, colour, got, drawn)
+
+
+def test_half_contrast_diameter_refuses_what_it_cannot_measure():
+    grey = np.full((60, 60, 3), 200, np.uint8)
+    mask = np.zeros((60, 60), bool)
+    with pytest.raises(ValueError, match="empty"):
+        half_contrast_diameter(grey, mask)
+    mask[28:33, 28:33] = True
+    with pytest.raises(ValueError, match="no colour"):
+        half_contrast_diameter(grey, mask)
+    mask[:] = False
+    mask[0:5, 0:5] = True
+    with pytest.raises(ValueError, match="edge"):
+        half_contrast_diameter(grey, mask)
 
 
 def test_robot_width_is_the_drawn_width():

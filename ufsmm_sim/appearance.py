@@ -12,7 +12,13 @@ percentile), and returns, in grey levels (OpenCV's BGR -> grey weights) and pixe
 ``spring_contrast`` / ``fiducial_contrast``
     ``(background - median grey of the class) / background``;
 ``fiducial_diameter``
-    equivalent diameter ``sqrt(4 A / pi)`` of the fiducial's largest component, px;
+    the fiducial's size at half contrast, px (:func:`half_contrast_diameter`): the equivalent
+    diameter ``sqrt(4 A / pi)`` of the region around the fiducial whose chroma along the
+    fiducial's own colour is above half its peak. It depends on the image alone, so the rig's
+    and the twin's are the same measurement; the HSV class only finds the fiducial;
+``fiducial_mask_diameter``
+    equivalent diameter of the fiducial's HSV class (its largest component), px: what each
+    image's tuned thresholds take in, so it compares only images classified alike;
 ``spring_span``
     horizontal extent of the spring class, px;
 ``robot_width``
@@ -48,6 +54,13 @@ STAT_NAMES = (
     "fiducial_contrast",
     "fiducial_diameter",
 )
+
+HALF_CONTRAST_WINDOW = 2.0
+"""The half-contrast measurement looks within this many class-mask diameters of the
+fiducial's centre; its surround (the baseline) is the ring from 1.0 to this many."""
+
+HALF_CONTRAST_UPSAMPLE = 8
+"""The contrast is interpolated on a lattice this much finer than the pixels'."""
 
 
 def _mask(hsv: np.ndarray, boxes) -> np.ndarray:
@@ -104,7 +117,7 @@ def frame_statistics(rgb: np.ndarray, spring_hsv, fiducial_hsv) -> dict[str, flo
     Returns
     -------
     dict
-        ``STAT_NAMES``, ``spring_span`` and ``robot_width`` (px), ``gradient_deg`` (direction of increasing
+        ``STAT_NAMES``, ``fiducial_mask_diameter``, ``spring_span`` and ``robot_width`` (px), ``gradient_deg`` (direction of increasing
         backlight, image degrees: 0 = +column, 90 = +row) and ``spring_centroid``
         ((col, row) of the spring's pixels).
     """
@@ -131,12 +144,77 @@ def frame_statistics(rgb: np.ndarray, spring_hsv, fiducial_hsv) -> dict[str, flo
         "gradient": float(np.hypot(coef[0], coef[1]) * 100),
         "spring_contrast": (background - float(np.median(grey[spring]))) / background,
         "fiducial_contrast": (background - float(np.median(grey[fid]))) / background,
-        "fiducial_diameter": float(np.sqrt(4 * fid.sum() / np.pi)),
+        "fiducial_diameter": half_contrast_diameter(rgb, fid),
+        "fiducial_mask_diameter": float(np.sqrt(4 * fid.sum() / np.pi)),
         "spring_span": float(xs.max() - xs.min() + 1),
         "robot_width": robot_width_px(rgb),
         "gradient_deg": float(np.degrees(np.arctan2(coef[1], coef[0]))),
         "spring_centroid": tuple(float(v) for v in np.argwhere(spring).mean(axis=0)[::-1]),
     }
+
+
+def half_contrast_diameter(rgb: np.ndarray, mask: np.ndarray) -> float:
+    """Size of a round colour feature at half contrast: its full width at half maximum.
+
+    Each pixel's chroma (its RGB less its own grey, ``c - mean(c)``, so any grey, dark
+    silicon or bright backlight alike, is 0) is projected on the feature's colour: the unit
+    chroma of its centre (median of the pixels within a quarter of the mask's diameter of
+    the mask's centroid) less the surround's (median over the ring from 1 to
+    :data:`HALF_CONTRAST_WINDOW` mask diameters). The region connected to the centre where
+    the projection exceeds half the centre's gives ``sqrt(4 A / pi)``. The contrast is
+    linear in the image's values, and a symmetric blur moves a straight edge's half level
+    nowhere, so this reads a blurred disc's drawn diameter whatever the blur and whatever
+    thresholds found it (tests: discs of known size under blur and noise).
+
+    Parameters
+    ----------
+    rgb : ndarray, shape (h, w, 3), uint8
+    mask : ndarray, shape (h, w), bool
+        The feature's class mask (its centroid and size place the measurement).
+
+    Returns
+    -------
+    float
+        Diameter, px.
+
+    Raises
+    ------
+    ValueError
+        An empty mask, a window that leaves the image, or a feature with no colour against
+        its surround.
+    """
+    mask = np.asarray(mask, bool)
+    if not mask.any():
+        raise ValueError("empty feature mask")
+    rows, cols = np.nonzero(mask)
+    rc, cc = rows.mean(), cols.mean()
+    d_mask = np.sqrt(4 * mask.sum() / np.pi)
+    half = int(np.ceil(HALF_CONTRAST_WINDOW * d_mask))
+    r0, c0 = int(round(rc)) - half, int(round(cc)) - half
+    h, w = mask.shape
+    if r0 < 0 or c0 < 0 or r0 + 2 * half + 1 > h or c0 + 2 * half + 1 > w:
+        raise ValueError("the feature is too near the image's edge to measure its surround")
+    win = np.asarray(rgb, np.float64)[r0 : r0 + 2 * half + 1, c0 : c0 + 2 * half + 1]
+    chroma = win - win.mean(axis=2, keepdims=True)
+    yy, xx = np.mgrid[r0 : r0 + 2 * half + 1, c0 : c0 + 2 * half + 1]
+    rr = np.hypot(yy - rc, xx - cc)
+    surround = np.median(chroma[(rr >= d_mask) & (rr <= HALF_CONTRAST_WINDOW * d_mask)], axis=0)
+    centre = np.median(chroma[rr <= d_mask / 4], axis=0) - surround
+    norm = float(np.linalg.norm(centre))
+    if norm < 1.0:
+        raise ValueError("the feature has no colour against its surround")
+    proj = (chroma - surround) @ (centre / norm)
+    # the half level is found between pixel centres by linear interpolation (a finer
+    # lattice): counting whole pixels would add the lattice's own error, up to ~0.4 px on a
+    # 13 px disc, depending on where the disc's centre falls in its pixel
+    k = HALF_CONTRAST_UPSAMPLE
+    fine = cv2.resize(proj, None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
+    above = (fine > norm / 2).astype(np.uint8)
+    _, labels = cv2.connectedComponents(above)
+    seed = labels[int((rc - r0 + 0.5) * k), int((cc - c0 + 0.5) * k)]
+    if seed == 0:
+        raise ValueError("the feature's centre is below its own half contrast")
+    return float(np.sqrt(4 * np.count_nonzero(labels == seed) / (np.pi * k * k)))
 
 
 def twin_crop_like_reference(sim, pose, ref_shape, ref_stats: dict, spring_hsv) -> np.ndarray:
