@@ -31,6 +31,7 @@ from ufsmm_sim.appearance import (
     _largest,
     _largest_pair,
     _mask,
+    edge_sigma_px,
     frame_statistics,
     half_contrast_diameter,
     robot_width_px,
@@ -167,12 +168,15 @@ def test_half_contrast_diameter_reads_blurred_discs():
 
 def test_half_contrast_diameter_of_twin_fiducials_is_the_drawn_one():
     """Both fiducials of twin frames (sensor scale, default effects) of four robots at
-    random poses: the half-contrast diameter is the drawn d2 / PIXEL_SIZE_M (12.97 px)
-    within 0.3 px."""
+    random poses: the half-contrast diameter is the drawn d2 / PIXEL_SIZE_M (12.97 px) less
+    the half level's curvature shift under the camera's defocus (as on the random discs
+    above: 0.23 px at 1.2 px) within 0.25 px."""
     rng = np.random.default_rng(29)
     for robot in (1, 3, 6, 7):
         sim = SimBackend(robot=robot, seed=robot)
         drawn = sim.robot.geometry.fiducial_diameter / PIXEL_SIZE_M
+        sigma = sim.camera.effects.defocus_sigma_px
+        expected = drawn - (sigma**2 + 1 / 12) / (drawn / 2)
         for _ in range(2):
             xy = rng.uniform(-1.5e-3, 1.5e-3, 2)
             sim.reset(pose=(xy[0], xy[1], rng.uniform(-np.pi, np.pi)))
@@ -180,7 +184,7 @@ def test_half_contrast_diameter_of_twin_fiducials_is_the_drawn_one():
             hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
             for colour, boxes in FIDUCIAL_HSV.items():
                 got = half_contrast_diameter(rgb, _largest(_mask(hsv, boxes)))
-                assert abs(got - drawn) <= 0.3, (robot, colour, got, drawn)
+                assert abs(got - expected) <= 0.25, (robot, colour, got, expected)
 
 
 def test_half_contrast_diameter_refuses_what_it_cannot_measure():
@@ -195,6 +199,36 @@ def test_half_contrast_diameter_refuses_what_it_cannot_measure():
     mask[0:5, 0:5] = True
     with pytest.raises(ValueError, match="edge"):
         half_contrast_diameter(grey, mask)
+
+
+def test_silhouette_edges_as_soft_as_the_rig_frames(reference):
+    """The robot's outer edges' Gaussian sigma (erf fits across near-vertical edge rows) of
+    twin crops at random places in the central view against the reference's (0.85 px at its
+    scale; the 0.6 px defocus of before gave the twin 0.52)."""
+    ref_rgb, ref = reference
+    rng = np.random.default_rng(31)
+    for k in range(3):
+        pose = (rng.uniform(-1.5e-3, 1.5e-3), rng.uniform(-1.0e-3, 1.0e-3), 0.0)
+        twin = _twin_stats(ref_rgb, ref, pose, seed=20 + k)
+        assert abs(twin["edge_sigma"] / ref["edge_sigma"] - 1) <= TOL, (pose, twin["edge_sigma"])
+
+
+def test_edge_sigma_reads_blurred_edges():
+    """Random dark bands with straight edges leaning 0-19 degrees (area-sampled), Gaussian
+    blur 0.5-1.5 px, 2 DN noise: ``edge_sigma_px`` reads sqrt(sigma^2 + 1/12) (the blur and
+    the pixel's own width) within 0.1 px."""
+    rng = np.random.default_rng(37)
+    ss, h, w = 8, 40, 80
+    yy, xx = (np.mgrid[0 : h * ss, 0 : w * ss] + 0.5) / ss
+    for _ in range(12):
+        sigma, lean = rng.uniform(0.5, 1.5), np.tan(np.radians(rng.uniform(0, 19)))
+        left = rng.uniform(18, 22) + lean * (yy - h / 2)
+        right = rng.uniform(58, 62) - lean * (yy - h / 2)
+        img = np.where((xx > left) & (xx < right), rng.uniform(15, 40), rng.uniform(200, 245))
+        img = cv2.GaussianBlur(img.reshape(h, ss, w, ss).mean(axis=(1, 3)), (0, 0), sigma)
+        img = np.clip(np.round(img + rng.normal(0, 2.0, img.shape)), 0, 255).astype(np.uint8)
+        got = edge_sigma_px(np.dstack([img] * 3))
+        assert abs(got - np.hypot(sigma, np.sqrt(1 / 12))) <= 0.1, (sigma, lean, got)
 
 
 def test_robot_width_is_the_drawn_width():

@@ -225,14 +225,20 @@ def _paper_pipeline_errors(rng: np.random.Generator, scale) -> list[float]:
     "pure x or pure y deflection no longer tilts the mask's major axis (0.0 and 0.6 mrad at "
     "half range, robot 2), but a combined one does, through the dx * dy cross moment of the "
     "moving loops (25 mrad at (0.5, 0.5) of robot 2's range, shapely moments): on this test's "
-    "draws the heading is off by 10-25 mrad and the deflection by 1.0-2.8 px (seeds 2-4). On "
-    "the paper's own accuracy case (y pushes, |dx| <= 5 % of range) it holds: max 0.47-0.64 px",
+    "draws the heading is off by 10-25 mrad and the deflection by 1.0-2.8 px (seeds 2-4 at the "
+    "0.6 px defocus; at 1.2 px seed 2 alone reads 0.91 px max and seed 3 is off by more than "
+    "the 10 mrad heading gate). On the paper's own accuracy case (y pushes, |dx| <= 5 % of "
+    "range) it holds: max 0.47-0.64 px",
 )
 def test_paper_pipeline_within_one_pixel():
     """The paper's pipeline (full-frame dilate/erode, HSV, thresholds, PCA on the spring)
     measures the deflection within 1 px (its resolution is defined by a 1 px tracking
-    accuracy) on random poses and deflections, default effects; measured mean ~0.2 px."""
-    errs = _paper_pipeline_errors(np.random.default_rng(2), 0.5)
+    accuracy) on random poses and deflections, default effects; measured mean ~0.2 px.
+    Three seeds' draws (24 deflections): one draw of 8 can miss the combined deflections
+    that tilt the heading."""
+    errs = [
+        e for seed in (2, 3, 4) for e in _paper_pipeline_errors(np.random.default_rng(seed), 0.5)
+    ]
     print(f"paper pipeline: mean {np.mean(errs):.3f} px, max {np.max(errs):.3f} px")
     assert np.max(errs) <= 1.0
 

@@ -19,6 +19,9 @@ percentile), and returns, in grey levels (OpenCV's BGR -> grey weights) and pixe
 ``fiducial_mask_diameter``
     equivalent diameter of the fiducial's HSV class (its largest component), px: what each
     image's tuned thresholds take in, so it compares only images classified alike;
+``edge_sigma``
+    softness of the robot silhouette's outer edges, px (:func:`edge_sigma_px`): the median
+    Gaussian sigma of erf fits across its near-vertical left and right edges;
 ``spring_span``
     horizontal extent of the spring class, px;
 ``robot_width``
@@ -53,11 +56,21 @@ STAT_NAMES = (
     "spring_contrast",
     "fiducial_contrast",
     "fiducial_diameter",
+    "edge_sigma",
 )
+
+EDGE_MAX_SLOPE = 0.36
+"""Edge rows are used where the edge leans at most this many px per row (20 degrees)."""
+
+EDGE_FLANK = 6
+"""An edge fit takes this many px on each side of the edge's first silhouette pixel."""
 
 HALF_CONTRAST_WINDOW = 2.0
 """The half-contrast measurement looks within this many class-mask diameters of the
 fiducial's centre; its surround (the baseline) is the ring from 1.0 to this many."""
+
+CROP_SUPERSAMPLE = 4
+"""A twin crop is sampled this much finer than the reference's pixels, then area-averaged."""
 
 HALF_CONTRAST_UPSAMPLE = 8
 """The contrast is interpolated on a lattice this much finer than the pixels'."""
@@ -146,11 +159,89 @@ def frame_statistics(rgb: np.ndarray, spring_hsv, fiducial_hsv) -> dict[str, flo
         "fiducial_contrast": (background - float(np.median(grey[fid]))) / background,
         "fiducial_diameter": half_contrast_diameter(rgb, fid),
         "fiducial_mask_diameter": float(np.sqrt(4 * fid.sum() / np.pi)),
+        "edge_sigma": edge_sigma_px(rgb),
         "spring_span": float(xs.max() - xs.min() + 1),
         "robot_width": robot_width_px(rgb),
         "gradient_deg": float(np.degrees(np.arctan2(coef[1], coef[0]))),
         "spring_centroid": tuple(float(v) for v in np.argwhere(spring).mean(axis=0)[::-1]),
     }
+
+
+def _edge_fit(line: np.ndarray, i: int, run: int) -> tuple[float, float] | None:
+    """Erf fit across one dark edge: ``line`` bright before index ``i`` (the first dark
+    pixel), dark for ``run`` px from it. Returns (edge position px, sigma px) or None."""
+    from scipy.optimize import least_squares
+    from scipy.special import erf
+
+    f = EDGE_FLANK
+    seg = line[i - f : i + min(run, f + 2)]
+    x = np.arange(len(seg), dtype=np.float64) - f
+    hi, lo = float(np.median(line[i - f : i - 3])), float(np.median(seg[f + 2 :]))
+
+    def residual(p):
+        x0, sigma, a, b = p
+        return b + (a - b) * 0.5 * (1 - erf((x - x0) / (np.sqrt(2) * sigma))) - seg
+
+    fit = least_squares(
+        residual, [-0.5, 1.0, hi, lo], bounds=([-f + 2, 0.2, 0, 0], [3, f / 2, 300, 300])
+    )
+    return i + float(fit.x[0]), float(fit.x[1])
+
+
+def edge_sigma_px(rgb: np.ndarray) -> float:
+    """Softness of the robot silhouette's outer left and right edges, px.
+
+    The silhouette is :func:`robot_width_px`'s. In each row, its outermost pixel on each
+    side starts an edge when the dark run is at least ``EDGE_FLANK + 2`` px and the
+    backlight before it at least 0.4 of the 95th grey percentile brighter: a Gaussian-blurred
+    step (erf, free position, sigma, levels) is fitted over ``EDGE_FLANK`` px each side.
+    Rows whose edge leans by at most :data:`EDGE_MAX_SLOPE` px per row (from the fitted
+    positions of the rows above and below) give ``sigma / sqrt(1 + slope^2)``, the sigma
+    across the edge; the median over them is returned. An area-sampled edge of blur sigma
+    reads ``sqrt(sigma^2 + 1/12)`` (the pixel's own width; tests: random straight edges
+    leaning 0-19 degrees).
+
+    Parameters
+    ----------
+    rgb : ndarray, shape (h, w, 3), uint8
+
+    Returns
+    -------
+    float
+        Median sigma, px.
+
+    Raises
+    ------
+    ValueError
+        Fewer than 5 usable edge rows.
+    """
+    grey = cv2.cvtColor(np.asarray(rgb), cv2.COLOR_RGB2GRAY).astype(np.float64)
+    top = np.percentile(grey, 95)
+    body = _largest(grey < SILHOUETTE_LEVEL * top)
+    width = grey.shape[1]
+    f = EDGE_FLANK
+    found: list[dict[int, tuple[float, float]]] = [{}, {}]
+    for r in np.nonzero(body.any(axis=1))[0]:
+        for side in (0, 1):
+            line = grey[r] if side == 0 else grey[r][::-1]
+            b = body[r] if side == 0 else body[r][::-1]
+            i = int(np.argmax(b))
+            run = width - i if b[i:].all() else int(np.argmin(b[i:]))
+            if run < f + 2 or i < f + 1:
+                continue
+            if np.median(line[i - f : i - 3]) - np.median(line[i + 2 : i + f + 2]) < 0.4 * top:
+                continue
+            found[side][int(r)] = _edge_fit(line, i, run)
+    sigmas = []
+    for d in found:
+        for r, (_, sigma) in d.items():
+            if r - 1 in d and r + 1 in d:
+                slope = (d[r + 1][0] - d[r - 1][0]) / 2
+                if abs(slope) <= EDGE_MAX_SLOPE:
+                    sigmas.append(sigma / np.sqrt(1 + slope**2))
+    if len(sigmas) < 5:
+        raise ValueError(f"only {len(sigmas)} usable silhouette edge rows (need 5)")
+    return float(np.median(sigmas))
 
 
 def half_contrast_diameter(rgb: np.ndarray, mask: np.ndarray) -> float:
@@ -251,9 +342,20 @@ def twin_crop_like_reference(sim, pose, ref_shape, ref_stats: dict, spring_hsv) 
     win = rgb[ri : ri + rh, ci : ci + cw]
     if win.shape[:2] != (rh, cw):
         raise ValueError("the reference window falls outside the twin frame: move the pose")
-    # sub-pixel offset and scale in one affine map, area-averaged by a prior downscale
-    m = np.array([[scale, 0.0, -(c0 - ci) * scale], [0.0, scale, -(r0 - ri) * scale]])
-    return cv2.warpAffine(win, m, (w, h), flags=cv2.INTER_LINEAR)
+    # sub-pixel offset and scale in one affine map onto a lattice CROP_SUPERSAMPLE times finer
+    # than the reference's, then each reference pixel the mean of its k x k: area averaging,
+    # as a figure's downscale does. Bilinear sampling straight onto the reference's pixels
+    # (1.5 twin px apart) would blur an edge more or less by where it falls between samples:
+    # the edges' width differed 1.2x between two places of the robot
+    k = CROP_SUPERSAMPLE
+    m = np.array(
+        [[scale * k, 0.0, -(c0 - ci) * scale * k], [0.0, scale * k, -(r0 - ri) * scale * k]]
+    )
+    # a fine pixel's centre (j + 0.5) / k - 0.5 in reference px: shift so the fine lattice
+    # tiles the reference pixels exactly
+    m[:, 2] += 0.5 * (k - 1)
+    fine = cv2.warpAffine(win, m, (w * k, h * k), flags=cv2.INTER_LINEAR)
+    return cv2.resize(fine, (w, h), interpolation=cv2.INTER_AREA)
 
 
 def _largest_pair(mask: np.ndarray) -> np.ndarray:

@@ -82,7 +82,12 @@ class CameraEffects:
     vignetting : float
         Relative brightness loss at the sensor corners (0 = uniform light).
     defocus_sigma_px : float
-        Gaussian defocus blur, pixels (0 = sharp).
+        Gaussian defocus blur, pixels (0 = sharp). Default 1.2: the robot's silhouette edges
+        of the paper's Fig. 6c rig frame are Gaussian edges of sigma 0.85 px at that frame's
+        scale (1.52 sensor px per px; median of 74 near-vertical edge rows, erf fits,
+        :func:`ufsmm_sim.appearance.edge_sigma_px`), and 1.2 sensor px gives the twin's
+        the same 0.85 there (0.6, the default before, gave 0.52: the "crisp rectangles" of
+        issue 14).
     bayer : bool
         RGGB mosaic + bilinear demosaic (colour fringes at edges, as a one-chip camera).
     full_well_e : float
@@ -109,7 +114,7 @@ class CameraEffects:
     motion_blur: bool = True
     max_blur_samples: int = 6
     vignetting: float = 0.12
-    defocus_sigma_px: float = 0.6
+    defocus_sigma_px: float = 1.2
     bayer: bool = False
     full_well_e: float = 8000.0
     read_noise_dn: float = 1.0

@@ -76,16 +76,20 @@ GRAVITY = 9.81
 # tests/test_appearance.py); it was 0.78 (199).
 BACKGROUND_RGB = (0.94, 0.94, 0.94)  # V 240
 SPRING_RGB = {
-    "light_red": (0.78, 0.36, 0.45),  # H 174 S 137 V 199  (pink, as on the real rig)
+    # pink, as on the real rig; Beer-Lambert x1.2 the absorbance of (0.78, 0.36, 0.45)
+    # (H 174 S 137 V 199) since the defocus became 1.2 px: the wider blur lightens the thin
+    # meander (spring contrast 0.47 -> 0.45 against Fig. 6c's 0.52; now 0.50)
+    "light_red": (0.751, 0.297, 0.388),  # H 174 S 154 V 192
     "dark_red": (0.55, 0.07, 0.14),  # H 176 S 223 V 140
     "light_blue": (0.40, 0.55, 0.80),  # H 109 S 128 V 204
     "dark_blue": (0.10, 0.20, 0.60),  # H 114 S 212 V 153
 }
 FIDUCIAL_RGB = {
     "red": (0.80, 0.24, 0.02),  # H 8 S 249 V 204: orange-red, ~12 hue units from the springs
-    # grey 122: 0.49 below the backlight, as Fig. 6c's green fiducial (0.46); was (0.10,
-    # 0.65, 0.25), grey 113
-    "green": (0.12, 0.70, 0.28),  # H 68 S 211 V 179
+    # 0.62 x the absorbance (Beer-Lambert) of (0.12, 0.70, 0.28), grey 122, which gave 0.51
+    # below the backlight at the 0.6 px defocus; at 1.2 px the dark silicon round the dot
+    # bleeds into it (0.57), and this gives 0.46-0.48 as Fig. 6c's green fiducial (0.46)
+    "green": (0.262, 0.783, 0.444),  # H 70 S 170 V 200
 }
 SILICON_RGB = (0.07, 0.07, 0.08)
 NICKEL_RGB = (0.04, 0.04, 0.04)

@@ -13,8 +13,13 @@ from ufsmm_sim.geometry import robot_shape
 from ufsmm_sim.pixels import px_to_world, world_to_px
 from ufsmm_sim.scene import SceneSpec
 
-DARK_LEVEL = 100
-"""Grey level below which a pixel is an opaque object (backlight ~170-200, parts ~40)."""
+DARK_LEVEL = 140
+"""Grey level below which a pixel is a dark object: the half level between the backlight
+(240 at the view's centre, ~210 in its corners) and the SU-8 parts (~40). A symmetric blur
+leaves a straight edge's half level where the edge is, so the thresholded footprint keeps the
+part's size and centroid under the camera's defocus. At 100 (30 % of the way up from the
+parts) the 1.2 px defocus eroded the footprint unevenly: 0.21-0.31 px centroid error on
+Fig. 6a's holed U- and L-parts (``tests/test_part_holes.py``), 0.003-0.09 px at 140."""
 
 PROBE_MARGIN_PX = 0.5
 """Margin of the tight probe mask (placed at the tracked deflection), pixels. It cuts a strip
