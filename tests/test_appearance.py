@@ -12,9 +12,10 @@ bound). The reference image is read in place, never copied.
 
 Measured (robot 2, default effects): the rig's robot is 78 px wide (9.36 um per px), the
 twin's 118-119 sensor px (730 um / 6.17 um). Backlight 239 vs 237-239, gradient 1.00 vs
-1.00-1.04 DN per 100 px (centred crop), spring contrast 0.52 vs 0.47, fiducial contrast 0.46
-vs 0.50; fiducial diameter at half contrast 8.2 px (77 um) vs 8.2-8.9 px for the twin's
-d2 = 80 um disc (8.55 px at this scale), +0 to +8 %. The diameter is measured at half
+1.09-1.12 DN per 100 px (centred crop), spring contrast 0.52 vs 0.50, fiducial contrast 0.46
+vs 0.46-0.49, silhouette edge sigma 0.85 vs 0.85-0.87 px (the camera's 1.2 px defocus; 0.52
+at the 0.6 px of before); fiducial diameter at half contrast 8.1 px (76 um) vs 8.1-8.5 px for
+the twin's d2 = 80 um disc (8.55 px at this scale). The diameter is measured at half
 contrast because the classes' areas are not one measurement: each image's HSV boxes are
 tuned to it (RIG_FIG6_HSV for the rig's, FIDUCIAL_HSV for the twin's), and the area inside a
 box depends on where the box cuts the blurred rim. By class area the rig's fiducial is

@@ -149,8 +149,8 @@ def _check_drive(s):
 def test_top_speed_drive_holds_track():
     """Two drives (robots drawn), default effects: 0 lost frames of 160, every force within
     3x resolution, and the p99 target (0.3 px) pooled over the drives. Measured over all 7
-    robots with the same drive: 0 lost of 560, worst force error 0.28x resolution, pooled
-    mean 0.114 px and p99 0.24 px. The mean target (0.1 px) holds only with multisampled
+    robots with the same drive: 0 lost of 560, worst force error 0.27x resolution, pooled
+    mean 0.102 px and p99 0.25 px (0.28x, 0.114 and 0.24 at the 0.6 px defocus). The mean target (0.1 px) holds only with multisampled
     renders (:func:`test_top_speed_drive_accuracy_all_robots` says why)."""
     rng = np.random.default_rng(14)
     errs = []
@@ -172,7 +172,8 @@ def test_top_speed_drive_holds_track():
 def test_top_speed_drive_accuracy_all_robots():
     """All 7 robots, one drive each, default effects with 4x multisampled renders: 0 lost,
     no confident wrong force, and the sensor targets pooled over the robots: deflection
-    error mean <= 0.1 px, p99 <= 0.3 px (measured 0.064 / 0.14 px).
+    error mean <= 0.1 px, p99 <= 0.3 px (measured 0.079 / 0.156 px at the 1.2 px
+    defocus; 0.064 / 0.14 at 0.6).
 
     Why multisampling: a sensor integrates light over each pixel's area, the twin's render
     samples one point per pixel. A still fiducial's centroid then carries ~0.05 px of
