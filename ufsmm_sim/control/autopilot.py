@@ -54,7 +54,14 @@ import numpy as np
 
 from ufsmm_sim import convex as cv
 from ufsmm_sim.control.controller import ForceRequest, Observation, heading_of, push_axis, wrap
-from ufsmm_sim.control.planner import Footprint, Leg, NoRoute, Planner, PlannerSettings
+from ufsmm_sim.control.planner import (
+    Footprint,
+    Leg,
+    NoRoute,
+    Planner,
+    PlannerSettings,
+    turn_waypoint,
+)
 from ufsmm_sim.control.pushing import (
     NoPush,
     PartShape,
@@ -232,6 +239,7 @@ class Autopilot:
         self._leg_i = 0
         self._leg_phase = "turn"
         self._final_heading = 0.0
+        self._turns: list[float] = []  # the planned signed turn before each leg, then the last
         self._segments: list[PushSegment] = []
         self._issue = ""
         self._attempt_issue = ""
@@ -245,6 +253,7 @@ class Autopilot:
         self._continued = 0
         self._rest: list[PushSegment] = []  # the planned pushes after an intermediate one
         self._plans_this_task = 0
+        self._last_refusal = None  # (drag centre, heading, reason) of the last failed plan
         self._trace_t = 0.0
         self._hd_prev: float | None = None
         self._finished: set[int] = set()  # tasks processed and not failed
@@ -389,6 +398,7 @@ class Autopilot:
 
     def _reset_task_state(self, t: float) -> None:
         self._plans_this_task = 0
+        self._last_refusal = None
         self._continued = 0
         self._continuing = False
         self._segments = []
@@ -574,12 +584,32 @@ class Autopilot:
             th,
             f"no route to the push start behind {task.part} ({len(plans)} push plan(s) "
             f"tried): {first_why}",
+            obs.robot_pose,
         )
 
-    def _plan_failed(self, t: float, th: float, why: str):
+    def _plan_failed(self, t: float, th: float, why: str, pose=None):
         self._issue = why
         self._note(t, why)
-        if self.attempts[self.task_i] >= self.s.max_attempts:
+        same = False
+        if pose is not None:
+            c = self.centre(pose)
+            last, self._last_refusal = self._last_refusal, (c, float(pose[2]), why)
+            # the planner is a function of the robot's pose and the detections, and the
+            # reason names the poses it failed between: the same refusal from where the last
+            # one was made (backing off was blocked) would repeat until the attempts run out
+            same = (
+                last is not None
+                and last[2] == why
+                and float(np.hypot(*(c - last[0]))) < self.s.position_tol_m
+                and abs(wrap(float(pose[2]) - last[1])) < self.s.heading_tol_rad
+            )
+        if same:
+            self._fail(
+                t,
+                f"{why}; the same refusal again from the same robot pose (backing off "
+                "could not move it), so re-planning would repeat it",
+            )
+        elif self.attempts[self.task_i] >= self.s.max_attempts:
             self._fail(t, why)
         else:
             # detections move and the robot's own pose limits routes: back off and try again
@@ -591,6 +621,7 @@ class Autopilot:
         self._leg_i = 0
         self._leg_phase = "turn"
         self._final_heading = route.final_heading
+        self._turns = route.planned_turns()
         self._set("travel", t)
         self._leg_t0 = t
         self._mark = (t, -math.inf)
@@ -758,7 +789,9 @@ class Autopilot:
                     f"final turn stalled {math.degrees(wrap(th - self._final_heading)):.0f} deg short",
                 )
                 return np.zeros(2), th, True
-            return ALIGN_PULL_N * push_axis(self._final_heading), self._final_heading, False
+            # turn the way the planner checked (see turn_waypoint)
+            hd = turn_waypoint(th, self._final_heading, self._turn(len(self._legs)))
+            return ALIGN_PULL_N * push_axis(hd), hd, False
         leg = self._legs[self._leg_i]
         if self._leg_phase == "turn":
             err = wrap(th - leg.heading)
@@ -768,7 +801,8 @@ class Autopilot:
                 self._leg_phase = "drive"
                 self._mark = (t, -math.inf)
             else:
-                return ALIGN_PULL_N * push_axis(leg.heading), leg.heading, False
+                hd = turn_waypoint(th, leg.heading, self._turn(self._leg_i))
+                return ALIGN_PULL_N * push_axis(hd), hd, False
         d = leg.end - leg.start
         L = float(np.hypot(*d))
         if L < 1e-9:
@@ -801,6 +835,10 @@ class Autopilot:
         pull = v * s.drag_N_s_m + s.friction_N
         return sign * pull * push_axis(hd), hd, False
 
+    def _turn(self, i: int) -> float:
+        """The planned signed turn before leg ``i`` (``len(legs)``: the final one)."""
+        return self._turns[i] if i < len(self._turns) else 0.0
+
     def _next_leg(self, t: float) -> None:
         self._leg_i += 1
         self._leg_phase = "turn"
@@ -826,7 +864,9 @@ class Autopilot:
                     (*self.centre(obs.robot_pose), th), (*start_c, task.heading_rad)
                 )
             except NoRoute as exc:
-                return self._plan_failed(t, th, f"no route to the press start: {exc}")
+                return self._plan_failed(
+                    t, th, f"no route to the press start: {exc}", obs.robot_pose
+                )
             self._start_route(route, t)
             return np.zeros(2), th
         if self.phase in ("travel", "align"):

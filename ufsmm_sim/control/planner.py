@@ -46,6 +46,12 @@ from ufsmm_sim.control.controller import heading_of, push_axis, wrap
 
 TURN_SAMPLE_RAD = math.radians(3.0)
 """Heading step at which a turn in place is checked."""
+TURN_WAYPOINT_RAD = math.radians(60.0)
+"""Largest heading step :func:`turn_waypoint` commands ahead of the robot (below 90 degrees:
+the actuator turns the short way to a commanded heading, so a step under half a turn fixes
+the direction)."""
+TURN_OVERSHOOT_RAD = math.radians(45.0)
+"""A robot this far past a turn's end is brought back the short way (not sent round again)."""
 TURN_ROOM_STEP_RAD = math.radians(1.0)
 """Heading step of :meth:`Planner.turn_room` (a full circle at once, for the lattice's
 connections to the exact start and goal: 7 um of sampling allowance at the far corner)."""
@@ -53,6 +59,28 @@ connections to the exact start and goal: 7 um of sampling allowance at the far c
 
 class NoRoute(Exception):
     """No clear route; ``str(exc)`` says why (what blocks, where)."""
+
+
+def turn_waypoint(theta: float, target: float, turn: float) -> float:
+    """The heading to command (rad) so that a robot at heading ``theta`` turns to ``target``
+    along the arc the planner checked, whose signed length from the planned start was
+    ``turn`` (:meth:`Route.planned_turns`).
+
+    The actuator turns the short way from the tracked heading to the commanded one, so a
+    planned turn of nearly 180 degrees started a few degrees off the planned heading would
+    otherwise sweep the other half circle, which nobody checked (measured, square layout
+    seed 943: a planned -173 degree turn started 9 degrees off went +178 degrees and swung
+    the robot's outline out of the camera's view). The command leads the robot by at most
+    :data:`TURN_WAYPOINT_RAD` in the planned direction; within that of the target, or up to
+    :data:`TURN_OVERSHOOT_RAD` past it, it is the target itself.
+    """
+    if turn == 0.0:
+        return float(target)
+    sign = 1.0 if turn > 0 else -1.0
+    r = (sign * (target - theta)) % (2 * math.pi)  # still to turn the planned way, [0, 2 pi)
+    if r <= TURN_WAYPOINT_RAD or r >= 2 * math.pi - TURN_OVERSHOOT_RAD:
+        return float(target)
+    return float(theta + sign * TURN_WAYPOINT_RAD)
 
 
 @dataclass(frozen=True)
@@ -151,10 +179,25 @@ class Route:
     final_heading: float
     searched: bool = False
     """Whether the lattice search was needed (no direct route)."""
+    start_heading: float | None = None
+    """The heading the route was planned from (its first turn starts there)."""
 
     @property
     def length_m(self) -> float:
         return sum(leg.length_m for leg in self.legs)
+
+    def planned_turns(self) -> list[float]:
+        """The signed turn in place (rad) the planner checked before each leg and, last, to
+        ``final_heading``: the shorter arc from the previous planned heading (length
+        ``len(legs) + 1``; the first is 0 when ``start_heading`` is unknown). A turn near half
+        a circle must be driven the way it was checked (:func:`turn_waypoint`): the robot,
+        a few degrees off its planned heading, would otherwise take the other, unchecked arc."""
+        heads = [leg.heading for leg in self.legs] + [self.final_heading]
+        out, prev = [], self.start_heading
+        for h in heads:
+            out.append(0.0 if prev is None else wrap(h - prev))
+            prev = h
+        return out
 
 
 @dataclass(frozen=True)
@@ -400,6 +443,7 @@ class Planner:
                 f"{s.margin_m * 1e6:.0f} um of {blocked_goal}"
             )
         self._escape: dict[str, float] = {}
+        self._escape_turns = False
         if escape:
             polys = self.footprint.at(start[:2], start[2])
             for o in self.obstacles:
@@ -421,12 +465,30 @@ class Planner:
                 heads = [None] + [start[2]] * len(ex) + [goal[2]] * len(entry)
                 r = self._smooth(pts, heads, start[2], goal[2], ignore)
                 if r is not None:
-                    return Route(r, goal[2])
-        pts, heads = self._lattice(start, goal, ignore)
+                    return Route(r, goal[2], start_heading=start[2])
+        self._escape_turns = False
+        try:
+            pts, heads = self._lattice(start, goal, ignore)
+        except NoRoute:
+            if not self._escape or min(self._escape.values()) <= 0.0:
+                raise
+            # the start is within the margin of something it does not touch (e.g. the frame
+            # alongside a placed row after a push drifted sideways): straight exits along
+            # the start's heading may all graze it, so allow a first turn that touches
+            # nothing either (see _turn_ok), then a straight exit at any lattice heading
+            self._escape_turns = True
+            try:
+                pts, heads = self._lattice(start, goal, ignore)
+            except NoRoute as exc:
+                near = ", ".join(f"{k} ({v * 1e6:.0f} um)" for k, v in sorted(self._escape.items()))
+                raise NoRoute(
+                    f"{exc}; the robot starts within the margin of {near} and no turn in "
+                    "place or straight exit from there is clear"
+                ) from None
         r = self._smooth(pts, heads, start[2], goal[2], ignore)
         if r is None:
             raise NoRoute("the lattice path does not pass the exact clearance checks")
-        return Route(r, goal[2], searched=True)
+        return Route(r, goal[2], searched=True, start_heading=start[2])
 
     def _margin_ignore(self, first: bool, ignore) -> tuple:
         return tuple(ignore) + (tuple(self._escape) if first else ())
@@ -452,9 +514,29 @@ class Planner:
         if abs(wrap(th1 - th0)) < 1e-6:
             return True
         if first and self._escape:
-            # no turn while touching: the turn's sweep is unpredictable
-            return False
+            if not self._escape_turns:
+                # no turn while touching: the turn's sweep is unpredictable
+                return False
+            return self._escape_turn_ok(c, th0, th1, ignore)
         return self.turn_blocker(c, th0, th1, ignore=ignore) is None
+
+    def _escape_turn_ok(self, c, th0: float, th1: float, ignore) -> bool:
+        """A first turn in place while the start is within the margin of the obstacles in
+        ``_escape`` (none touched: the caller checks): the margin from everything else, and
+        from those the rule of a first leg (no sampled pose touches them), with the sampling
+        allowance, at :data:`TURN_ROOM_STEP_RAD` steps."""
+        d = wrap(th1 - th0)
+        n = max(1, math.ceil(abs(d) / TURN_ROOM_STEP_RAD))
+        grow = self.footprint.radius_m * abs(d) / n / 2
+        ths = th0 + d * np.arange(n + 1) / n
+        cs = np.repeat(np.asarray(c, float)[None], n + 1, 0)
+        names = tuple(self._escape)
+        if np.any(
+            self.blocked_flags(cs, ths, self.settings.margin_m + grow, tuple(ignore) + names)
+        ):
+            return False
+        others = tuple(o.name for o in self.obstacles if o.name not in names)
+        return not np.any(self.blocked_flags(cs, ths, grow + 1e-6, tuple(ignore) + others))
 
     def _smooth(self, pts, heads, th_start, th_goal, ignore) -> list[Leg] | None:
         """Fewest legs through ``pts`` (greedy: from each point the farthest one reachable by
@@ -658,6 +740,31 @@ class Planner:
                     continue
                 if self._leg_ok(c_ij, q, thetas[k], ignore, False):
                     add(sid(k, i, j), T, d + tcost * abs(wrap(goal[2] - thetas[k])), q, goal[2])
+        if self._escape_turns:
+            # escaping with a first turn (route): turn in place to a lattice heading, then a
+            # straight exit along it, forwards or backwards, up to the robot's whole length
+            # past a neighbour of the generator's largest part size (300 um) with the margin
+            # either side: from beside a part, exits shorter than that all graze it
+            reach = 2 * self.footprint.radius_m + 0.3e-3 + 2 * s.margin_m
+            ds = np.arange(3 * s.cell_m, reach + 1e-12, 3 * s.cell_m)
+            for k in range(K):
+                if not self._turn_ok(a0, start[2], thetas[k], ignore, True):
+                    continue
+                u = push_axis(thetas[k])
+                for sign in (1.0, -1.0):  # forwards, backwards: the shortest clear exit each
+                    for d in sign * ds:
+                        p = a0 + d * u
+                        i, j = cell(p)
+                        if not free[k, i, j] or self.pose_blocker(p, thetas[k], ignore=ignore):
+                            continue
+                        if not self._leg_ok(a0, p, thetas[k], ignore, True):
+                            continue
+                        c_ij = centre(i, j)
+                        if self._leg_ok(p, c_ij, thetas[k], ignore, False):
+                            base = abs(d) * (s.reverse_cost if d < 0 else 1.0)
+                            cost = base + tcost * abs(wrap(thetas[k] - start[2]))
+                            add(S, sid(k, i, j), cost, p, start[2])
+                            break
         if not any(a == S for a, _ in extra) or not any(b == T for _, b in extra):
             raise NoRoute(self._why_not(start, goal, free, xs, ys, ignore))
         src, dst, cost = [], [], []
