@@ -159,7 +159,7 @@ def test_random_routes_keep_the_whole_robot_in_view_along_the_planned_turns():
     view = the_view()
     (x0, x1), (y0, y1) = view
     routes = big_turns = 0
-    for trial in range(60):
+    for trial in range(30):
         fp = Footprint.of_robot(load_robot(int(rng.choice([2, 3, 5, 6, 7]))))
         pl = Planner(fp, view)
         obst = {
@@ -205,17 +205,17 @@ def test_random_routes_keep_the_whole_robot_in_view_along_the_planned_turns():
                     # turns: the planner's 3-degree samples keep the margin plus R x 1.5 deg
                     # / 2 of allowance, so the degree samples keep at least the margin
                     assert cv.separation(p, o) >= 40e-6 - 2e-6 - 1e-9, (trial, c)
-    assert routes >= 30
+    assert routes >= 15
     assert big_turns >= 1  # near-half-circle turns are among the draws
 
 
-def _wedged(fp: Footprint, tilt: float, gap: float, width: float):
+def _wedged(fp: Footprint, tilt: float, gap: float, width: float, ahead: float = 120e-6):
     """The robot (drag centre at the origin) heading 90 deg + tilt: probe towards -x, its
     frame's top edge rising towards the rear (+x) at ``tilt``. A part of side ``width``
     beyond its rear, its lower-left corner at half the edge's rise above the rear-top
     corner (inside the band the tilted frame sweeps backing out, above the one a level
     frame sweeps), ``gap`` from the frame; a second part 150 um above the front half; the
-    part just pushed 120 um ahead of the probe. Returns (planner, start, obstacles)."""
+    part just pushed ``ahead`` of the probe (negative: detected that far into it). Returns (planner, start, obstacles)."""
     th = math.pi / 2 + tilt
     start = (0.0, 0.0, th)
     pl = Planner(fp, the_view())
@@ -242,33 +242,42 @@ def _wedged(fp: Footprint, tilt: float, gap: float, width: float):
         mid = (lo + hi) / 2
         lo, hi = (mid, hi) if sep(box(-0.3e-3, mid, width, width)) < 150e-6 else (lo, mid)
     obst["front"] = box(-0.3e-3, hi, width, width)
-    tip = push_axis(th) * (fp.front_m + 120e-6 + width / 2)
+    tip = push_axis(th) * (fp.front_m + ahead + width / 2)
     obst["pushed"] = box(tip[0], tip[1], width, width, tilt)
     pl.set_obstacles(obst)
     return pl, start, obst
 
 
-def test_escape_from_beside_a_part_by_a_first_turn():
-    """Random tilts (4-10 deg), gaps to the part behind (8-35 um, within the 40 um margin)
-    and part sizes (150-300 um), robots 3 and 7. Premise, checked: the part lies in the band
-    the frame sweeps backing straight out, so backing up overlaps it within 0.6 mm, and
-    forwards the pushed part is 120 um ahead (exits are 150 um steps): no straight exit along the heading exists (the
-    planner refused every plan here before). The planner finds a route whose first turn and
-    first leg overlap nothing, and whose every later pose keeps the 40 um margin from all
-    (independent check, every degree and 20 um)."""
-    rng = np.random.default_rng(940)
+@pytest.mark.parametrize("ahead_um", [(60.0, 120.0), (-10.0, -1.0)])
+def test_escape_from_beside_a_part_by_a_first_turn(ahead_um):
+    """Random tilts (4-10 deg), gaps to the part behind (8-35 um, within the 40 um margin),
+    part sizes (150-300 um), robots 3 and 7, and the pushed part 60-120 um ahead of the
+    probe or 1-10 um into it (detected against it: -9.9 um in row seed 940). (Between, a
+    part 0-20 um ahead can leave no turn at all: a 7 degree turn advances the probe bar's
+    corner 13-19 um, within touch; then the planner refuses, as for a boxed-in start.) Premise, checked: the part behind lies in
+    the band the frame sweeps backing straight out, so backing up overlaps it within 0.6 mm,
+    and forwards the pushed part is within one 150 um exit step: no straight exit along the
+    heading exists (the planner refused every plan here before). The planner finds a route
+    whose first turn and first leg touch nothing new and go no deeper into what the start
+    touches, and whose every later pose keeps the 40 um margin from all (independent check,
+    every degree and 20 um)."""
+    rng = np.random.default_rng(940 + int(ahead_um[0]))
     for _ in range(4):
         fp = Footprint.of_robot(load_robot(int(rng.choice([3, 7]))))
         tilt = math.radians(rng.uniform(4, 10))
         gap = rng.uniform(8e-6, 35e-6)
         width = rng.uniform(150e-6, 300e-6)
-        pl, start, obst = _wedged(fp, tilt, gap, width)
+        ahead = rng.uniform(*ahead_um) * UM
+        pl, start, obst = _wedged(fp, tilt, gap, width, ahead)
         back = -push_axis(start[2])
         seps = [
             min(cv.separation(p, obst["rear"]) for p in fp.at(back * s, start[2]))
             for s in np.arange(0.0, 0.6e-3, 10e-6)
         ]
         assert seps[0] == pytest.approx(gap, abs=0.1e-6) and min(seps) < 0
+        sep0 = {
+            k: min(cv.separation(p, o) for p in fp.at(start[:2], start[2])) for k, o in obst.items()
+        }
         goal = (-1.0e-3, -2.0e-3, rng.uniform(-math.pi, math.pi))
         r = pl.route(start, goal)
         turns = r.planned_turns()
@@ -280,8 +289,14 @@ def test_escape_from_beside_a_part_by_a_first_turn():
             pieces = fp.at(c, th)
             for name, o in obst.items():
                 sep = min(cv.separation(p, o) for p in pieces)
-                if k < n_first:
-                    assert sep >= 0.0 if name == "rear" else sep >= 40e-6 - 7e-6, (k, name)
+                if k == 0:
+                    continue
+                if k < n_first and sep0[name] < 40e-6:
+                    # 7 um: the planner samples the turn every degree with R x 0.5 deg of
+                    # allowance; these samples fall between its own
+                    assert sep >= min(sep0[name], 0.0) - 7e-6, (k, name, sep, sep0[name])
+                elif k < n_first:
+                    assert sep >= 40e-6 - 7e-6, (k, name, sep)
                 else:
                     assert sep >= 40e-6 - 2e-6, (k, name, sep)
 

@@ -15,8 +15,8 @@ Per push task, one *attempt* is:
    among the parts' and obstacles' convex outlines; the pushed part is an obstacle too, so
    the robot never drives through it to reach its far side); if no route reaches the best
    plan's approach pose, the next plan's (other offsets, lead-ins, intermediate points);
-2. **travel** the route's legs (turn in place, drive straight with a pure-pursuit steer onto
-   the leg), then **align** to the push heading;
+2. **travel** the route's legs (turn in place the way the planner checked the turn, drive
+   straight with a pure-pursuit steer onto the leg), then **align** to the push heading;
 3. **push** along the fixed line: the push direction aims at a point a fixed look-ahead
    beyond the part *on the line* (so it never swings round near the goal), the heading is
    trimmed to keep the probe on the part, the speed drops near contact and the goal;
@@ -35,7 +35,9 @@ A part that slips off the probe, a push or a leg that makes no progress for
 robot backs off and re-plans from the new detections, up to ``max_attempts``; then the task
 fails with a reason (:attr:`Autopilot.failure_reasons`) and the next task starts. A plan
 that cannot exist (no push reaches the goal, no clear route) is reported the same way, with
-what blocks it. :attr:`Autopilot.attempts` counts attempts per task.
+what blocks it; the same refusal again from the same robot pose (backing off could not move
+it) fails the task at once, saying so, since re-planning would only repeat it.
+:attr:`Autopilot.attempts` counts attempts per task.
 
 Press tasks (the transport's control pushes) route to a start pose before the pressed face,
 press up to the force (kept below the threshold with guiding), hold, release, ``repeat``

@@ -18,7 +18,15 @@ The model is exact where it matters and conservative elsewhere:
   :mod:`ufsmm_sim.convex`) and the outline stays inside the camera's view.
 * **A turn is clear** when the pieces at headings sampled every :data:`TURN_SAMPLE_RAD` along
   the shorter arc keep ``margin + R * step / 2`` (``R`` the footprint's largest distance from
-  the drag centre: no point of the robot moves further than that between two samples).
+  the drag centre: no point of the robot moves further than that between two samples). The
+  arc checked is the shorter one *from the planned heading*; :meth:`Route.planned_turns`
+  gives each one signed, and the autopilot drives it that way (:func:`turn_waypoint`), not
+  the short way from wherever the robot's heading is when the turn starts.
+* **A start within the margin** of something (after a push, beside the part or a placed
+  neighbour) may leave it along its heading without touching it (or going deeper into what
+  it touches), but not turn. When that finds no route, a first turn under the same rule
+  (and the margin from everything else) is allowed, followed by a straight exit at any
+  lattice heading: the way out from beside a part whose edge the heading's exits all graze.
 
 Search: a lattice over (cell, heading bin) (cells of ``cell_m``, ``n_headings`` bins), with
 moves forwards and backwards along the bin's heading and turns of one bin, whose free cells
@@ -470,12 +478,13 @@ class Planner:
         try:
             pts, heads = self._lattice(start, goal, ignore)
         except NoRoute:
-            if not self._escape or min(self._escape.values()) <= 0.0:
+            if not self._escape:
                 raise
-            # the start is within the margin of something it does not touch (e.g. the frame
-            # alongside a placed row after a push drifted sideways): straight exits along
-            # the start's heading may all graze it, so allow a first turn that touches
-            # nothing either (see _turn_ok), then a straight exit at any lattice heading
+            # the start is within the margin of something (e.g. the frame alongside a placed
+            # row after a push drifted sideways, the pushed part still against the probe):
+            # straight exits along the start's heading may all graze it, so allow a first
+            # turn that touches nothing new and goes no deeper into what it touches (see
+            # _escape_turn_ok), then a straight exit at any lattice heading
             self._escape_turns = True
             try:
                 pts, heads = self._lattice(start, goal, ignore)
@@ -522,9 +531,10 @@ class Planner:
 
     def _escape_turn_ok(self, c, th0: float, th1: float, ignore) -> bool:
         """A first turn in place while the start is within the margin of the obstacles in
-        ``_escape`` (none touched: the caller checks): the margin from everything else, and
-        from those the rule of a first leg (no sampled pose touches them), with the sampling
-        allowance, at :data:`TURN_ROOM_STEP_RAD` steps."""
+        ``_escape``: the margin (with the sampling allowance) from everything else, and from
+        those the rule of a first leg: no sampled pose after the start comes within touch of
+        one the start is clear of, or deeper into one it already touches (a part detected
+        against the probe), sampled every :data:`TURN_ROOM_STEP_RAD` with the allowance."""
         d = wrap(th1 - th0)
         n = max(1, math.ceil(abs(d) / TURN_ROOM_STEP_RAD))
         grow = self.footprint.radius_m * abs(d) / n / 2
@@ -535,8 +545,14 @@ class Planner:
             self.blocked_flags(cs, ths, self.settings.margin_m + grow, tuple(ignore) + names)
         ):
             return False
-        others = tuple(o.name for o in self.obstacles if o.name not in names)
-        return not np.any(self.blocked_flags(cs, ths, grow + 1e-6, tuple(ignore) + others))
+        for name, sep in self._escape.items():
+            # touching nothing more, and going no deeper into what the start already touches
+            # (a part detected against the probe): the rule of a first leg
+            others = tuple(o.name for o in self.obstacles if o.name != name)
+            floor = min(sep, 0.0) - 1e-6 + grow
+            if np.any(self.blocked_flags(cs[1:], ths[1:], floor, tuple(ignore) + others)):
+                return False
+        return True
 
     def _smooth(self, pts, heads, th_start, th_goal, ignore) -> list[Leg] | None:
         """Fewest legs through ``pts`` (greedy: from each point the farthest one reachable by
