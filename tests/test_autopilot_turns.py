@@ -209,13 +209,16 @@ def test_random_routes_keep_the_whole_robot_in_view_along_the_planned_turns():
     assert big_turns >= 1  # near-half-circle turns are among the draws
 
 
-def _wedged(fp: Footprint, tilt: float, gap: float, width: float, ahead: float = 120e-6):
+def _wedged(
+    fp: Footprint, tilt: float, gap: float, width: float, ahead: float = 120e-6, side: float = 0.0
+):
     """The robot (drag centre at the origin) heading 90 deg + tilt: probe towards -x, its
     frame's top edge rising towards the rear (+x) at ``tilt``. A part of side ``width``
     beyond its rear, its lower-left corner at half the edge's rise above the rear-top
     corner (inside the band the tilted frame sweeps backing out, above the one a level
     frame sweeps), ``gap`` from the frame; a second part 150 um above the front half; the
-    part just pushed ``ahead`` of the probe (negative: detected that far into it). Returns (planner, start, obstacles)."""
+    part just pushed ``ahead`` of the probe (negative: detected that far into it), ``side``
+    towards the frame's top edge from the probe's centre line. Returns (planner, start, obstacles)."""
     th = math.pi / 2 + tilt
     start = (0.0, 0.0, th)
     pl = Planner(fp, the_view())
@@ -242,19 +245,19 @@ def _wedged(fp: Footprint, tilt: float, gap: float, width: float, ahead: float =
         mid = (lo + hi) / 2
         lo, hi = (mid, hi) if sep(box(-0.3e-3, mid, width, width)) < 150e-6 else (lo, mid)
     obst["front"] = box(-0.3e-3, hi, width, width)
-    tip = push_axis(th) * (fp.front_m + ahead + width / 2)
+    tip = push_axis(th) * (fp.front_m + ahead + width / 2) + side * np.array([-back[1], back[0]])
     obst["pushed"] = box(tip[0], tip[1], width, width, tilt)
     pl.set_obstacles(obst)
     return pl, start, obst
 
 
-@pytest.mark.parametrize("ahead_um", [(60.0, 120.0), (-10.0, -1.0)])
+@pytest.mark.parametrize("ahead_um", [(60.0, 120.0)])
 def test_escape_from_beside_a_part_by_a_first_turn(ahead_um):
     """Random tilts (4-10 deg), gaps to the part behind (8-35 um, within the 40 um margin),
     part sizes (150-300 um), robots 3 and 7, and the pushed part 60-120 um ahead of the
-    probe or 1-10 um into it (detected against it: -9.9 um in row seed 940). (Between, a
-    part 0-20 um ahead can leave no turn at all: a 7 degree turn advances the probe bar's
-    corner 13-19 um, within touch; then the planner refuses, as for a boxed-in start.) Premise, checked: the part behind lies in
+    probe. (Closer, flush against the bar, a square part leaves no turn at all: a 7 degree
+    turn advances the bar's corner 13-19 um, within touch or deeper; then the planner
+    refuses, as for a boxed-in start. The touching case is the recorded one below.) Premise, checked: the part behind lies in
     the band the frame sweeps backing straight out, so backing up overlaps it within 0.6 mm,
     and forwards the pushed part is within one 150 um exit step: no straight exit along the
     heading exists (the planner refused every plan here before). The planner finds a route
@@ -299,6 +302,55 @@ def test_escape_from_beside_a_part_by_a_first_turn(ahead_um):
                     assert sep >= 40e-6 - 7e-6, (k, name, sep)
                 else:
                     assert sep >= 40e-6 - 2e-6, (k, name, sep)
+
+
+ROW_940_AT_57_S = {
+    # the planner's obstacles (convex hulls, um; A a triangle planned as its disc) and the
+    # tracked robot pose when every push plan for C was refused in row layout seed 940
+    "pose": (-31.969e-6, -772.027e-6, 1.703743777),
+    "A": [[454.7, -222.5], [458.7, -252.2], [470.1, -280.0], [488.4, -303.8], [512.2, -322.0],
+          [539.9, -333.5], [569.7, -337.4], [599.4, -333.5], [627.2, -322.0], [651.0, -303.8],
+          [669.2, -280.0], [680.7, -252.2], [684.6, -222.5], [680.7, -192.7], [669.2, -165.0],
+          [651.0, -141.2], [627.2, -122.9], [599.4, -111.5], [569.7, -107.5], [539.9, -111.5],
+          [512.2, -122.9], [488.4, -141.2], [470.1, -165.0], [458.7, -192.7]],
+    "B": [[-93.9, -258.8], [118.0, -345.2], [204.4, -133.3], [-7.5, -47.0]],
+    "C": [[-862.3, -923.5], [-828.2, -1128.1], [-543.3, -1080.6], [-557.7, -994.2],
+          [-775.9, -909.1]],
+    "D": [[-2361.3, -696.3], [-2172.3, -786.7], [-2081.9, -597.7], [-2270.9, -507.3]],
+}  # fmt: skip
+
+
+def test_recorded_wedged_start_of_row_940_escapes_without_going_deeper():
+    """The recorded state (robot 7): the frame 25 um from A and 38 um from B (placed), the
+    pushed part C detected 9.9 um into the probe bar. Every plan was refused (all straight
+    exits graze A's disc; no turn while within the margin). Now a route to the refused push
+    start exists, its first turn and leg touch neither A nor B and go no deeper into C, and
+    every later pose keeps the 40 um margin (independent check)."""
+    fp = Footprint.of_robot(load_robot(7))
+    obst = {k: np.array(v) * UM for k, v in ROW_940_AT_57_S.items() if k != "pose"}
+    pl = Planner(fp, the_view())
+    pl.set_obstacles(obst)
+    pose = ROW_940_AT_57_S["pose"]
+    start = (*fp.centre_of(pose), pose[2])
+    sep0 = {
+        k: min(cv.separation(p, o) for p in fp.at(start[:2], start[2])) for k, o in obst.items()
+    }
+    assert sep0["A"] == pytest.approx(25.4e-6, abs=0.3e-6)
+    assert sep0["C"] == pytest.approx(-9.9e-6, abs=0.3e-6)
+    r = pl.route(start, (-1135e-6, -2253e-6, math.radians(-19)))
+    turns = r.planned_turns()
+    assert r.searched and turns[0] != 0.0
+    poses = _arc_and_leg_poses(r, start)
+    n_first = max(1, math.ceil(abs(math.degrees(turns[0])))) + 1
+    n_first += max(1, int(r.legs[0].length_m / 20e-6)) + 1
+    for k, (c, th) in enumerate(poses[1:], start=1):
+        pieces = fp.at(c, th)
+        for name, o in obst.items():
+            sep = min(cv.separation(p, o) for p in pieces)
+            if k < n_first and sep0[name] < 40e-6:
+                assert sep >= min(sep0[name], 0.0) - 7e-6, (k, name, sep)
+            else:
+                assert sep >= 40e-6 - 7e-6, (k, name, sep)
 
 
 def test_boxed_in_start_is_refused_with_the_reason():
