@@ -148,6 +148,7 @@ def _in_view(fp: Footprint, c, th, view, margin) -> bool:
     )
 
 
+@pytest.mark.slow
 def test_random_routes_keep_the_whole_robot_in_view_along_the_planned_turns():
     """Random scenes (3-6 boxes of 150-300 um, random poses), random robots of Table I,
     random clear start and goal poses, half of them within 1.2 mm of the view's edge (where
@@ -373,6 +374,7 @@ def test_boxed_in_start_is_refused_with_the_reason():
         pl.route((0.0, 0.0, 0.0), (2.0e-3, 2.0e-3, 0.0))
 
 
+@pytest.mark.slow
 def test_the_same_refusal_from_the_same_pose_fails_at_once():
     """A boxed-in robot that cannot move (its observations stay put): the first refusal
     backs off (blocked, no motion), the second, identical one from the same pose fails the
