@@ -130,9 +130,9 @@ def frame_statistics(rgb: np.ndarray, spring_hsv, fiducial_hsv) -> dict[str, flo
     Returns
     -------
     dict
-        ``STAT_NAMES``, ``fiducial_mask_diameter``, ``spring_span`` and ``robot_width`` (px), ``gradient_deg`` (direction of increasing
-        backlight, image degrees: 0 = +column, 90 = +row) and ``spring_centroid``
-        ((col, row) of the spring's pixels).
+        ``STAT_NAMES``, ``fiducial_mask_diameter``, ``spring_span`` and ``robot_width``
+        (px), ``gradient_deg`` (direction of increasing backlight, image degrees: 0 =
+        +column, 90 = +row) and ``spring_centroid`` ((col, row) of the spring's pixels).
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
@@ -167,9 +167,9 @@ def frame_statistics(rgb: np.ndarray, spring_hsv, fiducial_hsv) -> dict[str, flo
     }
 
 
-def _edge_fit(line: np.ndarray, i: int, run: int) -> tuple[float, float] | None:
+def _edge_fit(line: np.ndarray, i: int, run: int) -> tuple[float, float]:
     """Erf fit across one dark edge: ``line`` bright before index ``i`` (the first dark
-    pixel), dark for ``run`` px from it. Returns (edge position px, sigma px) or None."""
+    pixel), dark for ``run`` px from it. Returns (edge position px, sigma px)."""
     from scipy.optimize import least_squares
     from scipy.special import erf
 
