@@ -21,7 +21,7 @@ from ufsmm_sim.errors import ConfigError
 from ufsmm_sim.pixels import world_to_px
 from ufsmm_sim.scene import PartSpec, SceneSpec, fig6a_part, polygon_centroid
 from ufsmm_sim.sim import SimBackend
-from ufsmm_sim.tracking.parts import DARK_LEVEL, PartDetector
+from ufsmm_sim.tracking.parts import PartDetector, dark_level
 
 
 def test_holes_are_checked():
@@ -71,7 +71,7 @@ def test_holes_are_drawn_where_placed(kind):
     f = sim.camera.grab()
     grey = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY)
     px = sim.rig.camera.pixel_size_m
-    dark = (grey < DARK_LEVEL).astype(np.uint8)
+    dark = (grey < dark_level(grey)).astype(np.uint8)
     # enclosed bright regions: the dark mask's holes
     contours, hier = cv2.findContours(dark, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     inner = [c for c, h in zip(contours, hier[0], strict=True) if h[3] >= 0]

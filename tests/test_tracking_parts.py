@@ -9,6 +9,7 @@ a clean render; the numbers quoted below were measured on this twin.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -52,6 +53,26 @@ def test_parts_alone(kind):
     for name in ("sq", "rect"):
         d = math.remainder(out[name][2] - f.truth["parts_pose_m"][name][2], math.pi / 2)
         assert abs(d) < 0.02
+
+
+@pytest.mark.parametrize("gain", [0.55, 0.7, 1.0])
+def test_parts_under_a_dimmer_backlight(gain):
+    """The same frame with all its light scaled by ``gain`` (a rig view as dim as Fig. 6a's,
+    backlight ~160 of 255, is 0.67 of the twin's 240): the dark level follows the frame's
+    backlight (``dark_level``), so the parts are found as well as at full light, centroid
+    error < 0.3 px (a fixed level set for the twin's backlight takes a dim backlight for
+    parts)."""
+    scene = SceneSpec(parts=PARTS)
+    sim = SimBackend(robot=2, scene=scene)
+    sim.reset(pose=(0.0, 0.0, 0.3))
+    f = sim.camera.grab()
+    dim = dataclasses.replace(f, rgb=np.round(f.rgb * gain).astype(np.uint8))
+    det = PartDetector(scene, sim.robot, sim.rig.camera)
+    out = det.update(dim, np.array(sim.state().robot_pose))
+    px = sim.rig.camera.pixel_size_m
+    for name in ("sq", "disk", "rect"):
+        assert det.seen[name], (gain, name)
+        assert _err_px(out, f.truth, name, px) < 0.3, (gain, name)
 
 
 def _touching(rid, effects, margin_runs):

@@ -88,7 +88,7 @@ FIDUCIAL_RGB = {
     "red": (0.80, 0.24, 0.02),  # H 8 S 249 V 204: orange-red, ~12 hue units from the springs
     # 0.62 x the absorbance (Beer-Lambert) of (0.12, 0.70, 0.28), grey 122, which gave 0.51
     # below the backlight at the 0.6 px defocus; at 1.2 px the dark silicon round the dot
-    # bleeds into it (0.57), and this gives 0.46-0.48 as Fig. 6c's green fiducial (0.46)
+    # bleeds into it (0.57), and this gives 0.46-0.49 as Fig. 6c's green fiducial (0.46)
     "green": (0.262, 0.783, 0.444),  # H 70 S 170 V 200
 }
 SILICON_RGB = (0.07, 0.07, 0.08)

@@ -13,13 +13,33 @@ from ufsmm_sim.geometry import robot_shape
 from ufsmm_sim.pixels import px_to_world, world_to_px
 from ufsmm_sim.scene import SceneSpec
 
-DARK_LEVEL = 140
-"""Grey level below which a pixel is a dark object: the half level between the backlight
-(240 at the view's centre, ~210 in its corners) and the SU-8 parts (~40). A symmetric blur
-leaves a straight edge's half level where the edge is, so the thresholded footprint keeps the
-part's size and centroid under the camera's defocus. At 100 (30 % of the way up from the
-parts) the 1.2 px defocus eroded the footprint unevenly: 0.21-0.31 px centroid error on
-Fig. 6a's holed U- and L-parts (``tests/test_part_holes.py``), 0.003-0.09 px at 140."""
+DARK_FRACTION = 0.58
+"""A pixel is a dark object where its grey is below this fraction of the frame's backlight
+(:func:`dark_level`): the half level between the backlight and the SU-8 parts (~0.17 of it).
+A symmetric blur leaves a straight edge's half level where the edge is, so the thresholded
+footprint keeps the part's size and centroid under the camera's defocus. The twin's
+backlight of 240 gives 139; a rig view as dim as Fig. 6a's (backlight ~160) gives 93, where
+a fixed level for the twin would take its backlight for parts. The fixed 100 of before
+(30 % of the way up from the parts) let the 1.2 px defocus erode footprints unevenly:
+0.21-0.31 px centroid error on Fig. 6a's holed U- and L-parts (``tests/test_part_holes.py``),
+0.004-0.12 px at the half level."""
+
+
+def dark_level(grey: np.ndarray) -> int:
+    """Grey level below which a pixel is a dark object in this frame:
+    :data:`DARK_FRACTION` x the 95th percentile of its grey (backlight fills most of a
+    frame or window; every 8th row and column is enough for the percentile).
+
+    Parameters
+    ----------
+    grey : ndarray, shape (h, w), uint8
+
+    Returns
+    -------
+    int
+    """
+    return int(round(DARK_FRACTION * float(np.percentile(grey[::8, ::8], 95))))
+
 
 PROBE_MARGIN_PX = 0.5
 """Margin of the tight probe mask (placed at the tracked deflection), pixels. It cuts a strip
@@ -153,8 +173,8 @@ class PartDetector:
         if not np.all(np.isfinite(robot_pose)):
             return dict(self.parts)
         grey = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
-        # 255 where grey < DARK_LEVEL (one pass; the level is an integer)
-        _, dark = cv2.threshold(grey, DARK_LEVEL - 1, 255, cv2.THRESH_BINARY_INV)
+        # 255 where grey < the frame's dark level (one pass; the level is an integer)
+        _, dark = cv2.threshold(grey, dark_level(grey) - 1, 255, cv2.THRESH_BINARY_INV)
         c0, r0 = frame.origin_px
         h, w = grey.shape
         for poly in self._robot_polys(robot_pose, deflection_m):
