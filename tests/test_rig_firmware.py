@@ -26,9 +26,11 @@ from ufsmm_sim.rig import protocol as p
 from ufsmm_sim.rig.emulator import FirmwareEmulator, missing_tools
 
 MISSING = missing_tools()
-pytestmark = pytest.mark.skipif(
-    bool(MISSING), reason="firmware emulator needs: " + ", ".join(MISSING)
-)
+# the emulated firmware is one of the brief's heavy parts: slow lane (CI runs it)
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(bool(MISSING), reason="firmware emulator needs: " + ", ".join(MISSING)),
+]
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -23,6 +23,9 @@ import time
 import numpy as np
 import pytest
 
+# browser tests are one of the brief's heavy parts: slow lane (CI runs them)
+pytestmark = pytest.mark.slow
+
 pytest.importorskip("websockets", reason="teleop server needs the 'websockets' package (pip)")
 sync_api = pytest.importorskip(
     "playwright.sync_api", reason="browser tests need the 'playwright' package (pip)"
